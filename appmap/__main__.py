@@ -1,0 +1,3 @@
+from appmap.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""Global-appearance descriptors, registered by name."""

@@ -1,0 +1,1 @@
+"""A ray-casting simulator of indoor scenes seen by an omnidirectional camera."""
