@@ -1,0 +1,283 @@
+"""Frames out of a log: topic discovery, the camera model, pose pairing, bad-frame handling.
+
+A :class:`Replay` reads a log in two streaming passes: the first collects the small messages
+(odometry, ground truth) and the frame stamps, the second decodes frames one at a time and
+pairs each with the odometry and ground truth interpolated at its log time. Memory stays flat
+in the number of frames.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from appmap import mcaplog
+from appmap.camera import METADATA_NAME, CameraModel
+from appmap.errors import CameraModelError, LogError
+from appmap.imagecodec import FrameDecodeError, decode_compressed, decode_raw
+from appmap.records import Frame, Pose2D
+
+__all__ = ["Replay", "PoseTrack", "ReadReport"]
+
+log = logging.getLogger(__name__)
+
+IMAGE_TYPES = (mcaplog.IMAGE, mcaplog.COMPRESSED_IMAGE)
+_REORDER = 32  # frames held back to sort out-of-order stamps
+
+
+@dataclass
+class ReadReport:
+    """Counts of what a replay read, skipped and lost, with a reason for each skip."""
+
+    frames_in_log: int = 0
+    frames_used: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    reordered: int = 0
+    damage: mcaplog.Damage | None = None
+
+    def skip(self, reason: str) -> None:
+        if reason not in self.skipped:
+            log.warning("skipping frame: %s", reason)
+        self.skipped[reason] += 1
+
+    @property
+    def frames_skipped(self) -> int:
+        return sum(self.skipped.values())
+
+
+class PoseTrack:
+    """Time-sorted planar poses; looks up the pose at a time by interpolation."""
+
+    def __init__(self, stamps_ns: list[int], poses: list[Pose2D], tolerance_ns: int) -> None:
+        order = np.argsort(np.asarray(stamps_ns, dtype=np.int64), kind="stable")
+        stamps = np.asarray(stamps_ns, dtype=np.int64)[order]
+        xyz = np.array([[poses[i].x, poses[i].y, poses[i].yaw_rad] for i in order],
+                       dtype=np.float64).reshape(-1, 3)
+        keep = np.ones(len(stamps), dtype=bool)
+        keep[1:] = np.diff(stamps) > 0  # duplicated stamps: keep the first
+        self.duplicates = int((~keep).sum())
+        self.stamps = stamps[keep]
+        self.values = xyz[keep]
+        if len(self.values):
+            self.values[:, 2] = np.unwrap(self.values[:, 2])
+        self.tolerance_ns = tolerance_ns
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def at(self, stamp_ns: int) -> Pose2D | None:
+        """The pose at ``stamp_ns``: interpolated between the samples around it when both are
+        within tolerance, else the nearest within tolerance, else None."""
+        n = len(self.stamps)
+        if n == 0:
+            return None
+        k = int(np.searchsorted(self.stamps, stamp_ns))
+        before = k - 1 if k > 0 else None
+        after = k if k < n else None
+        tol = self.tolerance_ns
+        ok_b = before is not None and stamp_ns - self.stamps[before] <= tol
+        ok_a = after is not None and self.stamps[after] - stamp_ns <= tol
+        if ok_a and self.stamps[after] == stamp_ns:
+            v = self.values[after]
+        elif ok_b and ok_a:
+            t0, t1 = self.stamps[before], self.stamps[after]
+            w = (stamp_ns - t0) / (t1 - t0)
+            v = (1 - w) * self.values[before] + w * self.values[after]
+        elif ok_b:
+            v = self.values[before]
+        elif ok_a:
+            v = self.values[after]
+        else:
+            return None
+        yaw = math.remainder(float(v[2]), 2 * math.pi)
+        return Pose2D(float(v[0]), float(v[1]), yaw)
+
+
+def _pick(channels: list[mcaplog.ChannelInfo], counts: Counter, types: tuple[str, ...],
+          wanted: str | None, what: str, present: str) -> mcaplog.ChannelInfo | None:
+    if wanted is not None:
+        for ch in channels:
+            if ch.topic == wanted:
+                if ch.msgtype not in types:
+                    raise LogError(f"topic {wanted} has type {ch.msgtype}, not {' or '.join(types)}"
+                                   f" as {what} needs; topics in the log: {present}")
+                return ch
+        raise LogError(f"topic {wanted} is not in the log; topics in the log: {present}")
+    candidates = [ch for ch in channels if ch.msgtype in types]
+    if not candidates:
+        return None
+    defaults = {mcaplog.DEFAULT_TOPICS[t] for t in types}
+    for ch in candidates:
+        if ch.topic in defaults and counts[ch.id]:
+            return ch
+    best = max(candidates, key=lambda ch: counts[ch.id])
+    if len(candidates) > 1:
+        log.info("several %s topics; using %s (%d messages)", what, best.topic, counts[best.id])
+    return best
+
+
+class Replay:
+    """The frames of one log, paired with odometry and ground truth.
+
+    Parameters
+    ----------
+    path : log file
+    camera : camera model to use when the log has no ``appmap.camera`` record (or to override it)
+    image_topic, odom_topic, truth_topic : topic names; found by type when None
+    tolerance_ns : how far in time a pose sample may be from a frame to pair with it
+    use_odometry : when False, odometry is not read
+    """
+
+    def __init__(self, path: str | Path, camera: CameraModel | None = None, *,
+                 image_topic: str | None = None, odom_topic: str | None = None,
+                 truth_topic: str | None = None, tolerance_ns: int = 200_000_000,
+                 use_odometry: bool = True) -> None:
+        self.path = Path(path)
+        self.report = ReadReport()
+        scanner = mcaplog.LogScanner(self.path)
+        self._scanner = scanner
+        counts: Counter = Counter()
+        small: dict[int, tuple[list[int], list[Pose2D]]] = {}
+        bad_pose: Counter = Counter()
+        image_ids: set[int] = set()
+
+        # pass 1: everything but frame payloads
+        for channel, log_time, _, data in scanner.messages():
+            counts[channel.id] += 1
+            if channel.msgtype in IMAGE_TYPES:
+                image_ids.add(channel.id)
+                continue
+            if channel.msgtype in (mcaplog.ODOMETRY, mcaplog.POSE_STAMPED):
+                try:
+                    pose = mcaplog.pose_of(channel.msgtype, mcaplog.decode(channel.msgtype, data))
+                except Exception:  # noqa: BLE001 - a message that does not deserialize
+                    scanner.damage.undecodable[channel.topic] += 1
+                    continue
+                if pose is None:
+                    bad_pose[channel.topic] += 1
+                    continue
+                stamps, poses = small.setdefault(channel.id, ([], []))
+                stamps.append(log_time)
+                poses.append(pose)
+        self.damage = scanner.damage
+        self.report.damage = self.damage
+        channels = list(scanner.channels.values())
+        self.counts = counts
+        self.channels = channels
+        present = ", ".join(f"{c.topic} ({c.msgtype or 'no schema'}, {counts[c.id]})"
+                            for c in channels) or "none"
+        if not channels:
+            raise LogError(f"{self.path} holds no readable channels: the log is empty or "
+                           "damaged before its first message")
+        image = _pick(channels, counts, IMAGE_TYPES, image_topic, "frames", present)
+        if image is None:
+            raise LogError(f"{self.path} has no camera frames (sensor_msgs/msg/Image or "
+                           f"CompressedImage); topics in the log: {present}; choose one with "
+                           "--image-topic")
+        self.image_channel = image
+        odom = (_pick(channels, counts, (mcaplog.ODOMETRY,), odom_topic, "odometry", present)
+                if use_odometry else None)
+        truth = _pick(channels, counts, (mcaplog.POSE_STAMPED,), truth_topic, "ground truth",
+                      present)
+        for topic, n in bad_pose.items():
+            log.warning("%d pose sample(s) on %s with NaN/infinite values ignored", n, topic)
+        self.odometry = PoseTrack(*small.get(odom.id, ([], [])), tolerance_ns) if odom else None
+        self.truth = PoseTrack(*small.get(truth.id, ([], [])), tolerance_ns) if truth else None
+        self.odom_topic = odom.topic if odom else None
+        self.truth_topic = truth.topic if truth else None
+        self.report.frames_in_log = counts[image.id]
+        if self.damage.any:
+            log.warning("%s: %s", self.path.name, self.damage.describe())
+
+        record = scanner.metadata.get(METADATA_NAME)
+        if camera is None:
+            if record is None:
+                raise CameraModelError(
+                    f"{self.path} has no '{METADATA_NAME}' metadata record; give the camera "
+                    "model with --camera FILE (TOML/JSON with the CONVENTIONS keys)")
+            camera = CameraModel.from_mapping(record, source=f"{self.path}: {METADATA_NAME}")
+        self.camera = camera
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth is not None and len(self.truth) > 0
+
+    def __len__(self) -> int:
+        return self.report.frames_in_log
+
+    def _decode(self, data: bytes) -> np.ndarray:
+        msgtype = self.image_channel.msgtype
+        msg = mcaplog.decode(msgtype, data)
+        if msgtype == mcaplog.IMAGE:
+            return decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.is_bigendian,
+                              msg.data)
+        return decode_compressed(msg.format, msg.data)
+
+    def __iter__(self) -> Iterator[Frame]:
+        """Frames in log-time order; unusable ones are skipped and counted in :attr:`report`.
+
+        Frames out of order are put back in order through a small reorder buffer; a frame
+        older than one already yielded, or with a stamp already seen, is skipped.
+        """
+        expected = self.camera.image_shape
+        buffer: list[tuple[int, int, bytes]] = []
+        seen_order = 0
+        last_yielded = -1
+        last_seen: int | None = None
+        index = 0
+        reordered = 0
+
+        def emit(stamp: int, payload: bytes) -> Frame | None:
+            nonlocal index
+            frame = self._frame(index, stamp, payload, expected)
+            if frame is not None:
+                index += 1
+            return frame
+
+        for _, log_time, _, data in self._scanner.messages({self.image_channel.id}):
+            if log_time <= last_yielded or any(b[0] == log_time for b in buffer):
+                self.report.skip("duplicated or late out-of-order time stamp")
+                continue
+            if last_seen is not None and log_time < last_seen:
+                reordered += 1
+            last_seen = log_time if last_seen is None else max(last_seen, log_time)
+            heapq.heappush(buffer, (log_time, seen_order, data))
+            seen_order += 1
+            if len(buffer) > _REORDER:
+                stamp, _, payload = heapq.heappop(buffer)
+                last_yielded = stamp
+                if (frame := emit(stamp, payload)) is not None:
+                    yield frame
+        while buffer:
+            stamp, _, payload = heapq.heappop(buffer)
+            if (frame := emit(stamp, payload)) is not None:
+                yield frame
+        if reordered:
+            log.warning("%d frame(s) were out of time order in the log and were sorted", reordered)
+        self.report.reordered = reordered
+
+    def _frame(self, index: int, stamp: int, payload: bytes,
+               expected: tuple[int, int]) -> Frame | None:
+        try:
+            image = self._decode(payload)
+        except FrameDecodeError as exc:
+            self.report.skip(str(exc))
+            return None
+        except Exception:  # noqa: BLE001 - CDR that does not deserialize
+            self.report.skip("message does not deserialize")
+            return None
+        if image.shape[:2] != expected:
+            self.report.skip(f"frame size {image.shape[1]}x{image.shape[0]} differs from the "
+                             f"camera model's {expected[1]}x{expected[0]}")
+            return None
+        odom = self.odometry.at(stamp) if self.odometry is not None else None
+        truth = self.truth.at(stamp) if self.truth is not None else None
+        self.report.frames_used += 1
+        return Frame(index=index, stamp_ns=stamp, image=image, odom=odom, truth=truth)
