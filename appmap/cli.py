@@ -1,8 +1,361 @@
-"""The ``appmap`` command line (the only module that imports click)."""
+"""The ``appmap`` command line (the only module that imports click).
+
+Each subcommand is a few lines of glue over library calls. Known errors (the project's own
+:class:`~appmap.errors.AppmapError` and OS errors on the files named) become one line on
+stderr and exit status 1; click's usage errors exit with status 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import click
 
+from appmap.errors import AppmapError
 
-@click.group()
-def main() -> None:
-    """Appearance-based mapping and localization from omnidirectional cameras."""
+log = logging.getLogger("appmap")
+
+
+# --------------------------------------------------------------------------- shared pieces
+
+
+class _OneLine(logging.Handler):
+    """Warnings and errors from the library as single 'appmap: warning: ...' lines."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        level = "warning" if record.levelno < logging.ERROR else "error"
+        click.echo(f"appmap: {level}: {record.getMessage()}", err=True)
+
+
+def _setup_logging(verbose: int) -> None:
+    root = logging.getLogger("appmap")
+    root.handlers[:] = [_OneLine()]
+    root.setLevel(logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING)
+    root.propagate = False
+    for name in ("recorders",):
+        other = logging.getLogger(name)
+        other.handlers[:] = [_OneLine()]
+        other.setLevel(root.level)
+        other.propagate = False
+
+
+def fail(message: str) -> None:
+    click.echo(f"appmap: error: {message}", err=True)
+    sys.exit(1)
+
+
+def handle_errors(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn known failures into one line and exit status 1 (no traceback)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except AppmapError as exc:
+            fail(str(exc))
+        except OSError as exc:
+            where = f" {exc.filename}" if exc.filename else ""
+            fail(f"{exc.strerror or exc}{':' if where else ''}{where}")
+        except KeyboardInterrupt:
+            fail("interrupted")
+
+    return wrapper
+
+
+def check_writable(path: str | None, what: str) -> None:
+    """Refuse an output path that cannot be written, before any work starts."""
+    if path is None:
+        return
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise AppmapError(f"{what} {path} is a folder; give a file name")
+    if not parent.is_dir():
+        raise AppmapError(f"cannot write {what} {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise AppmapError(f"cannot write {what} {path}: permission denied")
+
+
+class Progress:
+    """A one-line progress display on a terminal (frames, frames per second); silent otherwise."""
+
+    def __init__(self, label: str, enabled: bool | None = None) -> None:
+        self.label = label
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.start = time.perf_counter()
+        self.last = 0.0
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.1 and done != total:
+            return
+        self.last = now
+        fps = done / max(now - self.start, 1e-9)
+        width = 30
+        filled = int(width * done / total) if total else width
+        bar = "#" * filled + "-" * (width - filled)
+        click.echo(f"\r{self.label} [{bar}] {done}/{total} frames  {fps:6.0f} fps",
+                   err=True, nl=False)
+
+    def close(self) -> None:
+        if self.enabled:
+            click.echo("", err=True)
+
+
+def topic_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    func = click.option("--truth-topic", help="Ground-truth PoseStamped topic (found by type "
+                        "when omitted).")(func)
+    func = click.option("--odom-topic", help="Odometry topic (found by type when omitted).")(func)
+    func = click.option("--image-topic", help="Image or CompressedImage topic (found by type "
+                        "when omitted).")(func)
+    func = click.option("--camera", "camera_file", type=click.Path(dir_okay=False),
+                        help="Camera model file (TOML/JSON, CONVENTIONS keys) for logs without "
+                        "an appmap.camera record.")(func)
+    return func
+
+
+def _camera(camera_file: str | None):
+    if camera_file is None:
+        return None
+    from appmap.camera import load_camera_file
+    return load_camera_file(camera_file)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("-v", "--verbose", count=True, help="More messages (-vv for debugging).")
+@click.version_option(package_name="appmap")
+def main(verbose: int) -> None:
+    """Appearance-based mapping and localization from omnidirectional cameras.
+
+    Record a log (appmap record ...), then replay it through every stage
+    (appmap process LOG --rrd OUT.rrd) and inspect the stages in the Rerun viewer.
+    """
+    _setup_logging(verbose)
+
+
+# --------------------------------------------------------------------------- info
+
+
+@main.command()
+@click.argument("log_path", metavar="LOG", type=click.Path(dir_okay=False))
+@handle_errors
+def info(log_path: str) -> None:
+    """Topics, types, counts, duration and camera model of a log."""
+    from appmap.loginfo import describe_log
+    click.echo(describe_log(log_path))
+
+
+# --------------------------------------------------------------------------- process
+
+
+@main.command()
+@click.argument("log_path", metavar="LOG", type=click.Path(dir_okay=False))
+@click.option("--map", "map_path", type=click.Path(dir_okay=False),
+              help="Localize against this map: an MCAP log (built first) or a saved map file.")
+@click.option("--rrd", type=click.Path(dir_okay=False), help="Write a Rerun recording here.")
+@click.option("--spawn", is_flag=True, help="Stream to a native Rerun viewer it starts.")
+@click.option("--connect", metavar="URL", help="Stream to a running Rerun viewer "
+              "(e.g. rerun+http://127.0.0.1:9876/proxy).")
+@click.option("--serve", is_flag=True, help="Serve the recording to a browser on 127.0.0.1.")
+@click.option("--embed-log", is_flag=True, help="Embed the log's raw topics in the recording.")
+@click.option("--matches", type=click.Path(dir_okay=False), help="Write the best map nodes of "
+              "every frame (CSV).")
+@click.option("--nodes", type=click.Path(dir_okay=False), help="Write the final map's nodes "
+              "(CSV).")
+@click.option("--save-map", type=click.Path(dir_okay=False), help="Save the map built from "
+              "LOG (or the --map) to a file.")
+@click.option("--no-odometry", is_flag=True, help="Build the map from appearance alone.")
+@click.option("--descriptor", type=click.Choice(["fourier", "pca", "gist"]),
+              help="Global-appearance descriptor (default: fourier).")
+@click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
+              help="A parameter of the chosen descriptor, e.g. coefficients=16 (repeatable).")
+@click.option("--filter", "filter_name", help="Homomorphic filter preset (robust, paper, off).")
+@click.option("-k", "--top-k", "k", type=click.IntRange(1), help="Map nodes per frame in "
+              "--matches (default 3).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False),
+              help="TOML configuration file.")
+@click.option("--progress/--no-progress", default=None, help="Progress bar (default: on a "
+              "terminal).")
+@topic_options
+@handle_errors
+def process(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
+            connect: str | None, serve: bool, embed_log: bool, matches: str | None,
+            nodes: str | None, save_map: str | None, no_odometry: bool,
+            descriptor: str | None, params: tuple[str, ...], filter_name: str | None,
+            k: int | None, config_file: str | None, progress: bool | None,
+            camera_file: str | None, image_topic: str | None, odom_topic: str | None,
+            truth_topic: str | None) -> None:
+    """Replay LOG through every stage: unwarp, filter, describe, map, localize."""
+    from appmap.config import load_config
+    from appmap.process import CsvOut, MATCHES_HEADER, Topics, reference_map, run, write_nodes
+    from appmap.mapfile import save_map
+
+    for path, what in ((rrd, "recording"), (matches, "matches CSV"), (nodes, "nodes CSV"),
+                       (save_map, "map file")):
+        check_writable(path, what)
+    if not Path(log_path).exists():
+        raise AppmapError(f"no such log file: {log_path}")
+    if map_path is not None and not Path(map_path).exists():
+        raise AppmapError(f"no such map: {map_path}")
+    config = load_config(config_file, descriptor=descriptor,
+                         descriptor_params=_parse_params(params), filter=filter_name, k=k,
+                         use_odometry=False if no_odometry else None)
+    camera = _camera(camera_file)
+    topics = Topics(image_topic, odom_topic, truth_topic)
+
+    sink = None
+    if rrd or spawn or connect or serve:
+        from appmap.viz_rerun import RerunSink
+        sink = RerunSink(Path(log_path).stem, rrd=rrd, spawn=spawn, connect=connect,
+                         serve=serve, embed_log=log_path if embed_log else None)
+    reference = None
+    if map_path is not None:
+        # the map log is read with its own camera record; the same topic choices apply
+        reference = reference_map(map_path, config, None, topics)
+    out = CsvOut(matches, MATCHES_HEADER) if matches else None
+    bar = Progress(Path(log_path).name, progress)
+    try:
+        result = run(log_path, config, camera=camera, topics=topics, reference=reference,
+                     sink=sink, matches=out, progress=bar)
+    except BaseException:
+        if out is not None:
+            out.abort()
+        raise
+    finally:
+        bar.close()
+        if sink is not None:
+            sink.close()
+    if out is not None:
+        out.commit()
+    if nodes:
+        write_nodes(nodes, result.pipeline)
+    if save_map:
+        save_map(save_map, result.pipeline.map_data())
+    for line in result.summary.lines:
+        click.echo(line, err=True)
+
+
+def _parse_params(items: tuple[str, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise click.BadParameter(f"{item!r}: expected KEY=VALUE", param_hint="--param")
+        out[key.strip()] = _number(value.strip())
+    return out
+
+
+def _number(text: str) -> Any:
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    if "," in text:
+        return tuple(_number(t) for t in text.split(","))
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    return text
+
+
+# --------------------------------------------------------------------------- record
+
+
+@main.group()
+def record() -> None:
+    """Record logs: from the simulator, a camera, or a folder of images."""
+
+
+@record.command("sim")
+@click.option("--set", "set_name", required=True, help="One of the papers' image sets, e.g. "
+              "office, lab1, living-room.")
+@click.option("--projection", type=click.Choice(["panoramic", "catadioptric"]),
+              default="panoramic", show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
+@click.option("--lighting", default="day", show_default=True, help="Lighting variant.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Scene and noise seed.")
+@click.option("--trajectory", type=click.Choice(["grid", "random"]), default="grid",
+              show_default=True, help="Serpentine grid drive or a free trajectory.")
+@click.option("--frames", type=click.IntRange(1), help="Frames of a random trajectory.")
+@click.option("--rows", type=click.IntRange(2), help="Panorama rows (default: the set's).")
+@click.option("--cols", type=click.IntRange(8), default=256, show_default=True)
+@click.option("--size", type=click.IntRange(32), default=400, show_default=True,
+              help="Catadioptric image size (pixels).")
+@click.option("--compressed", type=click.Choice(["none", "png", "jpeg"]), default="none",
+              show_default=True, help="Write CompressedImage frames.")
+@click.option("--noise", type=float, default=0.01, show_default=True,
+              help="Sensor noise (std, fraction of full scale).")
+@click.option("--heading", type=click.Choice(["drive", "random"]), default="drive",
+              show_default=True, help="Robot heading at each pose.")
+@click.option("--occluders", type=click.IntRange(0), default=0, show_default=True,
+              help="People walking through the scene.")
+@click.option("--offset", type=float, nargs=2, default=(0.0, 0.0), show_default=True,
+              help="Shift every grid pose by DX DY metres (off-grid queries).")
+@handle_errors
+def record_sim(set_name: str, projection: str, output: str, **options: Any) -> None:
+    """Render a simulated image set into a log."""
+    check_writable(output, "log")
+    from recorders.sim.record import SimOptions, record_sim as run_sim
+    opts = SimOptions(set_name=set_name, projection=projection, **options)
+    stats = run_sim(opts, output)
+    click.echo(f"wrote {output}: {stats}", err=True)
+
+
+# --------------------------------------------------------------------------- recover
+
+
+@main.command()
+@click.argument("in_path", metavar="IN", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
+@handle_errors
+def recover(in_path: str, output: str) -> None:
+    """Rewrite the readable part of a damaged log (crash, truncation) as a valid log."""
+    check_writable(output, "log")
+    from appmap.recover import recover_log
+    kept, damage = recover_log(in_path, output)
+    click.echo(f"wrote {output}: {kept} messages kept" + (f"; {damage}" if damage else ""),
+               err=True)
+
+
+# --------------------------------------------------------------------------- route
+
+
+@main.command()
+@click.argument("map_path", metavar="MAP", type=click.Path(dir_okay=False))
+@click.option("--from", "start", required=True, type=int, help="Start node (index or log time "
+              "in ns).")
+@click.option("--to", "goal", required=True, type=int, help="Goal node (index or log time in ns).")
+@handle_errors
+def route(map_path: str, start: int, goal: int) -> None:
+    """Shortest path of nodes between two nodes of a saved map."""
+    from appmap.mapfile import load_map
+    from appmap.route import shortest_route
+    data = load_map(map_path)
+    stamps = [int(s) for s in data.stamps_ns]
+
+    def node(value: int) -> int:
+        if 0 <= value < len(stamps):
+            return value
+        if value in stamps:
+            return stamps.index(value)
+        raise AppmapError(f"{value} is neither a node index (0..{len(stamps) - 1}) nor a node's "
+                          "log time")
+
+    path = shortest_route(data.xy, data.edges, node(start), node(goal))
+    click.echo("node,time_ns,x,y")
+    for i in path:
+        click.echo(f"{i},{stamps[i]},{data.xy[i, 0]:.4f},{data.xy[i, 1]:.4f}")
+
+
+if __name__ == "__main__":
+    main()

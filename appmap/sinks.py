@@ -58,6 +58,8 @@ class Summary:
     map_nodes: int
     map_edges: int
     lines: tuple[str, ...]
+    node_xy: np.ndarray | None = field(default=None, repr=False)    # (n, 2) final map
+    edges: np.ndarray | None = field(default=None, repr=False)      # (m, 2) final springs
     truth_xy: np.ndarray | None = field(default=None, repr=False)   # (n, 2) per map node
     aligned_xy: np.ndarray | None = field(default=None, repr=False)  # map aligned to truth
 

@@ -1,0 +1,190 @@
+"""Processing configuration: one frozen section per stage, from TOML, overridable by flags.
+
+Example file (every key optional)::
+
+    [unwarp]
+    rows = 56
+    cols = 256
+
+    [filter]
+    preset = "robust"        # see appmap.homomorphic.PRESETS
+
+    [descriptor]
+    name = "fourier"         # fourier | pca | gist
+    [descriptor.fourier]
+    coefficients = 16
+
+    [localize]
+    k = 3
+
+    [map]                    # keys of appmap.topomap.MapParams
+    use_odometry = true
+
+    [input]
+    pose_tolerance_s = 0.2
+
+Unknown sections and keys are refused with the list of known ones.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from appmap.errors import ConfigError
+from appmap.topomap import MapParams
+from appmap.unwarp import WorkingSize
+
+__all__ = ["ProcessConfig", "load_config", "DEFAULT_FILTER"]
+
+DEFAULT_FILTER = "robust"
+_SECTIONS = ("unwarp", "filter", "descriptor", "localize", "map", "input")
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    working: WorkingSize = WorkingSize()
+    filter: str = DEFAULT_FILTER
+    descriptor: str = "fourier"
+    #: parameters of each descriptor, by descriptor name
+    descriptor_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    k: int = 3
+    pose_tolerance_s: float = 0.2
+    map: MapParams = MapParams()
+
+    def __post_init__(self) -> None:
+        if self.k < 1:
+            raise ConfigError(f"localize.k must be >= 1, got {self.k}")
+        if self.pose_tolerance_s < 0:
+            raise ConfigError(f"input.pose_tolerance_s must be >= 0, got {self.pose_tolerance_s}")
+
+    @property
+    def use_odometry(self) -> bool:
+        return bool(self.map.use_odometry)
+
+    def params_of(self, name: str | None = None) -> dict[str, Any]:
+        return dict(self.descriptor_params.get(name or self.descriptor, {}))
+
+    def identity(self) -> dict[str, Any]:
+        """What must match between a map and the queries localized against it."""
+        from appmap.descriptors.registry import make_descriptor
+        desc = make_descriptor(self.descriptor, self.params_of())
+        params = getattr(desc, "params", None)
+        return {
+            "working_rows": self.working.rows,
+            "working_cols": self.working.cols,
+            "filter": self.filter,
+            "descriptor": self.descriptor,
+            "descriptor_params": _plain(params) if params is not None else {},
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved configuration, in the file's layout (for writing next to outputs)."""
+        return {
+            "unwarp": {"rows": self.working.rows, "cols": self.working.cols},
+            "filter": {"preset": self.filter},
+            "descriptor": {"name": self.descriptor, **{k: dict(v) for k, v in
+                                                       self.descriptor_params.items()}},
+            "localize": {"k": self.k},
+            "map": _plain(self.map),
+            "input": {"pose_tolerance_s": self.pose_tolerance_s},
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _plain(value: Any) -> Any:
+    if is_dataclass(value):
+        return {k: _plain(v) for k, v in asdict(value).items()}
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Enum):
+        return value.value
+    return value
+
+
+def _check_keys(section: str, values: dict[str, Any], known: set[str]) -> None:
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"config [{section}]: unknown keys {unknown}; known: {sorted(known)}")
+
+
+def _map_params(values: dict[str, Any], base: MapParams) -> MapParams:
+    known = {f.name for f in fields(MapParams)}
+    _check_keys("map", values, known)
+    try:
+        return MapParams.from_dict({**_plain(base), **values}) if hasattr(
+            MapParams, "from_dict") else replace(base, **values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"config [map]: {exc}") from None
+
+
+def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConfig:
+    """Read a TOML file (optional) and apply command-line overrides (None means unset).
+
+    Overrides: rows, cols, filter, descriptor, descriptor_params (dict for the chosen
+    descriptor), k, use_odometry, pose_tolerance_s.
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"no such config file: {path}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"cannot read config file {path}: {exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    _check_keys("top level", data, set(_SECTIONS))
+    unwarp = data.get("unwarp", {})
+    _check_keys("unwarp", unwarp, {"rows", "cols"})
+    filt = data.get("filter", {})
+    _check_keys("filter", filt, {"preset"})
+    desc = dict(data.get("descriptor", {}))
+    from appmap.descriptors.registry import DESCRIPTORS
+    _check_keys("descriptor", desc, {"name", *DESCRIPTORS})
+    loc = data.get("localize", {})
+    _check_keys("localize", loc, {"k"})
+    inp = data.get("input", {})
+    _check_keys("input", inp, {"pose_tolerance_s"})
+
+    name = overrides.get("descriptor") or desc.pop("name", "fourier")
+    desc.pop("name", None)
+    if name not in DESCRIPTORS:
+        raise ConfigError(f"unknown descriptor {name!r}; choose one of {sorted(DESCRIPTORS)}")
+    params = {k: dict(v) for k, v in desc.items()}
+    if overrides.get("descriptor_params"):
+        params.setdefault(name, {}).update(overrides["descriptor_params"])
+
+    map_values = dict(data.get("map", {}))
+    if overrides.get("use_odometry") is not None:
+        map_values["use_odometry"] = bool(overrides["use_odometry"])
+
+    def pick(key: str, section: dict[str, Any], default: Any) -> Any:
+        value = overrides.get(key)
+        return section.get(key, default) if value is None else value
+
+    try:
+        working = WorkingSize(int(pick("rows", unwarp, 56)), int(pick("cols", unwarp, 256)))
+        filter_name = str(overrides.get("filter") or filt.get("preset", DEFAULT_FILTER))
+        from appmap.homomorphic import PRESETS
+        if filter_name not in PRESETS:
+            raise ConfigError(f"unknown filter preset {filter_name!r}; choose one of "
+                              f"{sorted(PRESETS)}")
+        config = ProcessConfig(
+            working=working, filter=filter_name, descriptor=name, descriptor_params=params,
+            k=int(pick("k", loc, 3)),
+            pose_tolerance_s=float(pick("pose_tolerance_s", inp, 0.2)),
+            map=_map_params(map_values, MapParams()),
+        )
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"bad configuration value: {exc}") from None
+    config.identity()  # validates the descriptor parameters now, not at the first frame
+    return config

@@ -1,0 +1,176 @@
+"""The replay pipeline: frame -> panorama -> filtered -> descriptor -> localization -> map.
+
+:class:`Pipeline` has one verb, :meth:`Pipeline.process`, called once per frame. It talks to
+a :class:`~appmap.sinks.Sink` after each frame; it never imports a viewer.
+
+Two modes:
+
+* **mapping** (no reference map): each frame is first localized against the map built so far
+  (its best earlier nodes: place recognition along the way), then inserted as a new node.
+* **localization** (a reference map): each frame is localized against the fixed map.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import numpy as np
+
+from appmap.camera import CameraModel
+from appmap.config import ProcessConfig
+from appmap.descriptors.base import Descriptor
+from appmap.homomorphic import PRESETS, HomomorphicFilter
+from appmap.localize import DescriptorStore, Localizer
+from appmap.mapfile import MapData
+from appmap.records import Frame, Pose2D
+from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
+from appmap.topomap import TopologicalMap
+from appmap.unwarp import Unwarper
+
+__all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]
+
+
+def angle_diff_deg(a_rad: float, b_rad: float) -> float:
+    """a - b wrapped to (-180, 180] degrees."""
+    return math.degrees(math.remainder(a_rad - b_rad, 2 * math.pi))
+
+
+class Preprocessor:
+    """Frame pixels -> (unwarped panorama, filtered panorama) at the working size."""
+
+    def __init__(self, config: ProcessConfig, camera: CameraModel) -> None:
+        self.unwarp = Unwarper(camera, config.working)
+        self.filter = HomomorphicFilter(PRESETS[config.filter],
+                                        (config.working.rows, config.working.cols))
+
+    def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        panorama = self.unwarp(image)
+        return panorama, self.filter(panorama[None])[0]
+
+
+class _Truths:
+    """Ground truth per map node (NaN where unknown)."""
+
+    def __init__(self, values: np.ndarray) -> None:
+        self._rows = [tuple(map(float, row)) for row in np.asarray(values).reshape(-1, 3)]
+
+    def add(self, pose: Pose2D | None) -> None:
+        self._rows.append((pose.x, pose.y, pose.yaw_rad) if pose else (math.nan,) * 3)
+
+    def at(self, node: int) -> Pose2D | None:
+        x, y, yaw = self._rows[node]
+        return None if math.isnan(x) else Pose2D(x, y, yaw)
+
+    @property
+    def values(self) -> np.ndarray:
+        return np.array(self._rows, dtype=np.float64).reshape(-1, 3)
+
+
+class Pipeline:
+    """Runs every stage on one frame at a time.
+
+    Parameters
+    ----------
+    config : ProcessConfig
+    camera : CameraModel of the frames
+    descriptor : a descriptor, already fitted when it needs fitting
+    sink : where each stage's output goes (a NullSink by default)
+    reference : a map to localize against; without it the frames build a map
+    """
+
+    def __init__(self, config: ProcessConfig, camera: CameraModel, descriptor: Descriptor,
+                 sink: Sink | None = None, reference: MapData | None = None) -> None:
+        self.config = config
+        self.descriptor = descriptor
+        self.sink = sink or NullSink()
+        self.prepare = Preprocessor(config, camera)
+        self.reference = reference
+        self.map: TopologicalMap | None = None
+        if reference is not None:
+            self.store = DescriptorStore.from_arrays(reference.position, reference.orientation,
+                                                     reference.stamps_ns)
+            self.truths = _Truths(np.asarray(reference.truth, dtype=np.float64))
+        else:
+            self.store = None  # made at the first frame, when the descriptor's shape is known
+            self.truths = _Truths(np.zeros((0, 3)))
+            self.map = TopologicalMap(config.map)
+        self.localizer: Localizer | None = None
+        self.sink.camera(camera.image_shape)
+
+    def process(self, frame: Frame) -> FrameResult:
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        panorama = self.prepare.unwarp(frame.image)
+        t1 = time.perf_counter()
+        filtered = self.prepare.filter(panorama[None])[0]
+        t2 = time.perf_counter()
+        batch = self.descriptor.describe(filtered[None])
+        position, orientation = batch.position[0], batch.orientation[0]
+        t3 = time.perf_counter()
+        timings.update(unwarp=t1 - t0, filter=t2 - t1, describe=t3 - t2)
+
+        if self.store is None:
+            self.store = DescriptorStore(position.shape[0], orientation.shape,
+                                         orientation.dtype)
+        if self.localizer is None:
+            self.localizer = Localizer(self.descriptor, self.store, self.config.k)
+        localization = (self.localizer.localize(frame.stamp_ns, position, orientation)
+                        if self.store.size else None)
+        t4 = time.perf_counter()
+        timings["localize"] = t4 - t3
+
+        best_truth = pos_err = head_err = None
+        if localization is not None and localization.best is not None and frame.truth:
+            best = localization.best
+            best_truth = self.truths.at(best.node)
+            if best_truth is not None:
+                pos_err = float(np.hypot(frame.truth.x - best_truth.x,
+                                         frame.truth.y - best_truth.y))
+                true_heading = frame.truth.yaw_rad - best_truth.yaw_rad
+                head_err = angle_diff_deg(best.heading_rad, true_heading)
+
+        snapshot = None
+        if self.map is not None:
+            odom_xy = None
+            if self.config.use_odometry and frame.odom is not None:
+                odom_xy = frame.odom.xy
+            update = self.map.update(position, odom_xy, frame.stamp_ns)
+            self.store.add(position, orientation, frame.stamp_ns)
+            self.truths.add(frame.truth)
+            snapshot = MapSnapshot(positions=self.map.positions, edges=self.map.edges,
+                                   energy=np.asarray(getattr(update, "energy", ())),
+                                   new_node=int(getattr(update, "node", self.store.size - 1)),
+                                   folded=bool(getattr(update, "folded", False)))
+            timings["map"] = time.perf_counter() - t4
+
+        result = FrameResult(frame=frame, panorama=panorama, filtered=filtered,
+                             position=position, orientation=orientation,
+                             localization=localization, map=snapshot, timings_s=timings,
+                             best_truth=best_truth, position_error_m=pos_err,
+                             heading_error_deg=head_err)
+        self.sink.frame(result)
+        return result
+
+    # -- the map as it stands
+    def node_xy(self) -> np.ndarray:
+        if self.map is not None:
+            return np.asarray(self.map.positions, dtype=np.float64).reshape(-1, 2)
+        return np.asarray(self.reference.xy)
+
+    def node_edges(self) -> np.ndarray:
+        if self.map is not None:
+            return np.asarray(self.map.edges, dtype=np.int64).reshape(-1, 2)
+        return np.asarray(self.reference.edges)
+
+    def node_truth(self) -> np.ndarray:
+        return self.truths.values.reshape(-1, 3)
+
+    def map_data(self) -> MapData:
+        """The map built so far, for saving."""
+        if self.store is None:
+            raise ValueError("no frame was processed")
+        return MapData(params=self.config.identity(), position=self.store.position.copy(),
+                       orientation=self.store.orientation.copy(),
+                       stamps_ns=self.store.stamps_ns.copy(), xy=self.node_xy(),
+                       edges=self.node_edges(), truth=self.node_truth(),
+                       state=self.descriptor.state())

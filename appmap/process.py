@@ -1,0 +1,252 @@
+"""``appmap process`` as a library call: replay a log through the pipeline, collect results.
+
+The CLI is thin glue over :func:`run`; tests and the evaluation call it directly.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from appmap.camera import CameraModel
+from appmap.config import ProcessConfig
+from appmap.descriptors.base import Descriptor
+from appmap.descriptors.registry import make_descriptor
+from appmap.errors import AppmapError, MapFileError
+from appmap.mapfile import MapData, is_map_file, load_map
+from appmap.pipeline import Pipeline, Preprocessor
+from appmap.replay import Replay
+from appmap.sinks import FrameResult, NullSink, Sink, Summary
+
+__all__ = ["Topics", "RunResult", "run", "reference_map", "make_fitted_descriptor",
+           "MATCHES_HEADER", "NODES_HEADER", "CsvOut", "localization_stats", "write_nodes",
+           "check_compatible"]
+
+log = logging.getLogger(__name__)
+
+MATCHES_HEADER = ("query_time_ns", "rank", "map_time_ns", "distance", "heading_deg")
+NODES_HEADER = ("time_ns", "x", "y")
+
+
+@dataclass(frozen=True)
+class Topics:
+    image: str | None = None
+    odom: str | None = None
+    truth: str | None = None
+
+
+class CsvOut:
+    """A CSV written to a temporary file beside its target and renamed into place at the end,
+    so a crash never leaves a half-written file."""
+
+    def __init__(self, path: str | Path, header: tuple[str, ...]) -> None:
+        self.path = Path(path)
+        fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
+        self._fh = os.fdopen(fd, "w", newline="")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(header)
+
+    def row(self, values: tuple) -> None:
+        self._csv.writerow(values)
+
+    def commit(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._fh.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        self._fh.close()
+        try:
+            os.unlink(self._tmp)
+        except OSError:
+            pass
+
+
+@dataclass
+class RunResult:
+    pipeline: Pipeline
+    replay: Replay
+    summary: Summary
+    position_errors_m: list[float] = field(default_factory=list)
+    heading_errors_deg: list[float] = field(default_factory=list)
+
+
+def _open(log_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
+          topics: Topics) -> Replay:
+    return Replay(log_path, camera, image_topic=topics.image, odom_topic=topics.odom,
+                  truth_topic=topics.truth, tolerance_ns=int(config.pose_tolerance_s * 1e9),
+                  use_odometry=config.use_odometry)
+
+
+def make_fitted_descriptor(config: ProcessConfig, replay: Replay | None = None,
+                           state: dict[str, np.ndarray] | None = None) -> Descriptor:
+    """The configured descriptor, fitted on the replay's frames when it needs fitting
+    (rotational PCA is not incremental: its basis is learned from the whole map log first)."""
+    descriptor = make_descriptor(config.descriptor, config.params_of())
+    if not descriptor.needs_fit:
+        return descriptor
+    if state:
+        descriptor.load_state(state)
+        return descriptor
+    if replay is None:
+        raise AppmapError(f"the {config.descriptor} descriptor needs a map to fit on")
+    prepare = Preprocessor(config, replay.camera)
+    panoramas = np.stack([prepare(frame.image)[1] for frame in replay]) if len(replay) else None
+    if panoramas is None or len(panoramas) == 0:
+        raise AppmapError(f"{replay.path}: no usable frames to fit the {config.descriptor} "
+                          "descriptor on")
+    replay.report.frames_used = 0
+    replay.report.skipped.clear()
+    descriptor.fit(panoramas)
+    return descriptor
+
+
+def reference_map(map_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
+                  topics: Topics) -> MapData:
+    """The map to localize against: a saved map file, or built from an MCAP log exactly as
+    ``appmap process MAP`` would build it."""
+    if is_map_file(map_path):
+        data = load_map(map_path)
+        check_compatible(data.params, config.identity(), map_path)
+        return data
+    result = run(map_path, config, camera=camera, topics=topics)
+    return result.pipeline.map_data()
+
+
+def check_compatible(saved: dict, wanted: dict, path: str | Path) -> None:
+    diffs = [f"{key}: map {saved.get(key)!r}, query {wanted[key]!r}"
+             for key in wanted if saved.get(key) != wanted[key]]
+    if diffs:
+        raise MapFileError(f"{path} was made with other parameters than this query uses "
+                           f"({'; '.join(diffs)}); rebuild the map or use the same settings")
+
+
+def localization_stats(results: list[tuple[float, float | None]]) -> list[str]:
+    """Summary lines from (position error m, heading error deg) pairs of rank-1 matches."""
+    if not results:
+        return []
+    pos = np.array([r[0] for r in results])
+    head = np.array([abs(r[1]) for r in results if r[1] is not None])
+    lines = [f"localization vs ground truth: rank-1 position error median {np.median(pos):.3f} m,"
+             f" 90th percentile {np.percentile(pos, 90):.3f} m over {len(pos)} frames"]
+    if head.size:
+        lines.append(f"heading error of rank-1 matches: median {np.median(head):.2f} deg, "
+                     f"{np.mean(head <= 2.0) * 100:.1f}% within 2 deg")
+    return lines
+
+
+def _nearest_truth_recall(query_truth: np.ndarray, node_truth: np.ndarray,
+                          ranked_nodes: list[list[int]], ks=(1, 2, 3)) -> dict[int, float]:
+    """Share of queries whose truly nearest map node is among their first k candidates
+    (ties within 1 cm count)."""
+    ok = {k: 0 for k in ks}
+    valid = ~np.isnan(node_truth[:, 0])
+    n = 0
+    for q, nodes in zip(query_truth, ranked_nodes):
+        if np.isnan(q[0]) or not nodes or not valid.any():
+            continue
+        d = np.hypot(node_truth[:, 0] - q[0], node_truth[:, 1] - q[1])
+        d[~valid] = np.inf
+        best = d.min()
+        n += 1
+        for k in ks:
+            if any(d[node] <= best + 0.01 for node in nodes[:k]):
+                ok[k] += 1
+    return {k: ok[k] / n for k in ks} if n else {}
+
+
+def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None = None,
+        topics: Topics = Topics(), reference: MapData | None = None, sink: Sink | None = None,
+        matches: CsvOut | None = None, progress: Callable[[int, int], None] | None = None,
+        descriptor: Descriptor | None = None) -> RunResult:
+    """Replay ``log_path`` through every stage.
+
+    With ``reference`` the frames are localized against that map; without it they build one.
+    """
+    sink = sink or NullSink()
+    replay = _open(log_path, config, camera, topics)
+    if descriptor is None:
+        descriptor = make_fitted_descriptor(
+            config, replay if reference is None else None,
+            state=reference.state if reference is not None else None)
+    pipeline = Pipeline(config, replay.camera, descriptor, sink=sink, reference=reference)
+    errors: list[tuple[float, float | None]] = []
+    query_truth: list[tuple[float, float, float]] = []
+    ranked: list[list[int]] = []
+    total = len(replay)
+    done = 0
+    for frame in replay:
+        result: FrameResult = pipeline.process(frame)
+        done += 1
+        loc = result.localization
+        if loc is not None:
+            if matches is not None:
+                for cand in loc.candidates:
+                    matches.row((frame.stamp_ns, cand.rank, cand.map_stamp_ns,
+                                 f"{cand.distance:.6g}", f"{math.degrees(cand.heading_rad):.4f}"))
+            if result.position_error_m is not None:
+                errors.append((result.position_error_m, result.heading_error_deg))
+            if frame.truth is not None:
+                query_truth.append((frame.truth.x, frame.truth.y, frame.truth.yaw_rad))
+                ranked.append([c.node for c in loc.candidates])
+        if progress is not None:
+            progress(done, total)
+    report = replay.report
+    for reason, count in report.skipped.items():
+        sink.warning(None, f"skipped {count} frame(s): {reason}")
+    if replay.damage.any:
+        sink.warning(None, replay.damage.describe())
+
+    lines = [f"frames: {report.frames_used} used, {report.frames_skipped} skipped"
+             + (" (" + "; ".join(f"{n} {r}" for r, n in report.skipped.items()) + ")"
+                if report.skipped else "")]
+    if replay.damage.any:
+        lines.append("damage: " + replay.damage.describe())
+    xy, edges, truth = pipeline.node_xy(), pipeline.node_edges(), pipeline.node_truth()
+    lines.append(f"map: {len(xy)} nodes, {len(edges)} edges"
+                 + (" (reference map)" if reference is not None else ""))
+    aligned = None
+    if reference is not None and ranked:
+        recall = _nearest_truth_recall(np.array(query_truth), truth, ranked)
+        if recall:
+            lines.append("recall of the truly nearest node: " + ", ".join(
+                f"@{k} {v:.3f}" for k, v in recall.items()))
+    lines += localization_stats(errors)
+    if reference is None and len(xy) >= 3 and not np.isnan(truth[:, 0]).any():
+        from appmap.mapmetrics import evaluate_map
+        quality = evaluate_map(xy, truth[:, :2], edges)
+        aligned = getattr(quality, "aligned", None)
+        lines.append(quality.describe() if hasattr(quality, "describe") else str(quality))
+    summary = Summary(frames_in_log=report.frames_in_log, frames_used=report.frames_used,
+                      skipped=dict(report.skipped), map_nodes=len(xy), map_edges=len(edges),
+                      lines=tuple(lines), node_xy=xy, edges=edges, truth_xy=truth[:, :2] if len(truth) else None,
+                      aligned_xy=aligned)
+    sink.finish(summary)
+    if report.frames_used == 0:
+        raise AppmapError(f"{log_path}: none of its {report.frames_in_log} frames could be used "
+                          f"({'; '.join(report.skipped) or 'no frames'})")
+    return RunResult(pipeline, replay, summary,
+                     [e[0] for e in errors], [e[1] for e in errors if e[1] is not None])
+
+
+def write_nodes(path: str | Path, pipeline: Pipeline) -> None:
+    out = CsvOut(path, NODES_HEADER)
+    try:
+        stamps = (pipeline.store.stamps_ns if pipeline.store is not None
+                  else np.zeros(0, dtype=np.int64))
+        for stamp, (x, y) in zip(stamps, pipeline.node_xy()):
+            out.row((int(stamp), f"{x:.6f}", f"{y:.6f}"))
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
+

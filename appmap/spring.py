@@ -1,0 +1,691 @@
+"""The mass-spring-damper physics behind the topological map (first seed, eqs. 4-5).
+
+Every image is a particle of unit mass in the plane; springs join particles whose images look
+alike. :func:`relax` integrates the paper's equations of motion
+
+.. math::
+
+    \\vec F_i = \\sum_{S_{ij}} -k_{ij}\\,\\vec\\rho_{ij} - \\kappa\\,(\\vec v_i - \\vec v_j),\\qquad
+    \\vec r_i \\mathrel{+}= \\vec v_i\\,\\Delta T + \\tfrac12 \\vec a_i\\,\\Delta T^2,\\qquad
+    \\vec v_i \\mathrel{+}= \\vec a_i\\,\\Delta T,
+
+with the step :math:`\\Delta T = \\xi\\,(1 - s/s_{tot})` (eq. 5), until the system is at rest.
+
+One spring record covers both kinds of spring the map needs. With
+:math:`\\vec e = \\vec r_i - \\vec r_j`, :math:`l = |\\vec e|` and :math:`\\hat e = \\vec e / l`,
+its deviation from rest is
+
+.. math::  \\vec\\rho = \\vec e - \\vec d - l_0\\,\\hat e ,
+
+so a *scalar* spring (rest length :math:`l_0`, offset :math:`\\vec d = 0`) is Hooke's law along
+the spring, :math:`|\\vec\\rho| = |l - l_0|`, and a *vector* spring (:math:`l_0 = 0`, rest
+displacement :math:`\\vec d`, e.g. an odometry step) pulls :math:`\\vec r_i - \\vec r_j` towards
+:math:`\\vec d`. The potential is :math:`\\tfrac12 \\sum k\\,|\\vec\\rho|^2`.
+
+Functions are pure: arrays in, new arrays and frozen records out. Internally a layout is a
+complex vector (``x + iy``), which halves the number of array operations per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+from appmap.errors import ConfigError
+from appmap.records import readonly
+
+__all__ = [
+    "StiffnessLaw",
+    "stiffness",
+    "SpringParams",
+    "Springs",
+    "RelaxResult",
+    "relax",
+    "energy",
+    "stable_step",
+    "FoldReport",
+    "fold_scores",
+    "detect_folds",
+]
+
+
+class StiffnessLaw(Enum):
+    """How a spring's stiffness follows the descriptor distance ``D`` it stands for.
+
+    The seed takes "elastic constants dependent on the Euclidean distance" without giving the
+    law; long springs should be weaker because the descriptor distance stops growing linearly
+    with the metric distance (its Fig. 4). With ``k0`` and a length ``scale``:
+
+    - ``INVERSE``: ``k = k0 * scale / (scale + D)`` (``k0`` at ``D = 0``, half at ``D = scale``)
+    - ``GAUSSIAN``: ``k = k0 * exp(-D**2 / (2 scale**2))``
+    - ``CONSTANT``: ``k = k0``
+    """
+
+    INVERSE = "inverse"
+    GAUSSIAN = "gaussian"
+    CONSTANT = "constant"
+
+
+def stiffness(distance: np.ndarray, law: StiffnessLaw, k0: float = 1.0,
+              scale: float = 1.0) -> np.ndarray:
+    """Stiffness of springs standing for descriptor distances ``distance``.
+
+    Parameters
+    ----------
+    distance : (m,) float
+        Non-negative distances (descriptor units, the same as ``scale``).
+    law : StiffnessLaw
+    k0 : float
+        Stiffness at zero distance (force per unit length, unit masses).
+    scale : float
+        Distance over which the stiffness falls; must be > 0.
+
+    Returns
+    -------
+    (m,) float64
+    """
+    d = np.asarray(distance, dtype=np.float64)
+    if not scale > 0:
+        raise ValueError(f"stiffness scale must be > 0, got {scale}")
+    law = StiffnessLaw(law)
+    if law is StiffnessLaw.INVERSE:
+        return k0 * scale / (scale + d)
+    if law is StiffnessLaw.GAUSSIAN:
+        return k0 * np.exp(-0.5 * (d / scale) ** 2)
+    return np.full(d.shape, float(k0))
+
+
+@dataclass(frozen=True, slots=True)
+class SpringParams:
+    """Parameters of one relaxation.
+
+    Attributes
+    ----------
+    xi : float
+        Step constant of eq. 5, ``dT = xi * (1 - s / s_tot)`` (time units; masses are 1).
+    s_tot : int
+        Maximum number of steps.
+    damping : float
+        The paper's ``kappa``: damping on the relative velocity of a spring's ends.
+    drag : float
+        Damping on each particle's own velocity, ``-drag * v_i``. Not in the paper (0 there);
+        it damps the slow, long-wavelength modes that relative damping barely reaches.
+    law, k0, law_scale : StiffnessLaw, float, float
+        Stiffness law for springs made by :meth:`Springs.from_distances`.
+    threshold : float
+        :meth:`Springs.from_distances` keeps only distances below this.
+    speed_tol, force_tol : float
+        At rest when every particle's speed is below ``speed_tol * L`` and every force below
+        ``force_tol * k_med * L`` (``L`` the median rest length or offset, ``k_med`` the
+        median stiffness), so the test does not depend on the units of the layout.
+    limit_step : bool
+        Cap ``dT`` at the stability bound of :func:`stable_step` (not in the paper, which
+        tunes ``xi`` by hand; with it, a large ``xi`` is safe by construction).
+    step_safety : float
+        Fraction of the bound used when ``limit_step``.
+    growth : float
+        Divergence when the energy exceeds ``growth`` times the lowest energy seen so far
+        (damped motion never gains energy).
+    window : int
+        Steps between saved good states (where a recovery restarts).
+    backoff : float
+        Factor applied to ``xi`` on each recovery.
+    max_retries : int
+        Recoveries before giving up (then the last good state is returned).
+    """
+
+    xi: float = 0.1
+    s_tot: int = 1000
+    damping: float = 1.0
+    drag: float = 0.0
+    law: StiffnessLaw = StiffnessLaw.INVERSE
+    k0: float = 1.0
+    law_scale: float = 1.0
+    threshold: float = math.inf
+    speed_tol: float = 1e-4
+    force_tol: float = 1e-4
+    limit_step: bool = False
+    step_safety: float = 0.5
+    growth: float = 4.0
+    window: int = 20
+    backoff: float = 0.5
+    max_retries: int = 16
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "law", StiffnessLaw(self.law))
+        positive = {"xi": self.xi, "k0": self.k0, "law_scale": self.law_scale,
+                    "threshold": self.threshold, "speed_tol": self.speed_tol,
+                    "force_tol": self.force_tol, "step_safety": self.step_safety}
+        for name, value in positive.items():
+            if not value > 0:
+                raise ConfigError(f"spring parameter {name} must be > 0, got {value}")
+        if self.s_tot < 1:
+            raise ConfigError(f"spring parameter s_tot must be >= 1, got {self.s_tot}")
+        if self.damping < 0 or self.drag < 0:
+            raise ConfigError(f"damping and drag must be >= 0, got {self.damping}, {self.drag}")
+        if not self.growth > 1:
+            raise ConfigError(f"spring parameter growth must be > 1, got {self.growth}")
+        if not 0 < self.backoff < 1:
+            raise ConfigError(f"spring parameter backoff must be in (0, 1), got {self.backoff}")
+        if self.window < 1 or self.max_retries < 0:
+            raise ConfigError(f"window must be >= 1 and max_retries >= 0, got {self.window}, "
+                              f"{self.max_retries}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SpringParams:
+        """Build from plain values (``law`` by its name), refusing unknown keys."""
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown spring parameters {unknown}; known: {sorted(known)}")
+        return cls(**values)
+
+
+def _index(values, name: str) -> np.ndarray:
+    array = np.asarray(values)
+    if array.size and not np.issubdtype(array.dtype, np.integer):
+        if not np.all(np.equal(np.mod(array, 1), 0)):
+            raise ValueError(f"spring end {name} must be integers, got {array.dtype}")
+    return np.ascontiguousarray(array, dtype=np.int64).reshape(-1)
+
+
+@dataclass(frozen=True, slots=True)
+class Springs:
+    """A set of ``m`` springs between particles ``i[s]`` and ``j[s]`` (see the module text).
+
+    Attributes
+    ----------
+    i, j : (m,) int64
+        Ends of each spring (particle indices, ``i != j``).
+    rest : (m,) float64
+        Rest length ``l0`` (layout units); 0 for a vector spring.
+    stiffness : (m,) float64
+        ``k`` (force per unit length for unit masses), >= 0.
+    offset : (m, 2) float64
+        Rest displacement ``d`` of ``r_i - r_j`` (layout units); zeros for a scalar spring.
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    rest: np.ndarray
+    stiffness: np.ndarray
+    offset: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        i, j = _index(self.i, "i"), _index(self.j, "j")
+        m = i.shape[0]
+        rest = np.ascontiguousarray(self.rest, dtype=np.float64).reshape(-1)
+        k = np.ascontiguousarray(self.stiffness, dtype=np.float64).reshape(-1)
+        offset = (np.zeros((m, 2)) if self.offset is None
+                  else np.ascontiguousarray(self.offset, dtype=np.float64).reshape(-1, 2))
+        if not (j.shape[0] == rest.shape[0] == k.shape[0] == offset.shape[0] == m):
+            raise ValueError(f"spring arrays disagree: i {i.shape}, j {j.shape}, rest "
+                             f"{rest.shape}, stiffness {k.shape}, offset {offset.shape}")
+        if m:
+            if np.any(i == j):
+                raise ValueError(f"spring joins a particle to itself: {int(i[i == j][0])}")
+            if min(i.min(), j.min()) < 0:
+                raise ValueError("spring ends must be >= 0")
+            if not (np.all(np.isfinite(rest)) and np.all(np.isfinite(k))
+                    and np.all(np.isfinite(offset))):
+                raise ValueError("spring rest lengths, stiffnesses and offsets must be finite")
+            if rest.min() < 0 or k.min() < 0:
+                raise ValueError(f"rest lengths and stiffnesses must be >= 0, got min rest "
+                                 f"{rest.min()}, min stiffness {k.min()}")
+        for name, value in (("i", i), ("j", j), ("rest", rest), ("stiffness", k),
+                            ("offset", offset)):
+            object.__setattr__(self, name, readonly(value))
+
+    # -- construction
+    @classmethod
+    def empty(cls) -> Springs:
+        return cls(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+
+    @classmethod
+    def scalar(cls, i, j, rest, stiffness) -> Springs:
+        """Hooke springs with rest lengths ``rest`` (m,) and stiffness (m,) or scalar."""
+        rest = np.asarray(rest, dtype=np.float64).reshape(-1)
+        return cls(i, j, rest, np.broadcast_to(np.asarray(stiffness, np.float64), rest.shape))
+
+    @classmethod
+    def vector(cls, i, j, offset, stiffness) -> Springs:
+        """Vector springs holding ``r_i - r_j`` at ``offset`` (m, 2)."""
+        offset = np.asarray(offset, dtype=np.float64).reshape(-1, 2)
+        m = offset.shape[0]
+        return cls(i, j, np.zeros(m), np.broadcast_to(np.asarray(stiffness, np.float64), (m,)),
+                   offset)
+
+    @classmethod
+    def from_distances(cls, i, j, distance, params: SpringParams = SpringParams(),
+                       scale: float = 1.0) -> Springs:
+        """Scalar springs standing for distances ``distance`` (m,), the seed's construction.
+
+        Springs whose distance is not below ``params.threshold`` are dropped; the rest length
+        is ``scale * distance`` and the stiffness follows ``params.law`` of the distance.
+        """
+        distance = np.asarray(distance, dtype=np.float64).reshape(-1)
+        keep = distance < params.threshold
+        i, j = _index(i, "i")[keep], _index(j, "j")[keep]
+        d = distance[keep]
+        return cls.scalar(i, j, scale * d, stiffness(d, params.law, params.k0, params.law_scale))
+
+    @staticmethod
+    def concat(*parts: Springs) -> Springs:
+        """All springs of ``parts``, in order."""
+        if not parts:
+            return Springs.empty()
+        return Springs(np.concatenate([p.i for p in parts]), np.concatenate([p.j for p in parts]),
+                       np.concatenate([p.rest for p in parts]),
+                       np.concatenate([p.stiffness for p in parts]),
+                       np.concatenate([p.offset for p in parts]))
+
+    def take(self, index) -> Springs:
+        """The springs selected by ``index`` (integer array or boolean mask)."""
+        return Springs(self.i[index], self.j[index], self.rest[index], self.stiffness[index],
+                       self.offset[index])
+
+    def __len__(self) -> int:
+        return int(self.i.shape[0])
+
+    @property
+    def pairs(self) -> np.ndarray:
+        """(m, 2) int64 ``[i, j]`` per spring."""
+        return np.stack([self.i, self.j], axis=1)
+
+    @property
+    def is_vector(self) -> np.ndarray:
+        """(m,) bool: springs with no rest length (vector springs)."""
+        return self.rest == 0
+
+
+@dataclass(frozen=True, slots=True)
+class RelaxResult:
+    """What :func:`relax` returns.
+
+    Attributes
+    ----------
+    positions, velocities : (n, 2) float64
+        Final state (layout units, per unit time); always finite.
+    steps : int
+        Integration steps in the final trajectory (restarted steps not counted).
+    energy : (steps + 1,) float64
+        Total energy (kinetic + spring) at the start and after each step of that trajectory.
+    converged : bool
+        The system came to rest (see :class:`SpringParams`) within ``s_tot`` steps.
+    diverged : bool
+        Divergence was detected at least once (non-finite values, energy growth, runaway speed).
+    recovered : bool
+        Every divergence was recovered from by restarting from the last good state with a
+        smaller ``xi``; False when ``diverged`` and the retries ran out.
+    retries : int
+        Number of restarts.
+    xi : float
+        ``xi`` in force at the end (``params.xi * backoff ** retries``).
+    """
+
+    positions: np.ndarray = field(repr=False)
+    velocities: np.ndarray = field(repr=False)
+    steps: int
+    energy: np.ndarray = field(repr=False)
+    converged: bool
+    diverged: bool
+    recovered: bool
+    retries: int
+    xi: float
+
+    def __post_init__(self) -> None:
+        for name in ("positions", "velocities", "energy"):
+            object.__setattr__(self, name, readonly(getattr(self, name)))
+
+
+def _as_layout(positions, name: str = "positions") -> np.ndarray:
+    pos = np.array(positions, dtype=np.float64, copy=True, order="C")
+    if pos.ndim != 2 or pos.shape[1] != 2:
+        raise ValueError(f"{name} must be (n, 2), got shape {pos.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError(f"{name} has non-finite values")
+    return pos
+
+
+def _check_ends(springs: Springs, n: int) -> None:
+    if len(springs) and max(springs.i.max(), springs.j.max()) >= n:
+        raise ValueError(f"spring end {max(springs.i.max(), springs.j.max())} out of range for "
+                         f"{n} particles")
+
+
+def _fixed_mask(fixed, n: int) -> np.ndarray:
+    if fixed is None:
+        return np.zeros(n, dtype=bool)
+    mask = np.asarray(fixed, dtype=bool).reshape(-1)
+    if mask.shape[0] != n:
+        raise ValueError(f"fixed mask has {mask.shape[0]} entries for {n} particles")
+    return mask
+
+
+class _System:
+    """Spring arrays prepared once for the time loop (complex layout, merged scatter index)."""
+
+    __slots__ = ("n", "si", "sj", "k", "l0", "d", "has_rest", "has_offset", "scatter",
+                 "free", "kappa", "drag")
+
+    def __init__(self, springs: Springs, n: int, free: np.ndarray | None, params: SpringParams):
+        self.n = n
+        self.si, self.sj = springs.i, springs.j
+        self.k = springs.stiffness
+        self.l0 = springs.rest
+        self.d = springs.offset.view(np.complex128)[:, 0] if len(springs) else np.zeros(0, complex)
+        self.has_rest = bool(np.any(self.l0 > 0))
+        self.has_offset = bool(np.any(self.d != 0))
+        # Force on i is -f and on j is +f: one bincount over interleaved (re, im) slots.
+        ends = np.concatenate([self.sj, self.si])
+        self.scatter = np.stack([2 * ends, 2 * ends + 1], axis=1).reshape(-1)
+        self.free = free  # float mask, or None when nothing is fixed
+        self.kappa = params.damping
+        self.drag = params.drag
+
+    def forces(self, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+        """Acceleration (n,) complex and spring potential for layout ``z``, velocities ``w``."""
+        if self.si.shape[0] == 0:
+            acc = -self.drag * w if self.drag else np.zeros(self.n, complex)
+            return (acc * self.free if self.free is not None else acc), 0.0
+        e = z[self.si] - z[self.sj]
+        rho = e - self.d if self.has_offset else e
+        if self.has_rest:
+            length = np.abs(e)
+            zero = length == 0
+            if zero.any():  # direction undefined: push coincident ends apart along +x
+                e = np.where(zero, 1.0, e)
+                length = np.where(zero, 1.0, length)
+            rho = rho - (self.l0 / length) * e
+        f = self.k * rho
+        potential = 0.5 * float(np.vdot(rho, f).real)
+        if self.kappa:
+            f = f + self.kappa * (w[self.si] - w[self.sj])
+        weights = np.concatenate([f, -f]).view(np.float64)
+        acc = np.bincount(self.scatter, weights, 2 * self.n).view(np.complex128)
+        if self.drag:
+            acc -= self.drag * w
+        if self.free is not None:
+            acc *= self.free
+        return acc, potential
+
+
+def energy(positions: np.ndarray, velocities: np.ndarray | None, springs: Springs) -> float:
+    """Kinetic plus spring potential energy (unit masses).
+
+    Parameters
+    ----------
+    positions : (n, 2) float
+    velocities : (n, 2) float or None (at rest)
+    springs : Springs
+
+    Returns
+    -------
+    float
+        ``sum |v|^2 / 2 + sum k |rho|^2 / 2``.
+    """
+    pos = _as_layout(positions)
+    _check_ends(springs, pos.shape[0])
+    kinetic = 0.0
+    if velocities is not None:
+        vel = _as_layout(velocities, "velocities")
+        kinetic = 0.5 * float(np.sum(vel * vel))
+    z = pos.view(np.complex128)[:, 0]
+    _, potential = _System(springs, pos.shape[0], None, SpringParams()).forces(
+        z, np.zeros_like(z))
+    return kinetic + potential
+
+
+def stable_step(springs: Springs, n: int, params: SpringParams,
+                fixed: np.ndarray | None = None) -> float:
+    """Largest step for which the integrator of :func:`relax` is stable, from Gershgorin bounds.
+
+    For a mode with stiffness ``w2`` and damping ``c`` the update of eq. 4 is stable when
+    ``dT * c < 2`` and ``dT * w2 < 2 c``. With per-spring stiffness ``k``, relative damping
+    ``kappa`` and drag ``g``, the damping eigenvalues are below ``2 kappa deg_max + g`` and the
+    ratio ``w2 / c`` below ``k_max / kappa`` (or ``2 sum_k_max / g`` without relative
+    damping). Returns ``inf`` when nothing moves.
+
+    Parameters
+    ----------
+    springs : Springs
+    n : int
+        Number of particles.
+    params : SpringParams
+    fixed : (n,) bool or None
+
+    Returns
+    -------
+    float
+        Step bound (time units), before ``params.step_safety``.
+    """
+    if len(springs) == 0:
+        return 2.0 / params.drag if params.drag else math.inf
+    free = ~_fixed_mask(fixed, n)
+    moving = free[springs.i] | free[springs.j]
+    if not moving.any():
+        return math.inf
+    ends = np.concatenate([springs.i[moving], springs.j[moving]])
+    degree = np.bincount(ends, minlength=n)[free].max()
+    ksum = np.bincount(ends, np.tile(springs.stiffness[moving], 2), minlength=n)[free].max()
+    kmax = springs.stiffness[moving].max()
+    bound = 2.0 / (2.0 * params.damping * degree + params.drag) if (
+        params.damping or params.drag) else math.inf
+    if params.damping and kmax > 0:
+        bound = min(bound, 2.0 * params.damping / kmax)
+    elif params.drag and ksum > 0:
+        bound = min(bound, params.drag / ksum)
+    return float(bound)
+
+
+def relax(positions: np.ndarray, springs: Springs, params: SpringParams = SpringParams(),
+          fixed: np.ndarray | None = None, velocities: np.ndarray | None = None) -> RelaxResult:
+    """Let the mass-spring-damper system evolve until it is at rest (seed eqs. 4-5).
+
+    Parameters
+    ----------
+    positions : (n, 2) float
+        Start layout (layout units).
+    springs : Springs
+        Springs between the ``n`` particles.
+    params : SpringParams
+    fixed : (n,) bool or None
+        Particles that do not move (their velocity is zero and stays zero).
+    velocities : (n, 2) float or None
+        Start velocities; zero when None.
+
+    Returns
+    -------
+    RelaxResult
+        Final layout and the energy trace; never contains NaN or inf.
+
+    Notes
+    -----
+    Divergence (a non-finite value, the energy rising above ``params.growth`` times its lowest
+    value, or a particle jumping more than ten layout spans in one step) restarts the motion
+    from the last good state, saved every ``params.window`` steps, at rest and with ``xi``
+    multiplied by ``params.backoff``.
+    """
+    pos = _as_layout(positions)
+    n = pos.shape[0]
+    _check_ends(springs, n)
+    fixed_mask = _fixed_mask(fixed, n)
+    z = pos.view(np.complex128)[:, 0].copy()
+    w = (np.zeros(n, np.complex128) if velocities is None
+         else _as_layout(velocities, "velocities").view(np.complex128)[:, 0].copy())
+    free = None
+    if fixed_mask.any():
+        free = (~fixed_mask).astype(np.float64)
+        w *= free
+    system = _System(springs, n, free, params)
+
+    lengths = np.concatenate([springs.rest[springs.rest > 0],
+                              np.abs(system.d[system.d != 0])])
+    span = float(np.ptp(pos, axis=0).max()) if n else 0.0
+    scale = float(np.median(lengths)) if lengths.size else (span or 1.0)
+    k_med = float(np.median(springs.stiffness)) if len(springs) else 1.0
+    speed_tol2 = (params.speed_tol * scale) ** 2
+    force_tol2 = (params.force_tol * max(k_med, 1e-300) * scale) ** 2
+    jump_limit = 10.0 * (span + scale)
+    h_cap = (params.step_safety * stable_step(springs, n, params, fixed_mask)
+             if params.limit_step else math.inf)
+
+    acc, potential = system.forces(z, w)
+    e0 = potential + 0.5 * float(np.vdot(w, w).real)
+    energies = [e0]
+    e_best = e0
+    floor = 1e-12 * e0 + 1e-300
+    checkpoint = (0, z.copy(), w.copy())
+    xi, s, retries, diverged, gave_up = params.xi, 0, 0, False, False
+
+    def at_rest() -> bool:
+        return (float(np.max(w.real * w.real + w.imag * w.imag, initial=0.0)) <= speed_tol2
+                and float(np.max(acc.real * acc.real + acc.imag * acc.imag, initial=0.0))
+                <= force_tol2)
+
+    converged = at_rest()
+    while not converged and s < params.s_tot:
+        h = min(xi * (1.0 - s / params.s_tot), h_cap)
+        z += h * w + (0.5 * h * h) * acc
+        w += h * acc
+        s += 1
+        acc, potential = system.forces(z, w)
+        speed2 = float(np.max(w.real * w.real + w.imag * w.imag, initial=0.0))
+        e = potential + 0.5 * float(np.vdot(w, w).real)
+        if not (math.isfinite(e) and e <= params.growth * e_best + floor
+                and math.sqrt(speed2) * h <= jump_limit):
+            diverged = True
+            retries += 1
+            s, z, w = checkpoint[0], checkpoint[1].copy(), np.zeros_like(checkpoint[2])
+            del energies[s + 1:]
+            acc, potential = system.forces(z, w)
+            energies[s] = potential
+            e_best = min(e_best, potential)
+            if retries > params.max_retries:
+                gave_up = True
+                break
+            xi *= params.backoff
+            continue
+        energies.append(e)
+        e_best = min(e_best, e)
+        if s % params.window == 0:
+            checkpoint = (s, z.copy(), w.copy())
+        converged = at_rest()
+
+    out_pos = np.ascontiguousarray(z).view(np.float64).reshape(n, 2).copy()
+    out_vel = np.ascontiguousarray(w).view(np.float64).reshape(n, 2).copy()
+    return RelaxResult(positions=out_pos, velocities=out_vel, steps=s,
+                       energy=np.asarray(energies, dtype=np.float64), converged=bool(converged),
+                       diverged=diverged, recovered=diverged and not gave_up, retries=retries,
+                       xi=float(xi))
+
+
+# -- false minima ----------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class FoldReport:
+    """Verdict of :func:`detect_folds`.
+
+    Attributes
+    ----------
+    scores : (n,) float64
+        Neighbourhood consistency per particle in [0, 1] (see :func:`fold_scores`).
+    folded_nodes : (n,) bool
+        Particles whose score is below the node threshold.
+    folded : bool
+        The layout holds a fold: the share of ``folded_nodes`` exceeds the allowed fraction.
+    fraction : float
+        Share of particles flagged.
+    """
+
+    scores: np.ndarray = field(repr=False)
+    folded_nodes: np.ndarray = field(repr=False)
+    folded: bool
+    fraction: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scores", readonly(self.scores))
+        object.__setattr__(self, "folded_nodes", readonly(self.folded_nodes))
+
+
+def _adjacency(springs: Springs, n: int) -> sparse.csr_matrix:
+    rows = np.concatenate([springs.i, springs.j])
+    cols = np.concatenate([springs.j, springs.i])
+    adj = sparse.csr_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(n, n))
+    adj.data[:] = 1.0  # duplicates summed above; an edge counts once
+    return adj
+
+
+def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
+    """Neighbourhood consistency of a relaxed layout, per particle.
+
+    A particle with ``m`` distinct spring neighbours scores the share of them that are among
+    its ``m`` nearest particles in the layout. In a faithful layout the particles a node is
+    tied to are the ones around it (score near 1); where the map folds over itself (the seed's
+    "false minimum", its Fig. 5) particles from elsewhere in the graph come to lie among them
+    and the score drops towards 0.5 or below. Particles with no spring score 1.
+
+    Parameters
+    ----------
+    positions : (n, 2) float
+    springs : Springs
+
+    Returns
+    -------
+    (n,) float64 in [0, 1]
+    """
+    pos = _as_layout(positions)
+    n = pos.shape[0]
+    _check_ends(springs, n)
+    scores = np.ones(n)
+    if n < 2 or len(springs) == 0:
+        return scores
+    adj = _adjacency(springs, n)
+    degree = np.diff(adj.indptr)
+    kmax = int(min(degree.max(), n - 1))
+    _, near = cKDTree(pos).query(pos, k=kmax + 1)
+    near = np.asarray(near).reshape(n, kmax + 1)
+    # Drop each particle itself (coincident particles may come first in any order).
+    rows = np.arange(n)
+    not_self = near != rows[:, None]
+    rank = np.cumsum(not_self, axis=1)
+    keep = not_self & (rank <= degree[:, None])
+    rr = np.broadcast_to(rows[:, None], near.shape)[keep]
+    nearest = sparse.csr_matrix((np.ones(rr.shape[0]), (rr, near[keep])), shape=(n, n))
+    shared = np.asarray(adj.multiply(nearest).sum(axis=1)).reshape(-1)
+    has = degree > 0
+    scores[has] = shared[has] / np.minimum(degree[has], n - 1)
+    return scores
+
+
+def detect_folds(positions: np.ndarray, springs: Springs, node_threshold: float = 0.6,
+                 max_fraction: float = 0.1) -> FoldReport:
+    """Flag false minima (folds) in a relaxed layout.
+
+    Parameters
+    ----------
+    positions : (n, 2) float
+    springs : Springs
+    node_threshold : float
+        A particle is inconsistent when fewer than this share of its spring neighbours are
+        among its nearest layout neighbours (default 0.6: where two sheets of the map lie on
+        top of each other, about half of a particle's layout neighbours come from the other
+        sheet, so its score is near 0.5).
+    max_fraction : float
+        The layout is folded when more than this share of particles is inconsistent (default
+        0.1; a faithful layout of noisy springs has a few inconsistent border particles).
+
+    Returns
+    -------
+    FoldReport
+    """
+    scores = fold_scores(positions, springs)
+    flagged = scores < node_threshold
+    fraction = float(flagged.mean()) if flagged.size else 0.0
+    return FoldReport(scores=scores, folded_nodes=flagged, folded=fraction > max_fraction,
+                      fraction=fraction)

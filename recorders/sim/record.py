@@ -1,0 +1,192 @@
+"""``appmap record sim``: drive a simulated robot through a scene and write the log.
+
+The robot visits the image set's grid as a serpentine drive (or a free random trajectory),
+the renderer draws the omnidirectional frame at each true pose, and wheel odometry is
+integrated from noisy increments (scale error, lateral slip, yaw noise and a yaw bias per
+metre) so it drifts as real odometry does. Ground truth, odometry, TF and frames are written
+per CONVENTIONS section 1 with the ``appmap.camera`` record.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from appmap.camera import METADATA_NAME, CameraModel
+from appmap.errors import AppmapError
+from appmap.imagecodec import encode_compressed
+from appmap.mcaplog import LogWriter
+from appmap.records import Pose2D
+from recorders.sim import render as sim_render
+from recorders.sim.scene import LIGHTINGS, build_scene
+from recorders.sim.sets import get_set, grid_positions
+
+__all__ = ["SimOptions", "OdometryNoise", "drive_poses", "integrate_odometry", "record_sim",
+           "START_NS", "FRAME_PERIOD_NS", "sim_camera"]
+
+START_NS = 1_700_000_000_000_000_000
+FRAME_PERIOD_NS = 200_000_000
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Wheel odometry error per step: relative scale error and lateral slip (std, fraction of
+    the step), yaw noise (std, radians per step) and a yaw bias (radians per metre driven)."""
+
+    scale_std: float = 0.02
+    lateral_std: float = 0.01
+    yaw_std_rad: float = math.radians(0.3)
+    yaw_bias_rad_per_m: float = math.radians(1.0)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    set_name: str
+    projection: str = "panoramic"
+    lighting: str = "day"
+    seed: int = 0
+    trajectory: str = "grid"
+    frames: int | None = None
+    rows: int | None = None
+    cols: int = 256
+    size: int = 400
+    compressed: str = "none"
+    noise: float = 0.01
+    heading: str = "drive"
+    occluders: int = 0
+    offset: tuple[float, float] = (0.0, 0.0)
+    odometry: OdometryNoise = OdometryNoise()
+
+
+def _grid_drive(image_set, heading: str, rng: np.random.Generator,
+                offset: tuple[float, float]) -> list[Pose2D]:
+    grid = grid_positions(image_set)
+    xy = np.asarray(grid.xy, dtype=np.float64) + np.asarray(offset, dtype=np.float64)
+    poses = []
+    for i, (x, y) in enumerate(xy):
+        if heading == "random":
+            yaw = rng.uniform(-math.pi, math.pi)
+        else:
+            nxt = xy[i + 1] if i + 1 < len(xy) else xy[i] + (xy[i] - xy[i - 1])
+            yaw = math.atan2(nxt[1] - y, nxt[0] - x)
+        poses.append(Pose2D(float(x), float(y), float(yaw)))
+    return poses
+
+
+def _random_drive(image_set, frames: int, heading: str, rng: np.random.Generator,
+                  offset: tuple[float, float]) -> list[Pose2D]:
+    """A smooth random walk over the grid's area, steps of about a third of the grid step."""
+    ex, ey = image_set.extent_m
+    ex, ey = max(ex, image_set.step_m), max(ey, image_set.step_m)
+    step = max(0.03, image_set.step_m / 3.0)
+    x, y = ex / 2, ey / 2
+    yaw = rng.uniform(-math.pi, math.pi)
+    poses = []
+    for _ in range(frames):
+        poses.append(Pose2D(x + offset[0], y + offset[1],
+                            rng.uniform(-math.pi, math.pi) if heading == "random" else yaw))
+        yaw += rng.normal(0.0, 0.35)
+        nx, ny = x + step * math.cos(yaw), y + step * math.sin(yaw)
+        if not (0 <= nx <= ex and 0 <= ny <= ey):  # turn back towards the middle
+            yaw = math.atan2(ey / 2 - y, ex / 2 - x) + rng.normal(0.0, 0.3)
+            nx, ny = x + step * math.cos(yaw), y + step * math.sin(yaw)
+        x, y = float(np.clip(nx, 0, ex)), float(np.clip(ny, 0, ey))
+        yaw = math.remainder(yaw, 2 * math.pi)
+    return poses
+
+
+def drive_poses(options: SimOptions) -> list[Pose2D]:
+    """The true poses of the drive, in the map frame."""
+    image_set = get_set(options.set_name)
+    rng = np.random.default_rng(options.seed + 1)
+    if options.trajectory == "grid":
+        return _grid_drive(image_set, options.heading, rng, options.offset)
+    if options.trajectory == "random":
+        frames = options.frames or len(image_set)
+        return _random_drive(image_set, frames, options.heading, rng, options.offset)
+    raise AppmapError(f"unknown trajectory {options.trajectory!r}; use grid or random")
+
+
+def integrate_odometry(truth: list[Pose2D], noise: OdometryNoise,
+                       rng: np.random.Generator) -> list[Pose2D]:
+    """Odometry poses (frame ``odom``, starting at the origin) from noisy true increments."""
+    odom = [Pose2D(0.0, 0.0, 0.0)]
+    x = y = yaw = 0.0
+    for a, b in zip(truth[:-1], truth[1:]):
+        c, s = math.cos(a.yaw_rad), math.sin(a.yaw_rad)
+        dx, dy = b.x - a.x, b.y - a.y
+        fwd, lat = c * dx + s * dy, -s * dx + c * dy
+        dyaw = math.remainder(b.yaw_rad - a.yaw_rad, 2 * math.pi)
+        dist = math.hypot(fwd, lat)
+        fwd *= 1.0 + rng.normal(0.0, noise.scale_std)
+        lat += rng.normal(0.0, noise.lateral_std) * dist
+        dyaw += rng.normal(0.0, noise.yaw_std_rad) + noise.yaw_bias_rad_per_m * dist
+        x += math.cos(yaw) * fwd - math.sin(yaw) * lat
+        y += math.sin(yaw) * fwd + math.cos(yaw) * lat
+        yaw = math.remainder(yaw + dyaw, 2 * math.pi)
+        odom.append(Pose2D(x, y, yaw))
+    return odom
+
+
+def sim_camera(options: SimOptions) -> CameraModel:
+    image_set = get_set(options.set_name)
+    emin, emax = sim_render.ELEVATION_MIN_DEG, sim_render.ELEVATION_MAX_DEG
+    if options.projection == "panoramic":
+        return CameraModel.panoramic(options.rows or image_set.pano_rows, options.cols, emin, emax)
+    if options.projection == "catadioptric":
+        size = options.size
+        centre = (size - 1) / 2.0
+        return CameraModel.catadioptric(size, size, centre, centre, 0.12 * size, 0.48 * size,
+                                        emin, emax)
+    raise AppmapError(f"unknown projection {options.projection!r}; use panoramic or catadioptric")
+
+
+def record_sim(options: SimOptions, output: str | Path) -> str:
+    """Render the drive into ``output``; returns a one-line description of what was written."""
+    if options.lighting not in LIGHTINGS:
+        raise AppmapError(f"unknown lighting {options.lighting!r}; choose one of {list(LIGHTINGS)}")
+    image_set = get_set(options.set_name)
+    camera = sim_camera(options)
+    truth = drive_poses(options)
+    rng = np.random.default_rng(options.seed + 2)
+    odom = integrate_odometry(truth, options.odometry, rng)
+    scene = build_scene(image_set, options.lighting, options.seed)
+    renderer = sim_render.Renderer(scene)
+    noise_rng = np.random.default_rng(options.seed + 3)
+    people = sim_render.walking_people(scene, options.occluders, options.seed) \
+        if options.occluders else None
+    with LogWriter(output) as writer:
+        writer.add_metadata(METADATA_NAME, camera.to_metadata())
+        writer.add_metadata("appmap.sim", {
+            "set": image_set.name, "nx": image_set.nx, "ny": image_set.ny,
+            "step_m": image_set.step_m, "lighting": options.lighting, "seed": options.seed,
+            "trajectory": options.trajectory, "heading": options.heading,
+            "offset_m": f"{options.offset[0]},{options.offset[1]}",
+            "occluders": options.occluders, "noise": options.noise,
+        })
+        for i, (pose, odo) in enumerate(zip(truth, odom)):
+            stamp = START_NS + i * FRAME_PERIOD_NS
+            occluders = people(i) if people else ()
+            if camera.projection.value == "panoramic":
+                image = renderer.render_panorama(
+                    pose, camera.rows, camera.cols, camera.elevation_min_deg,
+                    camera.elevation_max_deg, noise_std=options.noise, rng=noise_rng,
+                    occluders=occluders)
+            else:
+                image = renderer.render_catadioptric(
+                    pose, camera.width, camera.height, camera.center_x, camera.center_y,
+                    camera.radius_inner, camera.radius_outer, camera.elevation_min_deg,
+                    camera.elevation_max_deg, noise_std=options.noise, rng=noise_rng,
+                    occluders=occluders)
+            if options.compressed == "none":
+                writer.write_image(stamp, image)
+            else:
+                writer.write_compressed_image(stamp, encode_compressed(image, options.compressed),
+                                              options.compressed)
+            writer.write_odometry(stamp, odo)
+            writer.write_truth(stamp, pose)
+    return (f"{len(truth)} frames of set {image_set.name} ({options.projection}, "
+            f"{options.lighting} light)")

@@ -1,0 +1,64 @@
+"""Shared fixtures: small logs written with the project's own writer, in a temp folder."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("CI", "1")  # keeps Rerun's analytics off in tests
+
+from appmap.camera import METADATA_NAME, CameraModel  # noqa: E402
+from appmap.mcaplog import LogWriter  # noqa: E402
+from appmap.records import Pose2D  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "data"
+SHARED = ROOT.parent / "shared"
+
+
+def smooth_panorama(rows: int = 56, cols: int = 256, seed: int = 0) -> np.ndarray:
+    """A random smooth periodic-in-azimuth grey panorama, uint8."""
+    rng = np.random.default_rng(seed)
+    r = np.linspace(0, 1, rows)[:, None]
+    c = np.arange(cols)[None, :] * 2 * math.pi / cols
+    img = np.zeros((rows, cols))
+    for k in range(1, 12):
+        a, b, f = rng.normal(size=3)
+        img += (a * np.cos(k * c + 3 * b) + f * np.sin(k * c)) * np.cos(math.pi * k * r * b) / k
+    img = (img - img.min()) / (np.ptp(img) + 1e-9)
+    return (40 + 180 * img).astype(np.uint8)
+
+
+def write_log(path: Path, frames: list[np.ndarray], camera: CameraModel | None,
+              poses: list[Pose2D] | None = None, period_ns: int = 100_000_000,
+              chunk_size: int = 1 << 20) -> Path:
+    with LogWriter(path, chunk_size=chunk_size) as w:
+        if camera is not None:
+            w.add_metadata(METADATA_NAME, camera.to_metadata())
+        for i, image in enumerate(frames):
+            t = 1_000_000_000 + i * period_ns
+            w.write_image(t, image)
+            if poses is not None:
+                w.write_odometry(t, poses[i])
+                w.write_truth(t, poses[i])
+    return path
+
+
+@pytest.fixture
+def tiny_log(tmp_path: Path) -> Path:
+    cam = CameraModel.panoramic(56, 256, -45, 25)
+    frames = [smooth_panorama(seed=i) for i in range(12)]
+    poses = [Pose2D(0.1 * i, 0.0, 0.05 * i) for i in range(12)]
+    return write_log(tmp_path / "tiny.mcap", frames, cam, poses)
+
+
+def rerun_cli() -> str | None:
+    """The ``rerun`` binary that ships with rerun-sdk in this environment."""
+    import shutil
+    import sys
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else shutil.which("rerun")
