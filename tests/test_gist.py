@@ -1,0 +1,140 @@
+"""Gist-Gabor: LEAR ``compute_gist`` oracle, rotation invariance, heading by cell matching."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appmap.descriptors.gist import GistGabor, GistParams, gabor_bank, lear_gist, read_pnm
+from appmap.errors import ConfigError
+
+ORACLE = Path(__file__).resolve().parents[2] / "shared/oracles/lear-gist"
+
+#: result file -> keyword arguments matching its compute_gist command line (oracle README).
+ORACLE_CASES = {
+    "scene.no_arg.result": {},
+    "scene.nblocks2.result": {"nblocks": 2},
+    "scene.nblocks4.result": {"nblocks": 4},
+    "scene.ops_4_4_4.result": {"orientations_per_scale": (4, 4, 4)},
+    "scene.ops_8_8_8.result": {"orientations_per_scale": (8, 8, 8)},
+}
+
+needs_oracle = pytest.mark.skipif(
+    not (ORACLE / "scene.ppm").is_file(), reason=f"LEAR gist oracle folder absent: {ORACLE}"
+)
+
+
+@needs_oracle
+@pytest.mark.parametrize("result_file", sorted(ORACLE_CASES))
+def test_lear_oracle(result_file: str) -> None:
+    image = read_pnm(ORACLE / "scene.ppm")
+    assert image.shape == (96, 96, 3)
+    expected = np.array((ORACLE / result_file).read_text().split(), dtype=np.float64)
+    got = lear_gist(image, **ORACLE_CASES[result_file])
+    assert got.dtype == np.float32 and got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-4)
+
+
+@needs_oracle
+def test_lear_grey_is_replicated_channels() -> None:
+    grey = read_pnm(ORACLE / "scene.ppm")[:, :, 1]
+    out = lear_gist(grey, nblocks=2).reshape(3, -1)
+    np.testing.assert_array_equal(out[0], out[1])
+    np.testing.assert_array_equal(out[0], out[2])
+
+
+def test_lear_rejects_tiny_and_bad_shapes() -> None:
+    with pytest.raises(ValueError, match="8x8"):
+        lear_gist(np.zeros((6, 6, 3), np.uint8))
+    with pytest.raises(ValueError, match="height, width"):
+        lear_gist(np.zeros((16, 16, 4), np.uint8))
+
+
+def test_lear_image_size_resizes() -> None:
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, size=(40, 60, 3), dtype=np.uint8)
+    assert lear_gist(image, nblocks=2, orientations_per_scale=(4,), image_size=32).shape == (
+        3 * 4 * 4,
+    )
+
+
+ROWS, COLS = 32, 128
+
+
+def panoramas(n: int, seed: int = 0) -> np.ndarray:
+    """Blocky panoramas with smooth shading: structure at several Gabor scales."""
+    rng = np.random.default_rng(seed)
+    blocks = np.kron(rng.uniform(0.2, 0.8, size=(n, ROWS // 8, COLS // 8)), np.ones((8, 8)))
+    az = 2 * np.pi * np.arange(COLS) / COLS
+    shade = 0.1 * np.cos(az[None, None, :] * rng.integers(1, 4, size=(n, 1, 1)))
+    return np.clip(blocks + shade + rng.normal(scale=0.02, size=blocks.shape), 0, 1).astype(
+        np.float32
+    )
+
+
+def test_shapes_and_bank() -> None:
+    params = GistParams(scales=2, orientations=4, horizontal_cells=4, vertical_cells=16)
+    batch = GistGabor(params).describe(panoramas(3))
+    assert batch.position.shape == (3, 8 * 4) and batch.position.dtype == np.float32
+    assert batch.orientation.shape == (3, 8, 16) and batch.orientation.dtype == np.float32
+    bank = gabor_bank(2, 4, (48, COLS))
+    assert bank.shape == (8, 48, COLS)
+    assert bank.max() <= 1.0 and bank[:, 0, 0].max() <= math.exp(-3.5) + 1e-6  # as createGabor
+
+
+@pytest.mark.parametrize("cells", [1, 3, 7, 15])
+def test_position_invariant_to_whole_cell_rotations(cells: int) -> None:
+    desc = GistGabor(GistParams(vertical_cells=16))
+    ref = panoramas(1, seed=2)[0]
+    spacing = COLS // 16
+    query = np.roll(ref, -cells * spacing, axis=1)
+    batch = desc.describe(np.stack([ref, query]))
+    np.testing.assert_allclose(batch.position[1], batch.position[0], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(
+        batch.orientation[1], np.roll(batch.orientation[0], -cells, axis=1), rtol=1e-4, atol=1e-6
+    )
+    heading = desc.heading_rad(batch.orientation[1], batch.orientation[0])
+    expected = 2 * math.pi * cells * spacing / COLS
+    assert abs(math.remainder(heading - expected, 2 * math.pi)) < 1e-4
+
+
+def test_position_invariant_to_any_integer_roll() -> None:
+    desc = GistGabor()
+    ref = panoramas(1, seed=3)[0]
+    batch = desc.describe(np.stack([ref, np.roll(ref, 13, axis=1)]))
+    np.testing.assert_allclose(batch.position[1], batch.position[0], rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("width", [None, 8])
+def test_heading_within_resolution_for_any_roll(width: int | None) -> None:
+    desc = GistGabor(GistParams(vertical_cells=16, vertical_cell_width=width))
+    resolution_deg = 360 / 16
+    rng = np.random.default_rng(5)
+    ref = panoramas(1, seed=4)[0]
+    for shift in rng.integers(-COLS // 2, COLS // 2, size=8):
+        query = np.roll(ref, -int(shift), axis=1)  # CCW turn of `shift` columns
+        batch = desc.describe(np.stack([ref, query]))
+        heading = desc.heading_rad(batch.orientation[1], batch.orientation[0])
+        err = math.degrees(math.remainder(heading - 2 * math.pi * shift / COLS, 2 * math.pi))
+        assert abs(err) <= resolution_deg / 2, (shift, err)
+
+
+def test_prefilter_off_and_no_padding() -> None:
+    params = GistParams(prefilter=False, vertical_padding=0, vertical_cells=8)
+    batch = GistGabor(params).describe(panoramas(2))
+    assert np.all(np.isfinite(batch.position)) and batch.orientation.shape == (2, 8, 8)
+
+
+def test_params_validation() -> None:
+    with pytest.raises(ConfigError, match="valid keys"):
+        GistParams.from_dict({"masks": 4})
+    with pytest.raises(ConfigError, match="divide"):
+        GistGabor(GistParams(vertical_cells=10)).describe(panoramas(1))
+    with pytest.raises(ConfigError):
+        GistParams(scales=0)
+    assert GistParams.from_dict({"scales": 1}).filters == 4
+    assert GistGabor.name == "gist" and GistGabor.needs_fit is False
+    assert GistGabor().state() == {}
