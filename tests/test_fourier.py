@@ -124,3 +124,16 @@ def test_no_state() -> None:
     desc.load_state({})
     assert FourierSignature.needs_fit is False
     assert FourierSignature.name == "fourier"
+
+
+def test_registry_builds_fourier_and_refuses_unknown() -> None:
+    from appmap.descriptors.registry import DESCRIPTORS, make_descriptor
+
+    assert set(DESCRIPTORS) == {"fourier", "pca", "gist"}
+    desc = make_descriptor("fourier", {"coefficients": 4})
+    assert isinstance(desc, FourierSignature) and desc.params.coefficients == 4
+    assert isinstance(make_descriptor("fourier", None), FourierSignature)
+    with pytest.raises(ConfigError, match=r"valid descriptors are \['fourier', 'gist', 'pca'\]"):
+        make_descriptor("hog", None)
+    with pytest.raises(ConfigError, match="valid keys"):
+        make_descriptor("fourier", {"k": 4})

@@ -138,3 +138,12 @@ def test_params_validation() -> None:
     assert GistParams.from_dict({"scales": 1}).filters == 4
     assert GistGabor.name == "gist" and GistGabor.needs_fit is False
     assert GistGabor().state() == {}
+
+
+def test_registry_builds_gist() -> None:
+    from appmap.descriptors.registry import make_descriptor
+
+    desc = make_descriptor("gist", {"vertical_cells": 8})
+    assert isinstance(desc, GistGabor) and desc.params.vertical_cells == 8
+    with pytest.raises(ConfigError, match="valid keys"):
+        make_descriptor("gist", {"cells": 8})

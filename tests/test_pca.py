@@ -162,3 +162,12 @@ def test_per_class_path_matches_batched(count: int, rotations: int, monkeypatch)
     np.testing.assert_allclose(
         per_class.describe(queries).position, batched.describe(queries).position, atol=1e-5
     )
+
+
+def test_registry_builds_pca() -> None:
+    from appmap.descriptors.registry import make_descriptor
+
+    desc = make_descriptor("pca", {"rotations": 8, "components": 5})
+    assert isinstance(desc, RotationalPCA) and desc.params.rotations == 8
+    with pytest.raises(ConfigError, match="valid keys"):
+        make_descriptor("pca", {"rotation": 8})
