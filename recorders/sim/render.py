@@ -25,7 +25,15 @@ import numpy as np
 
 from appmap.errors import AppmapError
 from appmap.records import Pose2D
-from recorders.sim.scene import FACE_UV_AXES, Box, Decal, Material, Person, Scene
+from recorders.sim.scene import (  # walking_people: re-exported for the recorder
+    FACE_UV_AXES,
+    Box,
+    Decal,
+    Material,
+    Person,
+    Scene,
+    walking_people,
+)
 
 __all__ = [
     "CAMERA_HEIGHT_M",
@@ -36,6 +44,7 @@ __all__ = [
     "TEXEL_M",
     "Renderer",
     "irradiance",
+    "walking_people",
 ]
 
 #: Height of the camera's viewpoint above the floor for a small robot, metres.
@@ -492,7 +501,7 @@ class Renderer:
         supersample: int = 1,
         occluders: Sequence[Person] = (),
         noise_std: float = 0.0,
-        noise_seed: int = 0,
+        rng: np.random.Generator | int | None = None,
     ) -> np.ndarray:
         """A panorama in the CONVENTIONS orientation.
 
@@ -512,9 +521,11 @@ class Renderer:
         occluders : sequence of Person
             Moving people in the scene for this frame.
         noise_std : float
-            Standard deviation of additive Gaussian sensor noise, fraction of full scale.
-        noise_seed : int
-            Seed of the noise.
+            Standard deviation of additive Gaussian sensor noise, fraction of full scale
+            (0.01 is 2.55 grey levels).
+        rng : numpy Generator or int, optional
+            Source of the noise, or its seed; ``None`` is seed 0, so that a render is
+            reproducible unless a running generator is passed.
 
         Returns
         -------
@@ -524,7 +535,7 @@ class Renderer:
         key = ("pano", rows, cols, elevation_min_deg, elevation_max_deg, supersample)
         rays = self._cached(key, lambda: _panorama_rays(rows, cols, elevation_min_deg,
                                                         elevation_max_deg, supersample))
-        return self._render(rays, pose, camera_height_m, occluders, noise_std, noise_seed)
+        return self._render(rays, pose, camera_height_m, occluders, noise_std, rng)
 
     def render_catadioptric(
         self,
@@ -542,7 +553,7 @@ class Renderer:
         supersample: int = 2,
         occluders: Sequence[Person] = (),
         noise_std: float = 0.0,
-        noise_seed: int = 0,
+        rng: np.random.Generator | int | None = None,
     ) -> np.ndarray:
         """A catadioptric "donut" frame of an equiangular mirror (CONVENTIONS section 2).
 
@@ -561,7 +572,7 @@ class Renderer:
         elevation_min_deg, elevation_max_deg, camera_height_m : float
         supersample : int
             ``s x s`` rays per pixel (anti-aliasing, including the ring's edges).
-        occluders, noise_std, noise_seed
+        occluders, noise_std, rng
             As for ``render_panorama``.
 
         Returns
@@ -574,7 +585,7 @@ class Renderer:
         rays = self._cached(key, lambda: _catadioptric_rays(
             width, height, center_x, center_y, radius_inner, radius_outer, elevation_min_deg,
             elevation_max_deg, supersample))
-        return self._render(rays, pose, camera_height_m, occluders, noise_std, noise_seed)
+        return self._render(rays, pose, camera_height_m, occluders, noise_std, rng)
 
     # ----------------------------------------------------------------- internals
 
@@ -598,7 +609,8 @@ class Renderer:
                     f"camera at {origin.tolist()} is inside {self.scene.furniture[b].name!r}")
 
     def _render(self, rays: _Rays, pose: Pose2D, camera_height_m: float,
-                occluders: Sequence[Person], noise_std: float, noise_seed: int) -> np.ndarray:
+                occluders: Sequence[Person], noise_std: float,
+                rng: np.random.Generator | int | None) -> np.ndarray:
         origin = np.array([pose.x, pose.y, camera_height_m], dtype=np.float32)
         self._check_origin(origin)
         radiance = self._trace(rays, origin, pose.yaw_rad, occluders)
@@ -610,7 +622,8 @@ class Renderer:
         idx = (np.clip(image, 0.0, 1.0) * (_GAMMA_LUT_SIZE - 1) + 0.5).astype(np.int32)
         out = _GAMMA_LUT[idx]
         if noise_std > 0:
-            rng = np.random.default_rng(noise_seed)
+            if not isinstance(rng, np.random.Generator):
+                rng = np.random.default_rng(0 if rng is None else rng)
             out += rng.normal(0.0, 255.0 * noise_std, out.shape).astype(np.float32)
         return np.clip(out + 0.5, 0, 255).astype(np.uint8).reshape(*rays.shape, 3)
 

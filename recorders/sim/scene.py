@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -47,6 +48,7 @@ __all__ = [
     "Person",
     "Scene",
     "build_scene",
+    "walking_people",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -438,9 +440,9 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
         The set (or its name); the room is sized around its grid with a margin of about
         0.5 to 1.5 m (corridors: long and narrow), furniture stands only in the margin.
     lighting : str
-        One of ``LIGHTINGS``: ``day`` (window light and one ceiling lamp), ``night`` (all
-        lamps, warmer and dimmer, dark window), ``lamps-off`` (window only), ``dim``
-        (``day`` at 40 %).
+        One of ``LIGHTINGS``: ``day`` (window light with a sun beam and every other ceiling
+        lamp), ``night`` (all lamps, warmer and dimmer, dark window), ``lamps-off`` (window
+        only), ``dim`` (about 40 % of ``day``: overcast sky, all ceiling lamps turned low).
     seed : int
         The same (set, seed) gives the same geometry for every lighting.
 
@@ -484,7 +486,7 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
         s0 = a0 + (a1 - a0) * k / n_windows
         s1 = a0 + (a1 - a0) * (k + 1) / n_windows
         width = float(min(rng.uniform(1.2, 2.0), s1 - s0 - 0.6))
-        u0 = float(rng.uniform(s0 + 0.3, s1 - 0.3 - width))
+        u0 = float(rng.uniform(s0 + 0.3, max(s0 + 0.3, s1 - 0.3 - width)))
         windows.append(Window(wall, (u0, u0 + width), (0.9, min(2.3, height - 0.25))))
 
     furniture: list[Box] = []
@@ -645,26 +647,26 @@ def _light(geometry: Scene, lighting: str, lamp_sites: list[Vec3],
            sky_radiance: float, sun_dir: Vec3, mats: dict[str, Material]) -> Scene:
     """Add the lights, lamp fixtures and window glow of one lighting variant.
 
-    ``day``: daylight and every other ceiling lamp (neutral white); ``night``: all lamps at
-    70 %, warm, the window dark; ``lamps-off``: daylight only; ``dim``: ``day`` at 40 %.
+    ``day``: daylight with sun and every other ceiling lamp (neutral white); ``night``: all
+    lamps at 70 %, warm, the window dark; ``lamps-off``: daylight only; ``dim``: an overcast
+    dusk at about 40 % of ``day``: sky light at 40 %, no sun, every ceiling lamp on at 25 %.
     """
-    gain = 0.4 if lighting == "dim" else 1.0
-    daylight = lighting != "night"
-    if lighting in ("day", "dim"):
-        on = set(range(0, n_ceiling, 2))
-        colour, power = _NEUTRAL, lamp_power
+    sky_gain, sun_gain, on, colour, power = 1.0, 1.0, set(), _NEUTRAL, 0.0
+    if lighting == "day":
+        on, power = set(range(0, n_ceiling, 2)), lamp_power
+    elif lighting == "dim":
+        sky_gain, sun_gain = 0.4, 0.0
+        on, power = set(range(n_ceiling)), 0.25 * lamp_power
     elif lighting == "night":
-        on = set(range(len(lamp_sites)))
-        colour, power = _WARM, 0.7 * lamp_power
-    else:
-        on, colour, power = set(), _NEUTRAL, 0.0
+        sky_gain = sun_gain = 0.0
+        on, colour, power = set(range(len(lamp_sites))), _WARM, 0.7 * lamp_power
     lights = []
     boxes = []
     for i, (site, (lo, hi)) in enumerate(zip(lamp_sites, fixtures)):
         sconce = i >= n_ceiling
-        intensity = power * (0.4 if sconce else 1.0) * gain if i in on else 0.0
+        intensity = power * (0.4 if sconce else 1.0) if i in on else 0.0
         lights.append(PointLight(site, colour, intensity))
-        glow = tuple(1.5 * gain * c for c in colour) if i in on else (0.0, 0.0, 0.0)
+        glow = tuple(min(1.5, 0.4 * power) * c for c in colour) if i in on else (0.0,) * 3
         lamp = replace(mats["lamp"], emission=glow)
         shade = mats["lamp"]
         faces = [lamp] * 6 if sconce else [shade] * 4 + [lamp, shade]
@@ -672,18 +674,60 @@ def _light(geometry: Scene, lighting: str, lamp_sites: list[Vec3],
     window_lights = []
     decals = list(geometry.decals)
     for window in geometry.windows:
-        if daylight:
-            sky = tuple(sky_radiance * gain * c for c in _SKY)
-            sun = tuple(1.2 * gain * c for c in _SUN)
-            glass = tuple(1.3 * gain * c for c in _SKY)
+        if sky_gain > 0:
+            sky = tuple(sky_radiance * sky_gain * c for c in _SKY)
+            sun = tuple(1.2 * sun_gain * c for c in _SUN)
+            glass = tuple(1.3 * sky_gain * c for c in _SKY)
         else:
             sky, sun, glass = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.02, 0.025, 0.05)
         window_lights.append(WindowLight(window, sky, sun, sun_dir))
         albedo, glow = _window_texture(glass)
         decals.append(Decal(window.face, window.u_range_m, window.v_range_m, albedo, glow))
-    ambient_level = (0.06 if daylight else 0.04) * gain
-    ambient_colour = _SKY if daylight else _WARM
+    ambient_level = 0.06 * sky_gain if sky_gain > 0 else 0.04
+    ambient_colour = _SKY if sky_gain > 0 else _WARM
     ambient = tuple(ambient_level * c for c in ambient_colour)
     return replace(geometry, furniture=geometry.furniture + tuple(boxes), decals=tuple(decals),
                    point_lights=tuple(lights), window_lights=tuple(window_lights),
                    ambient=ambient)
+
+
+def walking_people(scene: Scene, count: int, seed: int = 0,
+                   step_m: float = 0.24) -> Callable[[int], tuple[Person, ...]]:
+    """People walking straight across the room, bouncing off the walls.
+
+    Parameters
+    ----------
+    scene : Scene
+    count : int
+        Number of people.
+    seed : int
+        Start positions, headings and clothes.
+    step_m : float
+        Distance walked per frame, metres (1.2 m/s at 5 frames/s).
+
+    Returns
+    -------
+    callable
+        ``people(frame_index) -> tuple of Person``, a pure function of the frame index. People
+        may pass through furniture; the renderer hides one that stands over the camera.
+    """
+    rng = np.random.default_rng([seed, 0x9E0])
+    margin = 0.4
+    lo = np.asarray(scene.room.lo[:2]) + margin
+    hi = np.asarray(scene.room.hi[:2]) - margin
+    span = np.maximum(hi - lo, 1e-3)
+    start = lo + rng.uniform(0, 1, (count, 2)) * span
+    heading = rng.uniform(-np.pi, np.pi, count)
+    velocity = step_m * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    shirts = rng.uniform(0.1, 0.8, (count, 3))
+    heights = rng.uniform(1.6, 1.9, count)
+
+    def people(frame_index: int) -> tuple[Person, ...]:
+        q = np.mod(start + frame_index * velocity - lo, 2 * span)
+        q = lo + np.where(q > span, 2 * span - q, q)
+        return tuple(
+            Person(float(x), float(y), height_m=float(h), shirt=tuple(float(c) for c in shirt))
+            for (x, y), h, shirt in zip(q, heights, shirts)
+        )
+
+    return people
