@@ -197,6 +197,32 @@ class HomomorphicFilter:
         self.transfer = transfer.astype(np.float32)
         self.transfer.flags.writeable = False
 
+    #: Panoramas transformed together; keeps the working set in cache.
+    _CHUNK = 16
+
+    def _filter_log(self, images: np.ndarray) -> np.ndarray:
+        """Eqs. 1-3 on a chunk: ``exp(IDFT(H * DFT(ln(eps + f))))`` (minus eps if not normalised)."""
+        p = self.params
+        eps = np.float32(p.eps)
+        log_image = np.maximum(images, 0.0)
+        log_image += eps
+        np.log(log_image, out=log_image)
+        cols = self.shape[1]
+        if p.vertical is VerticalBoundary.MIRROR:
+            spec = scipy.fft.rfft(scipy.fft.dct(log_image, type=2, axis=1, norm="ortho"), axis=2)
+            spec *= self.transfer
+            filtered = scipy.fft.idct(
+                scipy.fft.irfft(spec, n=cols, axis=2), type=2, axis=1, norm="ortho", overwrite_x=True
+            )
+        else:
+            spec = scipy.fft.rfft2(log_image, axes=(1, 2))
+            spec *= self.transfer
+            filtered = scipy.fft.irfft2(spec, s=self.shape, axes=(1, 2))
+        np.exp(filtered, out=filtered)
+        if p.normalisation is Normalisation.NONE:
+            filtered -= eps
+        return filtered
+
     def __call__(self, panoramas: np.ndarray) -> np.ndarray:
         return self.apply(panoramas)
 
@@ -222,32 +248,25 @@ class HomomorphicFilter:
                 f"filter built for panoramas {self.shape}, got array of shape {np.shape(panoramas)}"
             )
         p = self.params
-        if not p.enabled:
-            out = images.copy()
-        else:
-            eps = np.float32(p.eps)
-            log_image = np.log(np.maximum(images, 0.0) + eps)
-            cols = self.shape[1]
-            if p.vertical is VerticalBoundary.MIRROR:
-                spec = scipy.fft.rfft(
-                    scipy.fft.dct(log_image, type=2, axis=1, norm="ortho"), axis=2
-                )
-                spec *= self.transfer
-                filtered = scipy.fft.idct(
-                    scipy.fft.irfft(spec, n=cols, axis=2), type=2, axis=1, norm="ortho"
-                )
-            else:
-                spec = scipy.fft.rfft2(log_image, axes=(1, 2))
-                spec *= self.transfer
-                filtered = scipy.fft.irfft2(spec, s=self.shape, axes=(1, 2))
-            out = np.exp(filtered, dtype=np.float32)
-            if p.normalisation is Normalisation.NONE:
-                out -= eps
-        if p.normalisation is Normalisation.MINMAX:
-            low = out.min(axis=(1, 2), keepdims=True)
-            span = out.max(axis=(1, 2), keepdims=True) - low
-            out = np.divide(out - low, span, out=np.zeros_like(out), where=span > 0)
+        out = np.empty_like(images)
+        for start in range(0, images.shape[0], self._CHUNK):
+            chunk = images[start : start + self._CHUNK]
+            result = self._filter_log(chunk) if p.enabled else chunk.copy()
+            if p.normalisation is Normalisation.MINMAX:
+                _minmax_inplace(result)
+            out[start : start + self._CHUNK] = result
         return out[0] if single else out
+
+
+def _minmax_inplace(images: np.ndarray) -> None:
+    """Rescale each ``(rows, cols)`` panorama of ``images`` to [0, 1]; constant ones become 0."""
+    low = images.min(axis=(1, 2), keepdims=True)
+    span = images.max(axis=(1, 2), keepdims=True) - low
+    images -= low
+    flat = span[:, 0, 0] <= 0
+    span[flat] = 1.0
+    images /= span
+    images[flat] = 0.0
 
 
 def homomorphic_filter(panoramas: np.ndarray, params: HomomorphicParams = PAPER) -> np.ndarray:
