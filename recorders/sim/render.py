@@ -73,17 +73,29 @@ _GAMMA_LUT = (255.0 * np.linspace(0.0, 1.0, _GAMMA_LUT_SIZE) ** (1 / 2.2)).astyp
 def _occluded(points: np.ndarray, targets: np.ndarray, boxes: Sequence[Box]) -> np.ndarray:
     """Whether the segment from each point to its target crosses any box.
 
-    points, targets : (m, 3) float64; returns (m,) bool.
+    points, targets : (m, 3) float; returns (m,) bool.
     """
-    d = targets - points
-    d = np.where(np.abs(d) < 1e-12, 1e-12, d)
-    inv = 1.0 / d
     blocked = np.zeros(len(points), dtype=bool)
-    for box in boxes:
-        t1 = (np.asarray(box.lo) - points) * inv
-        t2 = (np.asarray(box.hi) - points) * inv
-        t_near = np.minimum(t1, t2).max(axis=1)
-        t_far = np.maximum(t1, t2).min(axis=1)
+    if len(points) == 0:
+        return blocked
+    # only boxes overlapping the segments' bounding box can block any of them
+    span_lo = np.minimum(points.min(axis=0), targets.min(axis=0))
+    span_hi = np.maximum(points.max(axis=0), targets.max(axis=0))
+    near_boxes = [b for b in boxes
+                  if np.all(np.asarray(b.lo) <= span_hi) and np.all(np.asarray(b.hi) >= span_lo)]
+    if not near_boxes:
+        return blocked
+    p = np.ascontiguousarray(points.T, dtype=np.float32)
+    d = np.ascontiguousarray((targets - points).T, dtype=np.float32)
+    inv = 1.0 / np.where(np.abs(d) < 1e-12, np.float32(1e-12), d)
+    for box in near_boxes:
+        t_near = t_far = None
+        for a in range(3):
+            t1 = (np.float32(box.lo[a]) - p[a]) * inv[a]
+            t2 = (np.float32(box.hi[a]) - p[a]) * inv[a]
+            n, f = np.minimum(t1, t2), np.maximum(t1, t2)
+            t_near = n if t_near is None else np.maximum(t_near, n)
+            t_far = f if t_far is None else np.minimum(t_far, f)
         blocked |= (t_near <= t_far) & (t_far > _EPS) & (t_near < 1.0 - _EPS)
     return blocked
 
@@ -320,7 +332,9 @@ class _Atlas:
                 level = levels[min(k, len(levels) - 1)]
                 h, w = level.shape[:2]
                 if k < len(levels):
-                    chunks.append(level.reshape(-1, 3))
+                    flat = np.zeros((h * w, 4), dtype=np.float32)  # 16-byte rows gather fast
+                    flat[:, :3] = level.reshape(-1, 3)
+                    chunks.append(flat)
                     here = start
                     start += h * w
                 self.offset[i, k] = here
@@ -331,7 +345,10 @@ class _Atlas:
 
     def sample(self, face: np.ndarray, level: np.ndarray, u: np.ndarray,
                v: np.ndarray) -> np.ndarray:
-        """Bilinear lookup; face, level (n,) int; u, v (n,) metres from the face's corner."""
+        """Bilinear lookup; face, level (n,) int; u, v (n,) metres from the face's corner.
+
+        Returns (n, 4) float32: RGB and an unused fourth column.
+        """
         w = self.width[face, level]
         h = self.height[face, level]
         off = self.offset[face, level]
@@ -350,9 +367,12 @@ class _Atlas:
         r0 = off + y0 * w
         r1 = off + y1 * w
         t = self.texels
-        top = t[r0 + x0] * (1 - fx) + t[r0 + x1] * fx
-        bottom = t[r1 + x0] * (1 - fx) + t[r1 + x1] * fx
-        return top * (1 - fy) + bottom * fy
+        top = np.take(t, r0 + x0, axis=0)
+        top += (np.take(t, r0 + x1, axis=0) - top) * fx
+        bottom = np.take(t, r1 + x0, axis=0)
+        bottom += (np.take(t, r1 + x1, axis=0) - bottom) * fx
+        top += (bottom - top) * fy
+        return top
 
 
 # --------------------------------------------------------------------------- rays
@@ -478,9 +498,8 @@ class Renderer:
         self._atlas = _Atlas(pyramids, faces)
         self._levels = np.array([len(p) for p in pyramids])
         self._axis = np.array([f.axis for f in faces], dtype=np.int64)
-        uv = np.array([FACE_UV_AXES[f.axis] for f in faces], dtype=np.int64)
-        self._u_axis, self._v_axis = uv[:, 0], uv[:, 1]
-        self._lo_uv = np.array([f.lo_uv for f in faces], dtype=np.float32)
+        self._lo_u = np.array([f.lo_uv[0] for f in faces], dtype=np.float32)
+        self._lo_v = np.array([f.lo_uv[1] for f in faces], dtype=np.float32)
         self._room_lo = np.asarray(scene.room.lo, dtype=np.float32)
         self._room_hi = np.asarray(scene.room.hi, dtype=np.float32)
         self._box_lo = [np.asarray(b.lo, dtype=np.float32) for b in scene.furniture]
@@ -488,6 +507,11 @@ class Renderer:
         self._rays: dict[tuple, _Rays] = {}
 
     # ----------------------------------------------------------------- public
+
+    @property
+    def texel_count(self) -> int:
+        """Number of texels in the baked atlas (all faces, all mip levels)."""
+        return int(self._atlas.texels.shape[0])
 
     def render_panorama(
         self,
@@ -629,53 +653,67 @@ class Renderer:
 
     def _trace(self, rays: _Rays, origin: np.ndarray, yaw: float,
                occluders: Sequence[Person]) -> np.ndarray:
-        """Linear RGB radiance (n, 3) float32 seen along each ray."""
+        """Linear RGB radiance (n, 4) float32 (the last column unused) seen along each ray.
+
+        Directions are kept as (3, n) so that each axis is one contiguous array.
+        """
+        n = len(rays.azimuth)
         az = (rays.azimuth + yaw).astype(np.float32)
-        d = np.empty((len(az), 3), dtype=np.float32)
-        d[:, 0] = rays.cos_el * np.cos(az)
-        d[:, 1] = rays.cos_el * np.sin(az)
-        d[:, 2] = rays.sin_el
+        d = np.empty((3, n), dtype=np.float32)
+        d[0] = rays.cos_el * np.cos(az)
+        d[1] = rays.cos_el * np.sin(az)
+        d[2] = rays.sin_el
         d_safe = np.where(np.abs(d) < 1e-9, np.float32(1e-9), d)
         inv = 1.0 / d_safe
+        o = origin
 
         # the room, from inside: the nearest exit plane
-        t_axes = (np.where(d_safe > 0, self._room_hi, self._room_lo) - origin) * inv
-        axis = t_axes.argmin(axis=1)
-        t = np.take_along_axis(t_axes, axis[:, None], axis=1)[:, 0]
-        face = 2 * axis + (d_safe[np.arange(len(d)), axis] > 0)
+        positive = d_safe > 0
+        bound = np.where(positive, self._room_hi[:, None], self._room_lo[:, None])
+        t_axes = (bound - o[:, None]) * inv
+        t = np.minimum(np.minimum(t_axes[0], t_axes[1]), t_axes[2])
+        axis = np.where(t_axes[0] == t, 0, np.where(t_axes[1] == t, 1, 2))
+        exit_hi = np.where(axis == 0, positive[0], np.where(axis == 1, positive[1], positive[2]))
+        face = 2 * axis + exit_hi
 
         # furniture, from outside: only the rays in each box's azimuth interval
         for b, (lo, hi) in enumerate(zip(self._box_lo, self._box_hi)):
-            start, length = _box_azimuths(lo, hi, float(origin[0]), float(origin[1]))
+            start, length = _box_azimuths(lo, hi, float(o[0]), float(o[1]))
             for sl in _azimuth_slices(rays, start - yaw, length):
                 if sl.stop <= sl.start:
                     continue
-                i = inv[sl]
-                t1 = (lo - origin) * i
-                t2 = (hi - origin) * i
-                near = np.minimum(t1, t2)
-                t_near = near.max(axis=1)
-                t_far = np.maximum(t1, t2).min(axis=1)
-                hit = (t_near <= t_far) & (t_near > 0) & (t_near < t[sl])
-                if not hit.any():
+                near, far = [], []
+                for a in range(3):
+                    t1 = (lo[a] - o[a]) * inv[a, sl]
+                    t2 = (hi[a] - o[a]) * inv[a, sl]
+                    near.append(np.minimum(t1, t2))
+                    far.append(np.maximum(t1, t2))
+                t_near = np.maximum(np.maximum(near[0], near[1]), near[2])
+                t_far = np.minimum(np.minimum(far[0], far[1]), far[2])
+                hit = np.flatnonzero((t_near <= t_far) & (t_near > 0) & (t_near < t[sl]))
+                if len(hit) == 0:
                     continue
-                entry = near.argmax(axis=1)
-                entry_face = 2 * entry + (np.take_along_axis(d_safe[sl], entry[:, None], 1)[:, 0] < 0)
-                t[sl] = np.where(hit, t_near, t[sl])
-                face[sl] = np.where(hit, 6 * (b + 1) + entry_face, face[sl])
+                tn = t_near[hit]
+                entry = np.where(near[0][hit] == tn, 0, np.where(near[1][hit] == tn, 1, 2))
+                rows = sl.start + hit
+                # entering against the direction of travel: through the +side when going -
+                backwards = d_safe[entry, rows] < 0
+                t[rows] = tn
+                face[rows] = 6 * (b + 1) + 2 * entry + backwards
 
         person_hit, person_rgb = self._people(rays, origin, yaw, d, t, occluders)
 
-        p = origin + t[:, None] * d
-        u = np.take_along_axis(p, self._u_axis[face][:, None], 1)[:, 0] - self._lo_uv[face, 0]
-        v = np.take_along_axis(p, self._v_axis[face][:, None], 1)[:, 0] - self._lo_uv[face, 1]
-        cos_inc = np.abs(np.take_along_axis(d, self._axis[face][:, None], 1)[:, 0])
+        px, py, pz = o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]
+        ax = self._axis[face]
+        u = np.where(ax == 0, py, px) - self._lo_u[face]
+        v = np.where(ax == 2, py, pz) - self._lo_v[face]
+        cos_inc = np.abs(np.where(ax == 0, d[0], np.where(ax == 1, d[1], d[2])))
         footprint = t * rays.alpha / np.sqrt(np.maximum(cos_inc, 0.02))
         level = np.log2(np.maximum(footprint, 1e-6) / self.texel_m)
         level = np.clip(np.floor(level + 0.5), 0, _MAX_LEVELS - 1).astype(np.int64)
         rgb = self._atlas.sample(face, level, u, v)
         if person_hit is not None:
-            rgb[person_hit] = person_rgb
+            rgb[person_hit, :3] = person_rgb
         return rgb
 
     def _people(self, rays: _Rays, origin: np.ndarray, yaw: float, d: np.ndarray,
@@ -697,7 +735,7 @@ class Renderer:
             for sl in _azimuth_slices(rays, mid - half - yaw, 2 * half):
                 if sl.stop <= sl.start:
                     continue
-                dx, dy, dz = d[sl, 0], d[sl, 1], d[sl, 2]
+                dx, dy, dz = d[0, sl], d[1, sl], d[2, sl]
                 a = np.maximum(dx * dx + dy * dy, 1e-12)
                 b = -2 * (cx * dx + cy * dy)
                 c = cx * cx + cy * cy - r * r
@@ -710,7 +748,7 @@ class Renderer:
         rays_hit = np.flatnonzero(who >= 0)
         if len(rays_hit) == 0:
             return None, None
-        p = origin + t[rays_hit, None] * d[rays_hit]
+        p = origin + t[rays_hit, None] * d[:, rays_hit].T
         centres = np.array([[q.x, q.y] for q in occluders])[who[rays_hit]]
         normal = np.zeros_like(p)
         normal[:, :2] = p[:, :2] - centres
