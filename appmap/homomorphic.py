@@ -16,7 +16,7 @@ Choices made here (the paper leaves them open):
 * **Frequency units.**  ``u`` and ``v`` are DFT frequency indices of the *unpadded*
   ``rows x cols`` panorama, centred/wrapped (``0, 1, ..., -1``): cycles per panorama height and
   cycles per turn.  The paper's "D0 of 50 Hz" on a 56x256 image is read as ``D0 = 50`` index
-  units, which lies beyond every vertical frequency (at most 28) and most horizontal ones.
+  units: above every vertical frequency (at most 28), inside the horizontal band (up to 128).
 * **Azimuth is periodic** (a panorama closes on itself), so the filter is circular along the
   columns and commutes exactly with rolling them.
 * **Elevation is not periodic.**  A plain 2-D DFT would wrap the top row onto the bottom one and

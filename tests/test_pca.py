@@ -97,11 +97,9 @@ def test_full_rotation_subpixel_heading() -> None:
     cols = 32
     k = np.arange(1, 6)
     az = 2 * np.pi * np.arange(cols) / cols
+    waves = [np.cos(np.outer(k, az) + rng.uniform(0, 6, (k.size, 1))) for _ in range(10)]
     maps = np.stack(
-        [
-            0.5 + 0.05 * (rng.normal(size=(ROWS, k.size)) / k) @ np.cos(np.outer(k, az) + rng.uniform(0, 6, (k.size, 1)))
-            for _ in range(10)
-        ]
+        [0.5 + 0.05 * (rng.normal(size=(ROWS, k.size)) / k) @ w for w in waves]
     ).astype(np.float32)
     pca = RotationalPCA(PCAParams(components=30))
     pca.fit(maps)
@@ -126,7 +124,9 @@ def test_state_round_trip() -> None:
     other = RotationalPCA(PCAParams(rotations=8, components=9))
     other.load_state({key: np.array(value) for key, value in state.items()})
     queries = random_panoramas(2, seed=5)
-    np.testing.assert_array_equal(other.describe(queries).orientation, pca.describe(queries).orientation)
+    np.testing.assert_array_equal(
+        other.describe(queries).orientation, pca.describe(queries).orientation
+    )
     with pytest.raises(ValueError, match="keys"):
         other.load_state({"basis": state["basis"]})
 

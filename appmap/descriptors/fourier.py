@@ -203,7 +203,8 @@ class FourierSignature:
             k = self.params.coefficients
             if k > cols // 2 + 1:
                 raise ConfigError(
-                    f"fourier coefficients {k} exceed cols // 2 + 1 = {cols // 2 + 1} for {cols} columns"
+                    f"fourier coefficients {k} exceed cols // 2 + 1 = {cols // 2 + 1} "
+                    f"for {cols} columns"
                 )
             angle = 2.0 * np.pi * np.outer(np.arange(cols), np.arange(k)) / cols
             basis = np.empty((cols, 2 * k), dtype=np.float32)

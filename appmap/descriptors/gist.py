@@ -328,7 +328,9 @@ class GistGabor:
         q = np.asarray(query, dtype=np.float64)
         r = np.asarray(reference, dtype=np.float64)
         if q.shape != r.shape or q.ndim != 2:
-            raise ValueError(f"orientation shapes {q.shape} and {r.shape} must be equal (filters, cells)")
+            raise ValueError(
+                f"orientation shapes {q.shape} and {r.shape} must be equal (filters, cells)"
+            )
         cells = q.shape[1]
         # A CCW turn by m cells makes query cell c equal reference cell c + m.
         cost = np.array([np.sum((q - np.roll(r, -m, axis=1)) ** 2) for m in range(cells)])

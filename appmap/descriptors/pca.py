@@ -351,9 +351,11 @@ class RotationalPCA:
         rows, cols, n_rot = (int(v) for v in np.asarray(arrays["shape"]).reshape(3))
         basis = np.asarray(arrays["basis"], dtype=np.complex64)
         classes = np.asarray(arrays["classes"], dtype=np.int64)
-        if basis.ndim != 3 or basis.shape[1:] != (rows, cols // n_rot) or classes.shape != basis.shape[:1]:
+        consistent = basis.ndim == 3 and basis.shape[1:] == (rows, cols // n_rot)
+        if not consistent or classes.shape != basis.shape[:1]:
             raise ValueError(
-                f"pca state inconsistent: basis {basis.shape}, classes {classes.shape}, shape {(rows, cols, n_rot)}"
+                f"pca state inconsistent: basis {basis.shape}, classes {classes.shape}, "
+                f"shape {(rows, cols, n_rot)}"
             )
         self.basis = basis
         self.classes = classes
