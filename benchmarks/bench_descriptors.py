@@ -67,6 +67,26 @@ def heading_rate(descriptor, orientation: np.ndarray, pairs: int = 2000) -> floa
     return pairs / (time.perf_counter() - start)
 
 
+def rotate(image: np.ndarray, theta_rad: float) -> np.ndarray:
+    """The view after a counter-clockwise turn by ``theta_rad`` (band-limited column shift)."""
+    spec = np.fft.rfft(image.astype(np.float64), axis=1)
+    spec *= np.exp(1j * np.arange(spec.shape[1]) * theta_rad)
+    spec[:, -1] = spec[:, -1].real * math.cos(theta_rad * image.shape[1] / 2)
+    return np.fft.irfft(spec, n=image.shape[1], axis=1).astype(np.float32)
+
+
+def heading_errors(descriptor, images: np.ndarray, trials: int, seed: int = 1) -> np.ndarray:
+    """Absolute heading errors (degrees) for random rotations of random map panoramas."""
+    rng = np.random.default_rng(seed)
+    errors = []
+    for index in rng.integers(0, len(images), size=trials):
+        theta = rng.uniform(-math.pi, math.pi)
+        batch = descriptor.describe(np.stack([images[index], rotate(images[index], theta)]))
+        heading = descriptor.heading_rad(batch.orientation[1], batch.orientation[0])
+        errors.append(abs(math.degrees(math.remainder(heading - theta, 2 * math.pi))))
+    return np.array(errors)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=746, help="panoramas (default 746, grid A)")
@@ -114,9 +134,14 @@ def main() -> None:
     for label, value, note in rows:
         print(f"{label:<28} {value:>12}  {note}")
 
+    print("\nHeading error (deg) on 40 random rotations of map panoramas (band-limited shifts)")
+    print(f"{'descriptor':<28} {'mean':>8} {'max':>8}")
+    for label, model in (("fourier K=16", fourier), ("pca N=256 k=100", pca), ("gist 16 cells", gist)):
+        errors = heading_errors(model, images, trials=40)
+        print(f"{label:<28} {np.mean(errors):>8.3f} {np.max(errors):>8.3f}")
+
     print(f"\nRotational PCA build (fit) on {n} panoramas, k = 100")
     print(f"{'rotations N':>11} {'fit s':>8} {'eigenproblem':>14} {'heading err deg':>16}")
-    rng = np.random.default_rng(1)
     for n_rot in (8, 16, 32, 64, 128, 256):
         model = RotationalPCA(PCAParams(rotations=n_rot, components=100))
         start = time.perf_counter()
@@ -124,18 +149,9 @@ def main() -> None:
         seconds = time.perf_counter() - start
         dim = ROWS * COLS // n_rot
         kind = f"{n_rot // 2 + 1}x {min(dim, n)}^2" + (" Gram" if n < dim else "")
-        # Heading error on sub-step rotations (band-limited shifts) of map panoramas.
-        errors = []
-        for index in rng.integers(0, n, size=20):
-            theta = rng.uniform(-math.pi, math.pi)
-            spec = np.fft.rfft(images[index].astype(np.float64), axis=1)
-            spec *= np.exp(1j * np.arange(spec.shape[1]) * theta)
-            spec[:, -1] = spec[:, -1].real * math.cos(theta * COLS / 2)
-            query = np.fft.irfft(spec, n=COLS, axis=1).astype(np.float32)
-            batch = model.describe(np.stack([images[index], query]))
-            heading = model.heading_rad(batch.orientation[1], batch.orientation[0])
-            errors.append(abs(math.degrees(math.remainder(heading - theta, 2 * math.pi))))
-        print(f"{n_rot:>11} {seconds:>8.2f} {kind:>14} {np.mean(errors):>7.3f} (max {np.max(errors):.2f})")
+        errors = heading_errors(model, images, trials=20)
+        print(f"{n_rot:>11} {seconds:>8.2f} {kind:>14} {np.mean(errors):>7.3f} "
+              f"(max {np.max(errors):.2f})")
 
 
 if __name__ == "__main__":

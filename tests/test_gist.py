@@ -147,3 +147,10 @@ def test_registry_builds_gist() -> None:
     assert isinstance(desc, GistGabor) and desc.params.vertical_cells == 8
     with pytest.raises(ConfigError, match="valid keys"):
         make_descriptor("gist", {"cells": 8})
+
+
+def test_out_of_range_pixels_stay_finite() -> None:
+    """Resampling ringing can push pixels slightly below 0; the log must not give NaN."""
+    images = panoramas(1) - 0.05
+    batch = GistGabor().describe(images)
+    assert np.all(np.isfinite(batch.position)) and np.all(np.isfinite(batch.orientation))

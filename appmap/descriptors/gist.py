@@ -220,7 +220,8 @@ class GistGabor:
     def _prefilter(self, padded: np.ndarray) -> np.ndarray:
         """Log, subtract the local mean, divide by the local contrast (on the padded grid)."""
         axes = (1, 2)
-        log_image = np.log1p(padded * _F32(255.0))  # LEAR's log(1 + v) on 0..255 values
+        # LEAR's log(1 + v) on 0..255 values; negative pixels (ringing) would give NaN.
+        log_image = np.log1p(np.maximum(padded, 0.0) * _F32(255.0))
         shape = padded.shape[1:]
         spectrum = scipy.fft.rfft2(log_image, axes=axes) * self._blur
         centred = log_image - scipy.fft.irfft2(spectrum, s=shape, axes=axes)
