@@ -84,6 +84,8 @@ def test_whole_step_rotation_invariance_and_heading(rotations: int) -> None:
         query = np.roll(ref, -steps * step, axis=1)  # CCW turn of `steps` rotation steps
         batch = pca.describe(np.stack([ref, query]))
         np.testing.assert_allclose(batch.position[1], batch.position[0], rtol=1e-4, atol=1e-5)
+        simulated = batch.orientation[0] * np.exp(1j * steps * pca.phase_lags_rad)  # eq. 12
+        np.testing.assert_allclose(batch.orientation[1], simulated, atol=1e-4)
         heading = pca.heading_rad(batch.orientation[1], batch.orientation[0])
         expected = 2 * math.pi * steps / rotations
         resolution = 2 * math.pi / rotations

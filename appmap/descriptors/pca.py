@@ -213,6 +213,15 @@ class RotationalPCA:
         """``N`` of the fitted eigenspace."""
         return self._require_fit()[2]
 
+    @property
+    def phase_lags_rad(self) -> np.ndarray:
+        """(k,) float64: phase change of each projection per rotation step (eq. 11),
+        ``2 pi q / N``; a turn by ``i`` steps multiplies projection ``j`` by
+        ``exp(1j * i * phase_lags_rad[j])`` (eq. 12)."""
+        _, _, n_rot = self._require_fit()
+        assert self.classes is not None
+        return 2.0 * math.pi * self.classes / n_rot
+
     def project(self, panoramas: np.ndarray) -> np.ndarray:
         """Complex projections of panoramas on the eigenspace.
 
