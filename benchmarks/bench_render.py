@@ -2,9 +2,9 @@
 
     python benchmarks/bench_render.py [--set lab1] [--lighting day] [--frames 200]
 
-Prints the scene build and bake time, panoramas per second at 56 x 256 and catadioptric
-frames per second for a 400 x 400 donut (2 x 2 supersampling), over poses along the set's
-serpentine drive.
+Prints the scene build and bake time, panoramas per second at 56 x 256 (2 x 2 and 1 x 1
+rays per pixel) and catadioptric frames per second for a 400 x 400 donut (2 x 2), over poses
+along the set's serpentine drive, with numerical libraries held to one thread.
 """
 
 from __future__ import annotations
@@ -64,9 +64,13 @@ def main() -> None:
           f"({renderer.texel_count / 1e6:.1f} M texels)")
 
     poses = _poses(args.set, args.frames)
-    pano = _rate(lambda p: renderer.render_panorama(
-        p, PANORAMA_ROWS, PANORAMA_COLS, ELEVATION_MIN_DEG, ELEVATION_MAX_DEG), poses)
-    print(f"panorama {PANORAMA_ROWS}x{PANORAMA_COLS}: {pano:.1f} panoramas/s")
+    for supersample in (2, 1):
+        pano = _rate(lambda p: renderer.render_panorama(
+            p, PANORAMA_ROWS, PANORAMA_COLS, ELEVATION_MIN_DEG, ELEVATION_MAX_DEG,
+            supersample=supersample), poses)
+        print(f"panorama {PANORAMA_ROWS}x{PANORAMA_COLS} ({supersample}x{supersample} "
+              f"supersampled{', the default' if supersample == 2 else ''}): "
+              f"{pano:.1f} panoramas/s")
 
     size = 400
     centre = (size - 1) / 2

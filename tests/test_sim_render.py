@@ -169,10 +169,11 @@ def test_catadioptric_unwarps_to_the_panorama(renderer):
 def test_appearance_changes_smoothly_with_position(renderer):
     x0, y0 = 1.0, 1.5
     base = _pano(renderer, x0, y0)
-    steps = [0.01, 0.05, 0.2, 0.6]
+    steps = [0.002, 0.01, 0.05, 0.2, 0.6]
     diffs = [_diff(base, _pano(renderer, x0 + s, y0 + 0.5 * s)) for s in steps]
     assert all(a < b for a, b in zip(diffs, diffs[1:])), diffs
-    assert diffs[0] < 2.0
+    assert diffs[0] < 0.5  # 2 mm: well under a grey level on average
+    assert diffs[1] < 0.3 * diffs[-1]
     far = _pano(renderer, 2.5, 3.5)
     assert _diff(base, far) > 3 * diffs[0]
 
@@ -214,6 +215,24 @@ def test_a_person_hides_only_the_columns_it_covers(renderer):
     np.testing.assert_array_equal(clean, _pano(renderer, 1.0, 1.0, occluders=[Person(1.0, 1.1)]))
     people = walking_people(renderer.scene, 2, seed=1)
     assert people(3) == people(3) and people(3) != people(4)
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 30.0])
+def test_a_person_on_the_left_is_at_a_quarter_turn(renderer, yaw_deg):
+    """CONVENTIONS section 2: azimuth grows counter-clockwise with the column index, and in
+    the donut image up is the robot's left."""
+    yaw = math.radians(yaw_deg)
+    x, y = 1.0, 1.0
+    left = Person(x - 1.2 * math.sin(yaw), y + 1.2 * math.cos(yaw))  # 1.2 m to the robot's left
+    clean = _pano(renderer, x, y, yaw)
+    seen = _pano(renderer, x, y, yaw, occluders=[left])
+    changed = np.flatnonzero(np.abs(_grey(seen) - _grey(clean)).max(axis=0) > 3)
+    assert abs(changed.mean() - COLS / 4) < 2
+    donut_args = (400, 400, 199.5, 199.5, 48.0, 192.0)
+    clean = renderer.render_catadioptric(Pose2D(x, y, yaw), *donut_args)
+    seen = renderer.render_catadioptric(Pose2D(x, y, yaw), *donut_args, occluders=[left])
+    v, u = np.nonzero(np.abs(_grey(seen) - _grey(clean)) > 3)
+    assert abs(u.mean() - 199.5) < 10 and v.mean() < 199.5 - 60
 
 
 def test_pose_outside_the_room_is_refused(renderer):

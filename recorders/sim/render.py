@@ -61,6 +61,7 @@ TEXEL_M = 0.01
 LIGHTMAP_M = 0.1
 
 _MAX_LEVELS = 9
+_LEVEL_BIAS = -0.5  # added to the footprint's log2 before picking a mip level
 _SKY_SAMPLES = (3, 2)  # a window is an area light sampled on this (u, v) grid
 _EPS = 1e-4
 _GAMMA_LUT_SIZE = 4096
@@ -349,11 +350,12 @@ class _Atlas:
 
         Returns (n, 4) float32: RGB and an unused fourth column.
         """
-        w = self.width[face, level]
-        h = self.height[face, level]
-        off = self.offset[face, level]
-        x = u * self.scale_u[face, level] - 0.5
-        y = v * self.scale_v[face, level] - 0.5
+        key = face * _MAX_LEVELS + level
+        w = np.take(self.width.ravel(), key)
+        h = np.take(self.height.ravel(), key)
+        off = np.take(self.offset.ravel(), key)
+        x = u * np.take(self.scale_u.ravel(), key) - 0.5
+        y = v * np.take(self.scale_v.ravel(), key) - 0.5
         x0f = np.floor(x)
         y0f = np.floor(y)
         fx = (x - x0f)[:, None]
@@ -522,7 +524,7 @@ class Renderer:
         elevation_max_deg: float = ELEVATION_MAX_DEG,
         camera_height_m: float = CAMERA_HEIGHT_M,
         *,
-        supersample: int = 1,
+        supersample: int = 2,
         occluders: Sequence[Person] = (),
         noise_std: float = 0.0,
         rng: np.random.Generator | int | None = None,
@@ -541,7 +543,8 @@ class Renderer:
         elevation_min_deg, elevation_max_deg : float
         camera_height_m : float
         supersample : int
-            ``s`` gives ``s x s`` rays per pixel, averaged.
+            ``s`` gives ``s x s`` rays per pixel, averaged (anti-aliasing of edges; the mip
+            levels take care of textures, so 1 is about 2.5 times faster and still fair).
         occluders : sequence of Person
             Moving people in the scene for this frame.
         noise_std : float
@@ -710,7 +713,7 @@ class Renderer:
         cos_inc = np.abs(np.where(ax == 0, d[0], np.where(ax == 1, d[1], d[2])))
         footprint = t * rays.alpha / np.sqrt(np.maximum(cos_inc, 0.02))
         level = np.log2(np.maximum(footprint, 1e-6) / self.texel_m)
-        level = np.clip(np.floor(level + 0.5), 0, _MAX_LEVELS - 1).astype(np.int64)
+        level = np.clip(np.floor(level + 0.5 + _LEVEL_BIAS), 0, _MAX_LEVELS - 1).astype(np.int64)
         rgb = self._atlas.sample(face, level, u, v)
         if person_hit is not None:
             rgb[person_hit, :3] = person_rgb
