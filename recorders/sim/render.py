@@ -343,32 +343,56 @@ class _Atlas:
                 self.scale_u[i, k] = w / max(face.size_uv[0], 1e-9)
                 self.scale_v[i, k] = h / max(face.size_uv[1], 1e-9)
         self.texels = np.ascontiguousarray(np.concatenate(chunks), dtype=np.float32)
+        if len(self.texels) >= 2**31:
+            raise AppmapError(f"texture atlas too large ({len(self.texels)} texels); raise texel_m")
+        # flat int32 / float32 copies indexed by face * _MAX_LEVELS + level, for fast gathers
+        self._width = self.width.ravel().astype(np.int32)
+        self._height = self.height.ravel().astype(np.int32)
+        self._offset = self.offset.ravel().astype(np.int32)
+        self._scale_u = self.scale_u.ravel()
+        self._scale_v = self.scale_v.ravel()
 
-    def sample(self, face: np.ndarray, level: np.ndarray, u: np.ndarray,
-               v: np.ndarray) -> np.ndarray:
-        """Bilinear lookup; face, level (n,) int; u, v (n,) metres from the face's corner.
+    def sample(self, face: np.ndarray, level: np.ndarray, u: np.ndarray, v: np.ndarray,
+               bilinear: bool = True) -> np.ndarray:
+        """Texture lookup, bilinear or nearest.
 
-        Returns (n, 4) float32: RGB and an unused fourth column.
+        Parameters
+        ----------
+        face, level : (n,) int
+        u, v : (n,) float32
+            Metres from the face's (u, v) corner.
+        bilinear : bool
+
+        Returns
+        -------
+        (n, 4) float32
+            RGB and an unused fourth column.
         """
-        key = face * _MAX_LEVELS + level
-        w = np.take(self.width.ravel(), key)
-        h = np.take(self.height.ravel(), key)
-        off = np.take(self.offset.ravel(), key)
-        x = u * np.take(self.scale_u.ravel(), key) - 0.5
-        y = v * np.take(self.scale_v.ravel(), key) - 0.5
+        key = (face * _MAX_LEVELS + level).astype(np.int32)
+        w = np.take(self._width, key)
+        h = np.take(self._height, key)
+        off = np.take(self._offset, key)
+        x = u * np.take(self._scale_u, key)
+        y = v * np.take(self._scale_v, key)
+        t = self.texels
+        if not bilinear:
+            xi = np.clip(x.astype(np.int32), 0, w - 1)
+            yi = np.clip(y.astype(np.int32), 0, h - 1)
+            return np.take(t, off + yi * w + xi, axis=0)
+        x -= 0.5
+        y -= 0.5
         x0f = np.floor(x)
         y0f = np.floor(y)
         fx = (x - x0f)[:, None]
         fy = (y - y0f)[:, None]
-        x0 = x0f.astype(np.int64)
-        y0 = y0f.astype(np.int64)
+        x0 = x0f.astype(np.int32)
+        y0 = y0f.astype(np.int32)
         x1 = np.clip(x0 + 1, 0, w - 1)
         y1 = np.clip(y0 + 1, 0, h - 1)
         x0 = np.clip(x0, 0, w - 1)
         y0 = np.clip(y0, 0, h - 1)
         r0 = off + y0 * w
         r1 = off + y1 * w
-        t = self.texels
         top = np.take(t, r0 + x0, axis=0)
         top += (np.take(t, r0 + x1, axis=0) - top) * fx
         bottom = np.take(t, r1 + x0, axis=0)
@@ -384,11 +408,14 @@ class _Atlas:
 class _Rays:
     """Camera rays in the robot frame, sorted by azimuth in [0, 2 pi).
 
-    azimuth, cos_el, sin_el, alpha : (n,) float32; alpha is the angular footprint (rad).
+    azimuth : (n,) float64, radians.
+    cos_az, sin_az, cos_el, sin_el, alpha : (n,) float32; alpha is the angular footprint (rad).
     pixel : (n,) int64 flat output pixel of each ray; ``samples`` rays per pixel at most.
     """
 
     azimuth: np.ndarray
+    cos_az: np.ndarray
+    sin_az: np.ndarray
     cos_el: np.ndarray
     sin_el: np.ndarray
     alpha: np.ndarray
@@ -401,7 +428,9 @@ def _make_rays(azimuth, elevation, alpha, pixel, shape, samples) -> _Rays:
     azimuth = np.mod(azimuth, 2 * np.pi)
     order = np.argsort(azimuth, kind="stable")
     el = elevation[order]
-    return _Rays(azimuth[order].astype(np.float64), np.cos(el).astype(np.float32),
+    az = azimuth[order].astype(np.float64)
+    return _Rays(az, np.cos(az).astype(np.float32), np.sin(az).astype(np.float32),
+                 np.cos(el).astype(np.float32),
                  np.sin(el).astype(np.float32), alpha[order].astype(np.float32),
                  pixel[order].astype(np.int64), shape, samples)
 
@@ -661,10 +690,10 @@ class Renderer:
         Directions are kept as (3, n) so that each axis is one contiguous array.
         """
         n = len(rays.azimuth)
-        az = (rays.azimuth + yaw).astype(np.float32)
+        cy, sy = np.float32(math.cos(yaw)), np.float32(math.sin(yaw))
         d = np.empty((3, n), dtype=np.float32)
-        d[0] = rays.cos_el * np.cos(az)
-        d[1] = rays.cos_el * np.sin(az)
+        d[0] = rays.cos_el * (rays.cos_az * cy - rays.sin_az * sy)
+        d[1] = rays.cos_el * (rays.sin_az * cy + rays.cos_az * sy)
         d[2] = rays.sin_el
         d_safe = np.where(np.abs(d) < 1e-9, np.float32(1e-9), d)
         inv = 1.0 / d_safe
