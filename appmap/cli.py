@@ -197,7 +197,7 @@ def process(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     """Replay LOG through every stage: unwarp, filter, describe, map, localize."""
     from appmap.config import load_config
     from appmap.process import CsvOut, MATCHES_HEADER, Topics, reference_map, run, write_nodes
-    from appmap.mapfile import save_map
+    from appmap.mapfile import save_map as write_map
 
     for path, what in ((rrd, "recording"), (matches, "matches CSV"), (nodes, "nodes CSV"),
                        (save_map, "map file")):
@@ -239,7 +239,7 @@ def process(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     if nodes:
         write_nodes(nodes, result.pipeline)
     if save_map:
-        save_map(save_map, result.pipeline.map_data())
+        write_map(save_map, result.pipeline.map_data())
     for line in result.summary.lines:
         click.echo(line, err=True)
 

@@ -36,12 +36,13 @@ from pathlib import Path
 from typing import Any
 
 from appmap.errors import ConfigError
+from appmap.homomorphic import DEFAULT_PRESET
 from appmap.topomap import MapParams
 from appmap.unwarp import WorkingSize
 
 __all__ = ["ProcessConfig", "load_config", "DEFAULT_FILTER"]
 
-DEFAULT_FILTER = "robust"
+DEFAULT_FILTER = DEFAULT_PRESET
 _SECTIONS = ("unwarp", "filter", "descriptor", "localize", "map", "input")
 
 

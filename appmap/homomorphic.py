@@ -69,6 +69,10 @@ class Normalisation(enum.Enum):
     NONE = "none"
     #: Rescale each panorama to [0, 1] (a constant panorama becomes all zeros).
     MINMAX = "minmax"
+    #: Stay in the log domain (no ``exp``) and standardise each panorama to zero mean and
+    #: unit variance: a global gain and contrast drop out, and no single bright or dark pixel
+    #: sets the scale (as the min and max do).
+    LOG_ZSCORE = "log-zscore"
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,8 +158,12 @@ def _enum_value(kind: type[enum.Enum], value: str) -> Any:
 
 #: The seed paper's parameters (D0 = 50, n = 3, alpha_h = 0.21, alpha_l = 0.20): nearly flat.
 PAPER = HomomorphicParams(d0=50.0, n=3, alpha_h=0.21, alpha_l=0.20)
-#: A filter that actually suppresses smooth illumination (halves it) and boosts detail.
-ROBUST = HomomorphicParams(d0=5.0, n=2, alpha_h=1.5, alpha_l=0.5)
+#: A filter that removes smooth illumination: a pure Butterworth high-pass (alpha_l = 0) on the
+#: log image with D0 = 10, the result standardised in the log domain. Chosen by measurement
+#: (docs/filter.md): recall of day-lit maps queried under other light and through a
+#: catadioptric camera.
+ROBUST = HomomorphicParams(d0=10.0, n=2, alpha_h=1.0, alpha_l=0.0,
+                           normalisation=Normalisation.LOG_ZSCORE)
 #: The identity.
 OFF = HomomorphicParams(enabled=False, normalisation=Normalisation.NONE)
 #: Presets by name, for ``--homomorphic NAME`` and config files.
@@ -218,6 +226,8 @@ class HomomorphicFilter:
             spec = scipy.fft.rfft2(log_image, axes=(1, 2))
             spec *= self.transfer
             filtered = scipy.fft.irfft2(spec, s=self.shape, axes=(1, 2))
+        if p.normalisation is Normalisation.LOG_ZSCORE:
+            return filtered
         np.exp(filtered, out=filtered)
         if p.normalisation is Normalisation.NONE:
             filtered -= eps
@@ -254,6 +264,8 @@ class HomomorphicFilter:
             result = self._filter_log(chunk) if p.enabled else chunk.copy()
             if p.normalisation is Normalisation.MINMAX:
                 _minmax_inplace(result)
+            elif p.normalisation is Normalisation.LOG_ZSCORE:
+                _zscore_inplace(result)
             out[start : start + self._CHUNK] = result
         return out[0] if single else out
 
@@ -267,6 +279,14 @@ def _minmax_inplace(images: np.ndarray) -> None:
     span[flat] = 1.0
     images /= span
     images[flat] = 0.0
+
+
+def _zscore_inplace(images: np.ndarray) -> None:
+    """Standardise each ``(rows, cols)`` panorama to zero mean, unit std; constant ones become 0."""
+    images -= images.mean(axis=(1, 2), keepdims=True)
+    std = images.std(axis=(1, 2), keepdims=True)
+    std[std <= 0] = 1.0
+    images /= std
 
 
 def homomorphic_filter(panoramas: np.ndarray, params: HomomorphicParams = PAPER) -> np.ndarray:

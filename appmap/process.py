@@ -164,6 +164,30 @@ def _nearest_truth_recall(query_truth: np.ndarray, node_truth: np.ndarray,
     return {k: ok[k] / n for k in ks} if n else {}
 
 
+def truth_step(truth_xy: np.ndarray) -> float:
+    """The typical spacing of the true positions: the median nearest-neighbour distance
+    (the grid step for a grid drive)."""
+    from scipy.spatial import cKDTree
+    d, _ = cKDTree(truth_xy).query(truth_xy, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def map_quality(xy: np.ndarray, truth_xy: np.ndarray, edges: np.ndarray):
+    """(MapQuality, map positions aligned to the truth by a similarity transform)."""
+    from appmap.mapmetrics import align_similarity, evaluate_map
+    step = truth_step(truth_xy)
+    quality = evaluate_map(xy, truth_xy, edges, step=step if step > 0 else None)
+    aligned = align_similarity(xy, truth_xy)[0]
+    return quality, aligned
+
+
+def describe_quality(q, metric: bool) -> str:
+    unit = " m" if metric else " m (after scaling)"
+    return (f"map vs ground truth: RMSE {q.rmse_m:.3f}{unit}, Procrustes disparity "
+            f"{q.disparity:.4f}, 4-neighbour preservation {q.neighbours:.3f}, edges precision "
+            f"{q.edge_precision:.3f} recall {q.edge_recall:.3f}")
+
+
 def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None = None,
         topics: Topics = Topics(), reference: MapData | None = None, sink: Sink | None = None,
         matches: CsvOut | None = None, progress: Callable[[int, int], None] | None = None,
@@ -222,10 +246,9 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
                 f"@{k} {v:.3f}" for k, v in recall.items()))
     lines += localization_stats(errors)
     if reference is None and len(xy) >= 3 and not np.isnan(truth[:, 0]).any():
-        from appmap.mapmetrics import evaluate_map
-        quality = evaluate_map(xy, truth[:, :2], edges)
-        aligned = getattr(quality, "aligned", None)
-        lines.append(quality.describe() if hasattr(quality, "describe") else str(quality))
+        quality, aligned = map_quality(xy, truth[:, :2], edges)
+        lines.append(describe_quality(quality, metric=config.use_odometry and
+                                      replay.odometry is not None and len(replay.odometry) > 0))
     summary = Summary(frames_in_log=report.frames_in_log, frames_used=report.frames_used,
                       skipped=dict(report.skipped), map_nodes=len(xy), map_edges=len(edges),
                       lines=tuple(lines), node_xy=xy, edges=edges, truth_xy=truth[:, :2] if len(truth) else None,

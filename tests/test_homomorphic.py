@@ -71,18 +71,24 @@ def test_smooth_illumination_is_attenuated(strength: float) -> None:
     assert after < 0.75 * before, (before, after)
 
 
-def test_global_gain_removed_by_minmax() -> None:
+@pytest.mark.parametrize("normalisation", ["minmax", "log-zscore"])
+def test_global_gain_removed_by_normalisation(normalisation: str) -> None:
     images = scene(1)[0]
-    filt = HomomorphicFilter(ROBUST, (ROWS, COLS))
+    params = HomomorphicParams.from_dict({"preset": "robust", "normalisation": normalisation})
+    filt = HomomorphicFilter(params, (ROWS, COLS))
     # ln(eps + g f) is not exactly ln g + ln f; keep eps negligible for this check.
     filt_tiny_eps = HomomorphicFilter(
-        HomomorphicParams.from_dict({"preset": "robust", "eps": 1e-6}), (ROWS, COLS)
+        HomomorphicParams.from_dict({"preset": "robust", "eps": 1e-6,
+                                     "normalisation": normalisation}), (ROWS, COLS)
     )
     np.testing.assert_allclose(
         filt_tiny_eps.apply(0.5 * images), filt_tiny_eps.apply(images), atol=1e-4
     )
     out = filt.apply(images)
-    assert out.min() == pytest.approx(0.0) and out.max() == pytest.approx(1.0)
+    if normalisation == "minmax":
+        assert out.min() == pytest.approx(0.0) and out.max() == pytest.approx(1.0)
+    else:
+        assert out.mean() == pytest.approx(0.0, abs=1e-5) and out.std() == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("vertical", list(VerticalBoundary))

@@ -21,7 +21,7 @@ from appmap.imagecodec import encode_compressed
 from appmap.mcaplog import LogWriter
 from appmap.records import Pose2D
 from recorders.sim import render as sim_render
-from recorders.sim.scene import LIGHTINGS, build_scene
+from recorders.sim.scene import LIGHTINGS, build_scene, walking_people
 from recorders.sim.sets import get_set, grid_positions
 
 __all__ = ["SimOptions", "OdometryNoise", "drive_poses", "integrate_odometry", "record_sim",
@@ -156,7 +156,7 @@ def record_sim(options: SimOptions, output: str | Path) -> str:
     scene = build_scene(image_set, options.lighting, options.seed)
     renderer = sim_render.Renderer(scene)
     noise_rng = np.random.default_rng(options.seed + 3)
-    people = sim_render.walking_people(scene, options.occluders, options.seed) \
+    people = walking_people(scene, options.occluders, options.seed) \
         if options.occluders else None
     with LogWriter(output) as writer:
         writer.add_metadata(METADATA_NAME, camera.to_metadata())
