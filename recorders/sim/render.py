@@ -461,7 +461,8 @@ def _panorama_rays(rows: int, cols: int, emin_deg: float, emax_deg: float, ss: i
 def _catadioptric_rays(width: int, height: int, cx: float, cy: float, r_in: float,
                        r_out: float, emin_deg: float, emax_deg: float, ss: int) -> _Rays:
     if not 0 <= r_in < r_out:
-        raise AppmapError(f"catadioptric radii must satisfy 0 <= inner < outer, got {r_in}, {r_out}")
+        raise AppmapError(
+            f"catadioptric radii must satisfy 0 <= inner < outer, got {r_in}, {r_out}")
     emin, emax = math.radians(emin_deg), math.radians(emax_deg)
     off = _offsets(ss)
     u = (np.arange(width)[:, None] + off[None, :]).reshape(-1)

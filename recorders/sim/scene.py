@@ -278,7 +278,7 @@ def _materials(rng: np.random.Generator) -> dict[str, Material]:
         "dark_wood": Material(tex.wood((256, 256), s + 10, (0.42, 0.26, 0.14), (0.22, 0.12, 0.06)),
                               0.8),
         "metal": Material(tex.noise((64, 64), s + 11, (0.55, 0.58, 0.6), 0.03, 8.0), 0.5),
-        "white": Material(tex.noise((64, 64), s + 12, (0.88, 0.88, 0.86), 0.02, 8.0), 0.5),
+        "white": Material(tex.noise((64, 64), s + 12, (0.8, 0.8, 0.78), 0.02, 8.0), 0.5),
         "fabric": Material(tex.noise((64, 64), s + 13, tuple(rng.uniform(0.2, 0.6, 3)), 0.12,
                                      3.0), 0.3),
         "stone_top": Material(tex.tint(tex.photo("gravel"), (0.15, 0.15, 0.16), (0.5, 0.5, 0.5)),
@@ -407,7 +407,8 @@ def _photo_decal(name: str, face: int, u_mid: float, v_mid: float, width: float)
                  (v_mid - height / 2, v_mid + height / 2), framed)
 
 
-def _window_texture(glass: Colour, frame: Colour = (0.92, 0.92, 0.9)) -> tuple[np.ndarray, np.ndarray]:
+def _window_texture(glass: Colour,
+                    frame: Colour = (0.92, 0.92, 0.9)) -> tuple[np.ndarray, np.ndarray]:
     """Albedo and glow of a window: a frame with a cross bar around glowing glass."""
     h, w = 96, 96
     bar = np.zeros((h, w), dtype=bool)
@@ -492,7 +493,7 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
     furniture: list[Box] = []
     occupied: dict[int, list[tuple[float, float, float]]] = {w: [] for w in range(4)}
     for window in windows:
-        occupied[wall].append((*window.u_range_m, 0.0))
+        occupied[window.face].append((*window.u_range_m, 0.0))
     mid_x = 0.5 * (room_lo[0] + room_hi[0])
     for wall in (2, 3, 0, 1):
         if band[wall] < 0.1:
@@ -521,7 +522,7 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
     decals: list[Decal] = []
     used: dict[int, list[tuple[float, float, float]]] = {w: [] for w in range(4)}
     for window in windows:
-        used[wall].append((*window.u_range_m, 1.0))
+        used[window.face].append((*window.u_range_m, 1.0))
 
     def try_place(wall, width, z0, below, attempts=12):
         a0, a1 = wall_range(wall)
@@ -555,16 +556,16 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
         place = try_place(wall, width, z_mid - h / 2, z_mid - h / 2 - 0.05)
         if place is not None:
             decals.append(_photo_decal(name, wall, 0.5 * (place[0] + place[1]), z_mid, width))
+    if style.kinds_high_x:  # the combined area: kitchen tiles on the low-x half, parquet beyond
+        decals.append(Decal(4, (mid_x, room_hi[0]), (room_lo[1], room_hi[1]),
+                            _tiled(mats["parquet"], room_hi[0] - mid_x, room_hi[1] - room_lo[1])))
+
     if style.rug:
         rx, ry = float(rng.uniform(1.2, 2.0)), float(rng.uniform(0.8, 1.4))
         cx, cy = float(rng.uniform(0, ex)), float(rng.uniform(0, ey))
         rug = tex.stripes((64, 128), 10, tuple(rng.uniform(0.2, 0.6, 3)),
                           tuple(rng.uniform(0.4, 0.8, 3)))
         decals.append(Decal(4, (cx - rx / 2, cx + rx / 2), (cy - ry / 2, cy + ry / 2), rug))
-    if style.kinds_high_x:  # the combined area: kitchen tiles on the low-x half, parquet beyond
-        decals.append(Decal(4, (mid_x, room_hi[0]), (room_lo[1], room_hi[1]),
-                            _tiled(mats["parquet"], room_hi[0] - mid_x, room_hi[1] - room_lo[1])))
-
     # lamps: ceiling fixtures spread over the room (about one per 10 m2) and one wall sconce
     lamp_sites: list[Vec3] = []
     fixtures: list[tuple[Vec3, Vec3]] = []
@@ -609,8 +610,8 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
         mid[axis] = room_lo[axis] if window.face % 2 == 0 else room_hi[axis]
         mid[1 - axis] = 0.5 * sum(window.u_range_m)
         mid[2] = 0.5 * sum(window.v_range_m)
-        area = (window.u_range_m[1] - window.u_range_m[0]) * (window.v_range_m[1] - window.v_range_m[0])
-        sky += area / float(np.sum((mid - centre) ** 2))
+        (u0, u1), (v0, v1) = window.u_range_m, window.v_range_m
+        sky += (u1 - u0) * (v1 - v0) / float(np.sum((mid - centre) ** 2))
     sky_radiance = float(np.clip(1.2 / max(sky, 1e-6), 1.5, 8.0))
 
     sun_dir = _sun_direction(windows[0], rng)
@@ -623,13 +624,10 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
 def _tiled(material: Material, width_m: float, height_m: float) -> np.ndarray:
     """A decal texture holding ``material`` tiled over ``width_m`` x ``height_m``."""
     t = material.texture
-    reps_x = max(1, math.ceil(width_m / material.repeat_m))
-    reps_y = max(1, math.ceil(height_m / (material.repeat_m * t.shape[0] / t.shape[1])))
-    big = np.tile(t, (reps_y, reps_x, 1))
-    keep_x = int(round(big.shape[1] * width_m / (reps_x * material.repeat_m)))
-    keep_y = int(round(big.shape[0] * height_m / (reps_y * material.repeat_m * t.shape[0] / t.shape[1])))
-    # the floor's v axis is +y; a decal's row 0 is its high-v edge
-    return np.ascontiguousarray(big[:max(1, keep_y), :max(1, keep_x)][::-1])
+    px_per_m = t.shape[1] / material.repeat_m
+    ix = np.arange(max(1, round(width_m * px_per_m))) % t.shape[1]
+    iy = np.arange(max(1, round(height_m * px_per_m))) % t.shape[0]
+    return np.ascontiguousarray(t[iy[:, None], ix[None, :]])
 
 
 def _sun_direction(window: Window, rng: np.random.Generator) -> Vec3:
