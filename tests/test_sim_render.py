@@ -142,8 +142,7 @@ def test_yaw_by_whole_columns_rolls_content_to_lower_columns(renderer, k):
     after = _pano(renderer, 1.0, 2.0, 0.2 + k * 2 * math.pi / COLS)
     expected = np.roll(before, -k, axis=1)
     err = np.abs(after.astype(int) - expected.astype(int))
-    assert err.mean() < 0.5
-    assert np.mean(err <= 2) > 0.99
+    assert err.mean() < 0.1 and err.max() <= 3  # equal up to float rounding of directions
     assert _diff(after, before) > 5 * err.mean() + 1  # the roll is not trivially the identity
 
 
