@@ -96,6 +96,8 @@ class Pipeline:
             self.map = TopologicalMap(config.map)
         self.localizer: Localizer | None = None
         self.sink.camera(camera.image_shape)
+        if reference is not None:
+            self.sink.reference_map(np.asarray(reference.xy), np.asarray(reference.edges))
 
     def process(self, frame: Frame) -> FrameResult:
         timings: dict[str, float] = {}

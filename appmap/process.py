@@ -172,13 +172,17 @@ def truth_step(truth_xy: np.ndarray) -> float:
     return float(np.median(d[:, 1]))
 
 
-def map_quality(xy: np.ndarray, truth_xy: np.ndarray, edges: np.ndarray):
-    """(MapQuality, map positions aligned to the truth by a similarity transform)."""
+def map_quality(xy: np.ndarray, truth_xy: np.ndarray, edges: np.ndarray, metric: bool):
+    """(MapQuality, ground truth brought into the map's frame by a similarity transform).
+
+    A metric map (built with odometry) is aligned by a proper rotation; an appearance-only map
+    is defined up to a mirror image, so a reflection is allowed there."""
     from appmap.mapmetrics import align_similarity, evaluate_map
     step = truth_step(truth_xy)
-    quality = evaluate_map(xy, truth_xy, edges, step=step if step > 0 else None)
-    aligned = align_similarity(xy, truth_xy)[0]
-    return quality, aligned
+    quality = evaluate_map(xy, truth_xy, edges, step=step if step > 0 else None,
+                           allow_reflection=not metric)
+    truth_in_map = align_similarity(truth_xy, xy, allow_reflection=not metric)[0]
+    return quality, truth_in_map
 
 
 def describe_quality(q, metric: bool) -> str:
@@ -246,13 +250,14 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
                 f"@{k} {v:.3f}" for k, v in recall.items()))
     lines += localization_stats(errors)
     if reference is None and len(xy) >= 3 and not np.isnan(truth[:, 0]).any():
-        quality, aligned = map_quality(xy, truth[:, :2], edges)
-        lines.append(describe_quality(quality, metric=config.use_odometry and
-                                      replay.odometry is not None and len(replay.odometry) > 0))
+        metric = (config.use_odometry and replay.odometry is not None
+                  and len(replay.odometry) > 0)
+        quality, aligned = map_quality(xy, truth[:, :2], edges, metric)
+        lines.append(describe_quality(quality, metric))
     summary = Summary(frames_in_log=report.frames_in_log, frames_used=report.frames_used,
                       skipped=dict(report.skipped), map_nodes=len(xy), map_edges=len(edges),
                       lines=tuple(lines), node_xy=xy, edges=edges, truth_xy=truth[:, :2] if len(truth) else None,
-                      aligned_xy=aligned)
+                      truth_in_map=aligned)
     sink.finish(summary)
     if report.frames_used == 0:
         raise AppmapError(f"{log_path}: none of its {report.frames_in_log} frames could be used "

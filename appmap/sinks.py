@@ -61,11 +61,13 @@ class Summary:
     node_xy: np.ndarray | None = field(default=None, repr=False)    # (n, 2) final map
     edges: np.ndarray | None = field(default=None, repr=False)      # (m, 2) final springs
     truth_xy: np.ndarray | None = field(default=None, repr=False)   # (n, 2) per map node
-    aligned_xy: np.ndarray | None = field(default=None, repr=False)  # map aligned to truth
+    #: ground truth of each node brought into the map's frame (similarity alignment)
+    truth_in_map: np.ndarray | None = field(default=None, repr=False)
 
 
 class Sink(Protocol):
     def camera(self, frame_shape: tuple[int, ...]) -> None: ...
+    def reference_map(self, positions: np.ndarray, edges: np.ndarray) -> None: ...
     def frame(self, result: FrameResult) -> None: ...
     def warning(self, stamp_ns: int | None, text: str) -> None: ...
     def finish(self, summary: Summary) -> None: ...
@@ -75,6 +77,9 @@ class NullSink:
     """Listens to nothing."""
 
     def camera(self, frame_shape: tuple[int, ...]) -> None:
+        pass
+
+    def reference_map(self, positions: np.ndarray, edges: np.ndarray) -> None:
         pass
 
     def frame(self, result: FrameResult) -> None:

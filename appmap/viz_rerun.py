@@ -60,9 +60,10 @@ def blueprint() -> rrb.Blueprint:
                 row_shares=[4, 1],
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="Pose error", origin="errors"),
+                rrb.TimeSeriesView(name="Position error (m)", origin="errors/position_m"),
+                rrb.TimeSeriesView(name="Heading error (deg)", origin="errors/heading_deg"),
                 rrb.TimeSeriesView(name="Descriptor distance", origin="descriptor/distance"),
-                rrb.TimeSeriesView(name="Relaxation energy", origin="map/energy"),
+                rrb.TimeSeriesView(name="Relaxation energy", origin="map/energy/final"),
                 rrb.TimeSeriesView(name="Stage timing (ms)", origin="timing"),
             ),
             column_shares=[2, 3, 2],
@@ -133,6 +134,11 @@ class RerunSink:
     def camera(self, frame_shape: tuple[int, ...]) -> None:
         pass
 
+    def reference_map(self, positions: np.ndarray, edges: np.ndarray) -> None:
+        self._last_map = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
+        self.rec.set_time("frame", sequence=0)
+        self._log_graph(self._last_map, np.asarray(edges, dtype=np.int64).reshape(-1, 2))
+
     def _time(self, index: int, stamp_ns: int) -> None:
         self.rec.set_time("frame", sequence=index)
         self.rec.set_time("log_time", timestamp=np.datetime64(int(stamp_ns), "ns"))
@@ -174,11 +180,6 @@ class RerunSink:
         else:
             pos = np.asarray(result.position, dtype=np.float32)
             self.rec.log("descriptor/magnitude", rr.Image(_to_u8(pos[None, :])))
-
-    def _map_positions(self, result: FrameResult) -> np.ndarray | None:
-        if result.map is not None:
-            return np.asarray(result.map.positions, dtype=np.float32)
-        return self._last_map
 
     def _log_map(self, result: FrameResult) -> None:
         snap = result.map
@@ -233,11 +234,11 @@ class RerunSink:
         if summary.node_xy is not None and len(summary.node_xy):
             self._log_graph(np.asarray(summary.node_xy, dtype=np.float32),
                             np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2))
-        if summary.aligned_xy is not None and summary.truth_xy is not None:
-            truth = np.asarray(summary.truth_xy, dtype=np.float32)
-            aligned = np.asarray(summary.aligned_xy, dtype=np.float32)
+        if summary.truth_in_map is not None and summary.node_xy is not None:
+            truth = np.asarray(summary.truth_in_map, dtype=np.float32)
+            nodes = np.asarray(summary.node_xy, dtype=np.float32)
             rec.log("map/truth", rr.Points2D(truth, colors=[_TRUTH], radii=[0.025]))
-            rec.log("map/truth_links", rr.LineStrips2D(np.stack([aligned, truth], axis=1),
+            rec.log("map/truth_links", rr.LineStrips2D(np.stack([nodes, truth], axis=1),
                                                        colors=[_TRUTH], radii=[0.004]))
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
