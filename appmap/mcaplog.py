@@ -35,7 +35,8 @@ from appmap.records import Pose2D
 
 __all__ = [
     "IMAGE", "COMPRESSED_IMAGE", "ODOMETRY", "POSE_STAMPED", "TF", "DEFAULT_TOPICS",
-    "ChannelInfo", "Damage", "LogScanner", "LogWriter", "decode", "yaw_from_quaternion",
+    "ChannelInfo", "Damage", "LogScanner", "LogWriter", "decode", "ros_type",
+    "yaw_from_quaternion",
     "pose_of", "scan_summary",
 ]
 
@@ -237,6 +238,11 @@ def breakup_chunk_checked(chunk: Chunk) -> list[Any]:
                   message_start_time=chunk.message_start_time, uncompressed_crc=0,
                   uncompressed_size=len(data))
     return breakup_chunk(plain, validate_crc=False)
+
+
+def ros_type(msgtype: str) -> Any:
+    """The message class of a ROS 2 Humble type, e.g. ``ros_type(IMAGE)(...)``."""
+    return _TYPESTORE.types[msgtype]
 
 
 def decode(msgtype: str, data: bytes) -> Any:

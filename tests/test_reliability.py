@@ -1,0 +1,154 @@
+"""Bad logs, bad frames and damaged files: clear answers, nothing readable lost."""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from appmap import mcaplog
+from appmap.camera import METADATA_NAME, CameraModel
+from appmap.errors import AppmapError, MapFileError
+from appmap.imagecodec import encode_compressed
+from appmap.mapfile import MapData, load_map, save_map
+from appmap.records import Pose2D
+from appmap.replay import Replay
+from tests.conftest import smooth_panorama, write_log
+
+CAM = CameraModel.panoramic(56, 256, -45, 25)
+
+
+def _raw_image(stamp: int, image: np.ndarray, encoding: str) -> object:
+    Image = mcaplog.ros_type(mcaplog.IMAGE)
+    Header = mcaplog.ros_type("std_msgs/msg/Header")
+    Time = mcaplog.ros_type("builtin_interfaces/msg/Time")
+    return Image(header=Header(stamp=Time(sec=0, nanosec=stamp), frame_id="camera"),
+                 height=image.shape[0], width=image.shape[1], encoding=encoding,
+                 is_bigendian=0, step=image.shape[1] * (image.ndim == 3 and 3 or 1),
+                 data=np.ascontiguousarray(image).reshape(-1))
+
+
+def test_bad_frames_are_skipped_with_counted_reasons(tmp_path: Path, caplog) -> None:
+    path = tmp_path / "mixed.mcap"
+    good = smooth_panorama()
+    with mcaplog.LogWriter(path) as w:
+        w.add_metadata(METADATA_NAME, CAM.to_metadata())
+        w.write_image(10, good)
+        w.write_message(mcaplog.DEFAULT_TOPICS[mcaplog.IMAGE], mcaplog.IMAGE, 20,
+                        _raw_image(20, good, "yuv422"))               # unsupported encoding
+        w.write_image(30, smooth_panorama(40, 256))                    # wrong size
+        w.write_image(40, good)
+        w.write_image(40, good)                                        # duplicated stamp
+        w.write_image(35, good)                                        # out of order
+        w.write_image(50, good)
+    with caplog.at_level(logging.WARNING):
+        replay = Replay(path)
+        frames = list(replay)
+    assert [f.stamp_ns for f in frames] == [10, 35, 40, 50]
+    skipped = replay.report.skipped
+    assert sum(skipped.values()) == 3
+    assert any("unsupported image encoding 'yuv422'" in r for r in skipped)
+    assert any("differs from the camera model" in r for r in skipped)
+    assert any("duplicated" in r for r in skipped)
+    assert replay.report.reordered == 1
+    assert any("skipping frame" in m for m in caplog.messages)
+
+
+def test_undecodable_compressed_frame_is_skipped(tmp_path: Path) -> None:
+    path = tmp_path / "c.mcap"
+    img = np.stack([smooth_panorama()] * 3, axis=-1)
+    with mcaplog.LogWriter(path) as w:
+        w.add_metadata(METADATA_NAME, CAM.to_metadata())
+        w.write_compressed_image(1, encode_compressed(img, "jpeg"), "jpeg")
+        w.write_compressed_image(2, b"\xff\xd8\xff garbage", "jpeg")
+        w.write_compressed_image(3, encode_compressed(img, "png"), "png")
+    replay = Replay(path)
+    assert [f.stamp_ns for f in replay] == [1, 3]
+    assert any("cannot decode" in r for r in replay.report.skipped)
+
+
+def test_nan_odometry_is_ignored(tmp_path: Path) -> None:
+    path = tmp_path / "nan.mcap"
+    with mcaplog.LogWriter(path) as w:
+        w.add_metadata(METADATA_NAME, CAM.to_metadata())
+        Odom = mcaplog.ros_type(mcaplog.ODOMETRY)
+        for i in range(3):
+            w.write_image(i * 100, smooth_panorama(seed=i))
+        w.write_odometry(0, Pose2D(0, 0, 0))
+        bad = mcaplog.decode(mcaplog.ODOMETRY, bytes(mcaplog._TYPESTORE.serialize_cdr(
+            Odom(header=mcaplog._header(100, "odom"), child_frame_id="base_link",
+                 pose=mcaplog.ros_type("geometry_msgs/msg/PoseWithCovariance")(
+                     pose=mcaplog._pose(Pose2D(1, 1, 0)), covariance=np.zeros(36)),
+                 twist=mcaplog.ros_type("geometry_msgs/msg/TwistWithCovariance")(
+                     twist=mcaplog.ros_type("geometry_msgs/msg/Twist")(
+                         linear=mcaplog.ros_type("geometry_msgs/msg/Vector3")(x=0., y=0., z=0.),
+                         angular=mcaplog.ros_type("geometry_msgs/msg/Vector3")(x=0., y=0., z=0.)),
+                     covariance=np.zeros(36))), mcaplog.ODOMETRY)))
+        bad.pose.pose.position.x = math.nan
+        w.write_message("/odom", mcaplog.ODOMETRY, 100, bad)
+        w.write_odometry(200, Pose2D(0.2, 0, 0))
+    frames = list(Replay(path, tolerance_ns=50))
+    assert frames[0].odom is not None and frames[2].odom is not None
+    assert frames[1].odom is None  # its only sample within tolerance was NaN
+
+
+def test_map_file_validation(tmp_path: Path) -> None:
+    n = 4
+    data = MapData(params={"descriptor": "fourier"}, position=np.ones((n, 8), np.float32),
+                   orientation=np.ones((n, 2, 3), np.complex64),
+                   stamps_ns=np.arange(n, dtype=np.int64), xy=np.zeros((n, 2)),
+                   edges=np.array([[0, 1], [1, 2]]), truth=np.full((n, 3), np.nan))
+    path = tmp_path / "m.map"
+    save_map(path, data)
+    back = load_map(path)
+    np.testing.assert_array_equal(back.position, data.position)
+    assert back.params == data.params
+    raw = path.read_bytes()
+    (tmp_path / "cut.map").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(MapFileError):
+        load_map(tmp_path / "cut.map")
+    (tmp_path / "text.map").write_text("hello")
+    with pytest.raises(MapFileError):
+        load_map(tmp_path / "text.map")
+    # an object array would need pickle: refused, never unpickled
+    np.savez(tmp_path / "pickled.npz", header=np.frombuffer(b'{"format": "appmap-map", '
+             b'"version": 1}', dtype=np.uint8), position=np.array([object()], dtype=object))
+    with pytest.raises(MapFileError):
+        load_map(tmp_path / "pickled.npz")
+
+
+@pytest.fixture(scope="module")
+def valid_log(tmp_path_factory) -> bytes:
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 255, (56, 256), dtype=np.uint8) for _ in range(16)]
+    poses = [Pose2D(0.1 * i, 0, 0) for i in range(16)]
+    path = write_log(tmp_path_factory.mktemp("v") / "v.mcap", frames, CAM, poses,
+                     chunk_size=20_000)
+    return path.read_bytes()
+
+
+@settings(max_examples=60, deadline=5000, suppress_health_check=[HealthCheck.too_slow,
+          HealthCheck.function_scoped_fixture])
+@given(cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0.0, 1.0),
+                                                          st.integers(1, 255)), max_size=6))
+def test_reader_survives_truncation_and_byte_flips(valid_log: bytes, tmp_path: Path,
+                                                   cut: float, flips) -> None:
+    data = bytearray(valid_log[: int(len(valid_log) * cut)])
+    for where, xor in flips:
+        if data:
+            data[int(where * (len(data) - 1))] ^= xor
+    path = tmp_path / "fuzz.mcap"
+    path.write_bytes(bytes(data))
+    try:
+        replay = Replay(path)
+        frames = list(replay)
+    except AppmapError:
+        return
+    assert len(frames) <= 16
+    for frame in frames:
+        assert frame.image.shape == (56, 256)
