@@ -105,6 +105,9 @@ class CaptureStats:
     finished : bool
         The log was closed with its summary and ``appmap.recording`` record (False after a
         write error: then only its complete chunks are readable).
+    frames_readable : int or None
+        After a write error, the frames the log still holds (those of its complete chunks;
+        the frames of the chunk being written when the disk filled are lost). None otherwise.
     """
 
     output: Path
@@ -122,6 +125,7 @@ class CaptureStats:
     stop_reason: StopReason | None = None
     message: str = ""
     finished: bool = False
+    frames_readable: int | None = None
 
     @property
     def fps(self) -> float:
@@ -335,7 +339,7 @@ class _Recorder:
         self.stop.set(StopReason.WRITE_ERROR, f"errno {exc.errno}: {text}")
 
     # ------------------------------------------------------------------ snapshots
-    def stats(self, finished: bool = False) -> CaptureStats:
+    def stats(self, finished: bool = False, readable: int | None = None) -> CaptureStats:
         try:
             size = self.writer.path.stat().st_size
         except OSError:
@@ -348,7 +352,7 @@ class _Recorder:
             bytes_written=size, elapsed_s=time.monotonic() - self.t0,
             first_stamp_ns=self.first_stamp, last_stamp_ns=self.last_stamp,
             stop_reason=self.stop.reason if self.stop.is_set() else None,
-            message=self.stop.message, finished=finished)
+            message=self.stop.message, finished=finished, frames_readable=readable)
 
 
 def _install_handlers(stop: _Stop) -> dict[int, object]:
@@ -496,11 +500,26 @@ def record_camera(source: FrameSource, output: str | Path, camera: CameraModel |
         except Exception as exc:  # noqa: BLE001 - the log matters more than the driver
             log.warning("closing the camera failed: %s", exc)
     finished = _finish(rec, camera, compressed, odometry, equirect)
-    stats = rec.stats(finished=finished)
+    readable = None if finished else _readable_frames(writer.path)
+    stats = rec.stats(finished=finished, readable=readable)
+    if readable is not None:
+        log.warning("%s holds %d readable frame(s) in complete chunks; `appmap recover` "
+                    "rewrites them as a valid log", writer.path, readable)
     if progress is not None:
         progress(stats)
     log.info("%s: %s", writer.path.name, format_progress(stats))
     return stats
+
+
+def _readable_frames(path: Path) -> int:
+    """Frames in the complete chunks of a log that could not be finished."""
+    from appmap.mcaplog import COMPRESSED_IMAGE, IMAGE, LogScanner
+    try:
+        scanner = LogScanner(path)
+        return sum(1 for channel, *_ in scanner.messages()
+                   if channel.msgtype in (IMAGE, COMPRESSED_IMAGE))
+    except (AppmapError, OSError):
+        return 0
 
 
 def _finish(rec: _Recorder, camera: CameraModel, compressed: str | None,
@@ -510,8 +529,8 @@ def _finish(rec: _Recorder, camera: CameraModel, compressed: str | None,
     if rec.write_failed:
         try:
             writer.close()
-        except OSError:
-            pass  # the summary cannot be written either; the complete chunks remain
+        except Exception:  # noqa: BLE001 - the summary cannot be written; chunks remain
+            pass
         return False
     reason = rec.stop.reason or StopReason.SOURCE_ERROR
     values = {
