@@ -481,12 +481,18 @@ def record_camera(source: FrameSource, output: str | Path, camera: CameraModel |
     previous = _install_handlers(rec.stop)
     capture = threading.Thread(target=rec.capture_loop, name="appmap-capture", daemon=True)
     writing = threading.Thread(target=rec.writer_loop, name="appmap-writer", daemon=True)
+    interrupted: BaseException | None = None
     try:
         writing.start()
         capture.start()
-        while not rec.stop.event.wait(progress_interval_s):
-            if progress is not None:
-                progress(rec.stats())
+        try:
+            while not rec.stop.event.wait(progress_interval_s):
+                if progress is not None:
+                    progress(rec.stats())
+        except BaseException as exc:  # a failing progress callback, KeyboardInterrupt, ...
+            interrupted = exc
+            rec.stop.set(StopReason.SIGNAL if isinstance(exc, KeyboardInterrupt)
+                         else StopReason.SOURCE_ERROR, f"{type(exc).__name__}: {exc}")
         capture.join(source_timeout_s)
         if capture.is_alive():
             log.warning("the camera driver did not return within %.1f s; closing the log "
@@ -500,6 +506,8 @@ def record_camera(source: FrameSource, output: str | Path, camera: CameraModel |
         except Exception as exc:  # noqa: BLE001 - the log matters more than the driver
             log.warning("closing the camera failed: %s", exc)
     finished = _finish(rec, camera, compressed, odometry, equirect)
+    if interrupted is not None:
+        raise interrupted
     readable = None if finished else _readable_frames(writer.path)
     stats = rec.stats(finished=finished, readable=readable)
     if readable is not None:

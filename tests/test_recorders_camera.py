@@ -370,3 +370,47 @@ def test_find_mirror_on_a_synthetic_donut(geometry: tuple, tmp_path: Path) -> No
 def test_find_mirror_refuses_a_blank_frame() -> None:
     with pytest.raises(RecorderError, match="no mirror found"):
         find_mirror(np.full((240, 320), 10, np.uint8))
+
+
+# --------------------------------------------------------------------------- compressed frames
+
+
+def test_compressed_frames(tmp_path: Path) -> None:
+    originals = make_sequence(tmp_path / "frames", 4)
+    pattern = str(tmp_path / "frames" / "*.png")
+    png = record_camera(OpenCVDriver(pattern), tmp_path / "png.mcap", CAM, compressed="png")
+    assert png.frames_written == 4
+    replay = Replay(tmp_path / "png.mcap")
+    assert replay.image_channel.topic == "/camera/omni/image_raw/compressed"
+    for f, rgb in zip(replay, originals):
+        np.testing.assert_array_equal(f.image, rgb)
+    record_camera(OpenCVDriver(pattern), tmp_path / "jpg.mcap", CAM, compressed="jpg")
+    frames = list(Replay(tmp_path / "jpg.mcap"))
+    assert len(frames) == 4 and np.abs(frames[0].image.astype(int) - originals[0]).mean() < 6
+    with pytest.raises(RecorderError, match="not jpeg or png"):
+        record_camera(OpenCVDriver(pattern), tmp_path / "x.mcap", CAM, compressed="webp")
+    if RERUN is not None:
+        env = {"CI": "1", "PATH": "/usr/bin:/bin"}
+        rrd = tmp_path / "jpg.rrd"
+        subprocess.run([RERUN, "mcap", "convert", str(tmp_path / "jpg.mcap"), "-o", str(rrd)],
+                       check=True, capture_output=True, env=env, timeout=60)
+        printed = subprocess.run([RERUN, "rrd", "print", str(rrd)], capture_output=True,
+                                 text=True, env=env, timeout=60).stdout
+        assert re.search(r"with 4 rows .* /camera/omni/image_raw/compressed .*EncodedImage:blob",
+                         printed), printed
+
+
+def test_a_failing_progress_callback_still_finishes_the_log(tmp_path: Path) -> None:
+    make_sequence(tmp_path / "frames", 3)
+
+    def progress(stats) -> None:
+        raise ValueError("display gone")
+
+    out = tmp_path / "p.mcap"
+    with pytest.raises(ValueError, match="display gone"):
+        record_camera(OpenCVDriver(str(tmp_path / "frames" / "*.png"), loop=True), out, CAM,
+                      progress=progress, progress_interval_s=0.01)
+    scanner = LogScanner(out)
+    list(scanner.messages())
+    assert scanner.complete
+    assert scanner.metadata[RECORDING_METADATA]["stop_reason"] == "source_error"

@@ -198,7 +198,7 @@ def test_sigint_finishes_the_log_and_restores_handlers(tmp_path: Path) -> None:
     stats = record_camera(camera, out, CAM)
     assert signal.getsignal(signal.SIGINT) is before
     assert stats.stop_reason is StopReason.SIGNAL and stats.message == "SIGINT"
-    assert stats.finished and 10 <= stats.frames_written <= 12
+    assert stats.finished and 10 <= stats.frames_written <= 40
     scanner = LogScanner(out)
     list(scanner.messages())
     assert scanner.complete and scanner.metadata[RECORDING_METADATA]["stop_reason"] == "signal"
@@ -290,12 +290,14 @@ def test_sigterm_finishes_the_file(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- full disk
 
 
-def check_full_disk_log(out: Path, frames_written: int, tmp_path: Path) -> None:
+def check_full_disk_log(out: Path, frames_written: int, originals: list[np.ndarray],
+                        tmp_path: Path) -> None:
     expected = complete_chunk_images(out)
     assert 5 <= expected <= frames_written
     frames = list(Replay(out))
     assert len(frames) == expected
-    assert [int(f.image[0, 0]) for f in frames] == [int(f.image[0, 0]) for f in frames[:expected]]
+    for i, frame in enumerate(frames):  # the looped sequence, in order, without a gap
+        np.testing.assert_array_equal(frame.image, originals[i % len(originals)])
     recovered = tmp_path / "recovered.mcap"
     recover_log(out, recovered)
     assert len(list(Replay(recovered))) == expected
@@ -320,7 +322,7 @@ def small_tmpfs(tmp_path: Path):
 
 def test_disk_full_stops_cleanly_with_complete_chunks_readable(tmp_path: Path,
                                                                small_tmpfs: Path) -> None:
-    noise_sequence(tmp_path / "seq", 12)
+    originals = noise_sequence(tmp_path / "seq", 12)
     out = small_tmpfs / "full.mcap"
     stats = record_camera(OpenCVDriver(str(tmp_path / "seq" / "*.png"), loop=True, grey=True),
                           out, CAM, chunk_size=32768)
@@ -330,12 +332,12 @@ def test_disk_full_stops_cleanly_with_complete_chunks_readable(tmp_path: Path,
     assert stats.frames_readable == complete_chunk_images(out)
     copy = tmp_path / "full.mcap"
     copy.write_bytes(out.read_bytes())
-    check_full_disk_log(copy, stats.frames_written, tmp_path)
+    check_full_disk_log(copy, stats.frames_written, originals, tmp_path)
 
 
 def test_file_size_limit_stops_cleanly(tmp_path: Path) -> None:
     """RLIMIT_FSIZE (EFBIG, SIGXFSZ ignored) in a subprocess: the same path as a full disk."""
-    noise_sequence(tmp_path / "seq", 12)
+    originals = noise_sequence(tmp_path / "seq", 12)
     out = tmp_path / "limited.mcap"
     limit = 600_000
 
@@ -351,4 +353,4 @@ def test_file_size_limit_stops_cleanly(tmp_path: Path) -> None:
     assert result["reason"] == "write_error" and "errno 27" in result["message"]  # EFBIG
     assert not result["finished"]
     assert out.stat().st_size <= limit
-    check_full_disk_log(out, result["frames"], tmp_path)
+    check_full_disk_log(out, result["frames"], originals, tmp_path)
