@@ -243,6 +243,17 @@ class Springs:
 
     # -- construction
     @classmethod
+    def _trusted(cls, i: np.ndarray, j: np.ndarray, rest: np.ndarray, stiffness: np.ndarray,
+                 offset: np.ndarray) -> Springs:
+        """Wrap arrays already known to be valid (int64, float64, contiguous), unchecked;
+        for callers that build many small spring sets from validated storage."""
+        obj = object.__new__(cls)
+        for name, value in (("i", i), ("j", j), ("rest", rest), ("stiffness", stiffness),
+                            ("offset", offset)):
+            object.__setattr__(obj, name, readonly(value))
+        return obj
+
+    @classmethod
     def empty(cls) -> Springs:
         return cls(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
 
@@ -358,6 +369,12 @@ def _check_ends(springs: Springs, n: int) -> None:
                          f"{n} particles")
 
 
+def _median(values: np.ndarray) -> float:
+    """Median of a non-empty 1-D array (the upper middle value for an even count)."""
+    middle = values.shape[0] // 2
+    return float(np.partition(values, middle)[middle])
+
+
 def _fixed_mask(fixed, n: int) -> np.ndarray:
     if fixed is None:
         return np.zeros(n, dtype=bool)
@@ -368,10 +385,10 @@ def _fixed_mask(fixed, n: int) -> np.ndarray:
 
 
 class _System:
-    """Spring arrays prepared once for the time loop (complex layout, merged scatter index)."""
+    """Spring arrays prepared once for the time loop (complex layout, scatter indices)."""
 
-    __slots__ = ("n", "si", "sj", "k", "l0", "d", "has_rest", "has_offset", "scatter",
-                 "free", "kappa", "drag")
+    __slots__ = ("n", "si", "sj", "k", "l0", "d", "kd", "has_rest", "has_offset", "to_j",
+                 "to_i", "free", "kappa", "drag")
 
     def __init__(self, springs: Springs, n: int, free: np.ndarray | None, params: SpringParams):
         self.n = n
@@ -381,9 +398,10 @@ class _System:
         self.d = springs.offset.view(np.complex128)[:, 0] if len(springs) else np.zeros(0, complex)
         self.has_rest = bool(np.any(self.l0 > 0))
         self.has_offset = bool(np.any(self.d != 0))
-        # Force on i is -f and on j is +f: one bincount over interleaved (re, im) slots.
-        ends = np.concatenate([self.sj, self.si])
-        self.scatter = np.stack([2 * ends, 2 * ends + 1], axis=1).reshape(-1)
+        self.kd = self.k * self.d
+        # Force on i is -f and on j is +f, scattered on interleaved (re, im) slots.
+        self.to_j = np.stack([2 * self.sj, 2 * self.sj + 1], axis=1).reshape(-1)
+        self.to_i = np.stack([2 * self.si, 2 * self.si + 1], axis=1).reshape(-1)
         self.free = free  # float mask, or None when nothing is fixed
         self.kappa = params.damping
         self.drag = params.drag
@@ -393,26 +411,49 @@ class _System:
         if self.si.shape[0] == 0:
             acc = -self.drag * w if self.drag else np.zeros(self.n, complex)
             return (acc * self.free if self.free is not None else acc), 0.0
-        e = z[self.si] - z[self.sj]
-        rho = e - self.d if self.has_offset else e
+        e = z.take(self.si) - z.take(self.sj)
         if self.has_rest:
             length = np.abs(e)
-            zero = length == 0
-            if zero.any():  # direction undefined: push coincident ends apart along +x
-                e = np.where(zero, 1.0, e)
-                length = np.where(zero, 1.0, length)
-            rho = rho - (self.l0 / length) * e
+            np.maximum(length, 1e-300, out=length)
+            rho = (1.0 - self.l0 / length) * e
+        else:
+            rho = e
+        if self.has_offset:
+            rho -= self.d
         f = self.k * rho
         potential = 0.5 * float(np.vdot(rho, f).real)
         if self.kappa:
-            f = f + self.kappa * (w[self.si] - w[self.sj])
-        weights = np.concatenate([f, -f]).view(np.float64)
-        acc = np.bincount(self.scatter, weights, 2 * self.n).view(np.complex128)
+            dw = w.take(self.si) - w.take(self.sj)
+            if self.kappa != 1.0:
+                dw *= self.kappa
+            f += dw
+        fv = f.view(np.float64)
+        acc = np.bincount(self.to_j, fv, 2 * self.n)
+        acc -= np.bincount(self.to_i, fv, 2 * self.n)
+        acc = acc.view(np.complex128)
         if self.drag:
             acc -= self.drag * w
         if self.free is not None:
             acc *= self.free
         return acc, potential
+
+    def separate(self, z: np.ndarray, scale: float) -> None:
+        """Move apart the ends of springs with a rest length that coincide (their direction,
+        hence their force, is undefined): the free end steps ``1e-6 * scale`` along +x."""
+        if not self.has_rest:
+            return
+        e = z[self.si] - z[self.sj]
+        stuck = np.flatnonzero((e == 0) & (self.l0 > 0))
+        for s in stuck:
+            a, b = int(self.si[s]), int(self.sj[s])
+            if z[a] != z[b]:
+                continue
+            free_a = self.free is None or self.free[a] > 0
+            free_b = self.free is None or self.free[b] > 0
+            if free_a:
+                z[a] += 1e-6 * scale
+            elif free_b:
+                z[b] -= 1e-6 * scale
 
 
 def energy(positions: np.ndarray, velocities: np.ndarray | None, springs: Springs) -> float:
@@ -445,11 +486,13 @@ def stable_step(springs: Springs, n: int, params: SpringParams,
                 fixed: np.ndarray | None = None) -> float:
     """Largest step for which the integrator of :func:`relax` is stable, from Gershgorin bounds.
 
-    For a mode with stiffness ``w2`` and damping ``c`` the update of eq. 4 is stable when
-    ``dT * c < 2`` and ``dT * w2 < 2 c``. With per-spring stiffness ``k``, relative damping
-    ``kappa`` and drag ``g``, the damping eigenvalues are below ``2 kappa deg_max + g`` and the
-    ratio ``w2 / c`` below ``k_max / kappa`` (or ``2 sum_k_max / g`` without relative
-    damping). Returns ``inf`` when nothing moves.
+    For a mode with squared frequency ``w2`` and damping ``c`` the update of eq. 4 is stable
+    when ``dT * c < 2`` and ``dT * w2 < 2 c`` (Jury's test on its 2x2 transition matrix).
+    With per-spring stiffness ``k``, relative damping ``kappa`` and drag ``g``, the damping
+    eigenvalues are below ``2 kappa deg_max + g`` and, for uniform stiffness, the second
+    condition holds for every mode when ``dT < 2 kappa / k_max + 2 g / w2_max`` with
+    ``w2_max = 2 max_i sum_k``. A heuristic for mixed stiffnesses and for the geometric
+    stiffness of scalar springs; :func:`relax` still watches for divergence.
 
     Parameters
     ----------
@@ -462,7 +505,7 @@ def stable_step(springs: Springs, n: int, params: SpringParams,
     Returns
     -------
     float
-        Step bound (time units), before ``params.step_safety``.
+        Step bound (time units), before ``params.step_safety``; ``inf`` when nothing bounds it.
     """
     if len(springs) == 0:
         return 2.0 / params.drag if params.drag else math.inf
@@ -472,14 +515,12 @@ def stable_step(springs: Springs, n: int, params: SpringParams,
         return math.inf
     ends = np.concatenate([springs.i[moving], springs.j[moving]])
     degree = np.bincount(ends, minlength=n)[free].max()
-    ksum = np.bincount(ends, np.tile(springs.stiffness[moving], 2), minlength=n)[free].max()
-    kmax = springs.stiffness[moving].max()
-    bound = 2.0 / (2.0 * params.damping * degree + params.drag) if (
-        params.damping or params.drag) else math.inf
-    if params.damping and kmax > 0:
-        bound = min(bound, 2.0 * params.damping / kmax)
-    elif params.drag and ksum > 0:
-        bound = min(bound, params.drag / ksum)
+    w2_max = 2.0 * np.bincount(ends, np.tile(springs.stiffness[moving], 2), minlength=n)[free].max()
+    k_max = springs.stiffness[moving].max()
+    c_max = 2.0 * params.damping * degree + params.drag
+    bound = 2.0 / c_max if c_max > 0 else math.inf
+    if k_max > 0:
+        bound = min(bound, 2.0 * params.damping / k_max + 2.0 * params.drag / w2_max)
     return float(bound)
 
 
@@ -524,17 +565,18 @@ def relax(positions: np.ndarray, springs: Springs, params: SpringParams = Spring
         w *= free
     system = _System(springs, n, free, params)
 
-    lengths = np.concatenate([springs.rest[springs.rest > 0],
-                              np.abs(system.d[system.d != 0])])
+    lengths = springs.rest + np.abs(system.d)  # one of the two is zero
+    lengths = lengths[lengths > 0]
     span = float(np.ptp(pos, axis=0).max()) if n else 0.0
-    scale = float(np.median(lengths)) if lengths.size else (span or 1.0)
-    k_med = float(np.median(springs.stiffness)) if len(springs) else 1.0
-    speed_tol2 = (params.speed_tol * scale) ** 2
-    force_tol2 = (params.force_tol * max(k_med, 1e-300) * scale) ** 2
+    scale = _median(lengths) if lengths.size else (span or 1.0)
+    k_med = _median(springs.stiffness) if len(springs) else 1.0
+    speed_tol = params.speed_tol * scale
+    force_tol = params.force_tol * max(k_med, 1e-300) * scale
     jump_limit = 10.0 * (span + scale)
     h_cap = (params.step_safety * stable_step(springs, n, params, fixed_mask)
              if params.limit_step else math.inf)
 
+    system.separate(z, scale)
     acc, potential = system.forces(z, w)
     e0 = potential + 0.5 * float(np.vdot(w, w).real)
     energies = [e0]
@@ -542,11 +584,11 @@ def relax(positions: np.ndarray, springs: Springs, params: SpringParams = Spring
     floor = 1e-12 * e0 + 1e-300
     checkpoint = (0, z.copy(), w.copy())
     xi, s, retries, diverged, gave_up = params.xi, 0, 0, False, False
+    check = 4  # steps between at-rest and runaway tests (the energy is tested every step)
 
     def at_rest() -> bool:
-        return (float(np.max(w.real * w.real + w.imag * w.imag, initial=0.0)) <= speed_tol2
-                and float(np.max(acc.real * acc.real + acc.imag * acc.imag, initial=0.0))
-                <= force_tol2)
+        return (float(np.abs(w).max(initial=0.0)) <= speed_tol
+                and float(np.abs(acc).max(initial=0.0)) <= force_tol)
 
     converged = at_rest()
     while not converged and s < params.s_tot:
@@ -555,10 +597,11 @@ def relax(positions: np.ndarray, springs: Springs, params: SpringParams = Spring
         w += h * acc
         s += 1
         acc, potential = system.forces(z, w)
-        speed2 = float(np.max(w.real * w.real + w.imag * w.imag, initial=0.0))
         e = potential + 0.5 * float(np.vdot(w, w).real)
-        if not (math.isfinite(e) and e <= params.growth * e_best + floor
-                and math.sqrt(speed2) * h <= jump_limit):
+        bad = not (math.isfinite(e) and e <= params.growth * e_best + floor)
+        if not bad and s % check == 0:
+            bad = float(np.abs(w).max(initial=0.0)) * h > jump_limit
+        if bad:
             diverged = True
             retries += 1
             s, z, w = checkpoint[0], checkpoint[1].copy(), np.zeros_like(checkpoint[2])
@@ -575,7 +618,8 @@ def relax(positions: np.ndarray, springs: Springs, params: SpringParams = Spring
         e_best = min(e_best, e)
         if s % params.window == 0:
             checkpoint = (s, z.copy(), w.copy())
-        converged = at_rest()
+        if s % check == 0 or s == params.s_tot:
+            converged = at_rest()
 
     out_pos = np.ascontiguousarray(z).view(np.float64).reshape(n, 2).copy()
     out_vel = np.ascontiguousarray(w).view(np.float64).reshape(n, 2).copy()

@@ -1,0 +1,917 @@
+"""The appearance-based topological map, built incrementally (first seed, section 3).
+
+Each image becomes a node: a particle of the mass-spring-damper system of
+:mod:`appmap.spring`. A new node gets *appearance springs* to its ``k`` nearest nodes in
+descriptor space (those under a distance threshold), whose rest length is the descriptor
+distance times a scale, and, when odometry is used, a *vector odometry spring* to the previous
+node holding the odometry displacement. As in the seed, the new particle first relaxes with
+every other particle fixed, then the system relaxes; here "the system" is a bounded
+neighbourhood of the new node (a few graph hops, a capped number of nodes), and the whole map
+relaxes in a *global pass* only every so often, so the cost of an insertion does not grow with
+the map.
+
+Scales, so that descriptors of any magnitude work:
+
+- the appearance threshold is relative: ``threshold`` times the median distance from each new
+  node to its nearest node, over the last ``scale_window`` insertions (``threshold_mode =
+  "absolute"`` takes ``threshold`` in descriptor units instead);
+- without odometry the layout is in descriptor units (spring length = descriptor distance, as
+  in the seed); with odometry it is in metres: appearance springs convert descriptor distance
+  with the median ratio of odometry step length to descriptor distance between consecutive
+  frames (the seed's Fig. 4: the relation is about linear near a point).
+
+Odometry drifts in heading, so odometry displacements are not used in the odometry frame: each
+odometry spring's rest displacement is the odometry step rotated by the local rotation from the
+odometry frame to the map, estimated (least squares over a short window of nodes) from the
+layout itself, so that only the locally accurate shape of the odometry path is imposed and the
+appearance springs decide the rest. The rotations are re-estimated at every global pass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import least_squares
+
+from appmap.errors import ConfigError
+from appmap.records import readonly
+from appmap.spring import (
+    SpringParams,
+    Springs,
+    StiffnessLaw,
+    detect_folds,
+    relax,
+    stiffness,
+)
+
+__all__ = [
+    "ThresholdMode",
+    "InitLayout",
+    "MapParams",
+    "MapUpdate",
+    "TopologicalMap",
+    "appearance_springs",
+    "build_batch",
+    "refine",
+]
+
+_APPEARANCE, _ODOMETRY = 0, 1
+
+
+class ThresholdMode(Enum):
+    """How :attr:`MapParams.threshold` is read."""
+
+    RELATIVE = "relative"  #: times the running median nearest-neighbour distance
+    ABSOLUTE = "absolute"  #: descriptor units
+
+
+class InitLayout(Enum):
+    """Start layout of :func:`build_batch`."""
+
+    RANDOM = "random"  #: uniform in a square holding the nodes at their typical spacing
+    PCA = "pca"  #: the descriptors' first two principal components
+
+
+def _stage(s_tot: int, drag: float, tol: float) -> SpringParams:
+    # Light relative damping and a drag near critical for the slow modes: the stability
+    # bound, not xi, sets the step (limit_step), so large xi only means "as fast as stable".
+    return SpringParams(xi=2.0, s_tot=s_tot, damping=0.1, drag=drag, limit_step=True,
+                        step_safety=0.8, speed_tol=tol, force_tol=tol)
+
+
+@dataclass(frozen=True, slots=True)
+class MapParams:
+    """Configuration of :class:`TopologicalMap` and :func:`build_batch`.
+
+    Attributes
+    ----------
+    k : int
+        Appearance springs per new node (to its ``k`` nearest nodes in descriptor space).
+    threshold : float
+        Appearance springs only to nodes closer than this (see ``threshold_mode``).
+    threshold_mode : ThresholdMode
+        ``relative``: ``threshold`` times the running median nearest-neighbour distance (no
+        threshold before ``min_scale_samples`` nodes); ``absolute``: descriptor units.
+    min_scale_samples : int
+        Insertions before the running scales are trusted.
+    scale_window : int
+        Number of recent insertions the running medians look at.
+    law : StiffnessLaw
+        Stiffness of appearance springs against their descriptor distance, with the running
+        nearest-neighbour median as the law's scale.
+    k_appearance : float
+        ``k0`` of appearance springs.
+    k_odometry : float
+        Stiffness of odometry springs (stronger than appearance ones: loop closures are
+        weaker than the odometry chain).
+    use_odometry : bool
+        Use ``odom_xy`` when given; False builds from appearance alone, as the seed does.
+    min_move : float
+        Odometry displacements shorter than this (metres) do not enter the calibration.
+    calibration_span : int
+        The descriptor-distance-to-metres calibration learns from frame pairs up to this many
+        odometry steps apart.
+    heading_window : int
+        Nodes over which the odometry-to-map rotation is estimated.
+    gate : float
+        With odometry, drop an appearance spring whose length at the predicted position is
+        more than ``gate`` times its rest length plus one typical step (``inf``: keep all).
+    hops, max_active : int
+        After an insertion the nodes within ``hops`` graph hops of the new node, at most
+        ``max_active`` of them, relax; the nodes they are tied to stay fixed.
+    global_period : int
+        A global pass runs when at least ``max(global_period, global_growth * n)`` insertions
+        were made since the last one (``global_period = 0``: never).
+    global_growth : float
+        See ``global_period``; makes the amortised cost of global passes constant.
+    global_rounds : int
+        Rounds of (re-estimate the odometry rotations, relax everything) per global pass.
+    fold_check : bool
+        Run :func:`appmap.spring.detect_folds` after each global pass.
+    refine : bool
+        Polish each global pass by least squares (:func:`refine`).
+    place, local, whole : SpringParams
+        Relaxation of the new particle alone, of the neighbourhood, and of the global pass.
+    seed : int
+        Seed of :func:`build_batch`'s random layout.
+    """
+
+    k: int = 8
+    threshold: float = 1.8
+    threshold_mode: ThresholdMode = ThresholdMode.RELATIVE
+    min_scale_samples: int = 3
+    scale_window: int = 256
+    law: StiffnessLaw = StiffnessLaw.INVERSE
+    k_appearance: float = 1.0
+    k_odometry: float = 1.0
+    use_odometry: bool = True
+    min_move: float = 1e-3
+    calibration_span: int = 3
+    heading_window: int = 8
+    gate: float = math.inf
+    hops: int = 2
+    max_active: int = 64
+    global_period: int = 100
+    global_growth: float = 0.25
+    global_rounds: int = 1
+    fold_check: bool = True
+    refine: bool = False
+    place: SpringParams = field(default_factory=lambda: _stage(60, 2.0, 1e-3))
+    local: SpringParams = field(default_factory=lambda: _stage(100, 0.5, 1e-3))
+    whole: SpringParams = field(default_factory=lambda: _stage(1000, 0.3, 1e-4))
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "threshold_mode", ThresholdMode(self.threshold_mode))
+        object.__setattr__(self, "law", StiffnessLaw(self.law))
+        for name in ("place", "local", "whole"):
+            value = getattr(self, name)
+            if isinstance(value, dict):
+                object.__setattr__(self, name, SpringParams.from_dict(value))
+            elif not isinstance(value, SpringParams):
+                raise ConfigError(f"map parameter {name} must be spring parameters, got {value!r}")
+        if self.k < 1:
+            raise ConfigError(f"map parameter k must be >= 1, got {self.k}")
+        for name in ("threshold", "k_appearance", "k_odometry", "gate"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"map parameter {name} must be > 0, got {getattr(self, name)}")
+        for name in ("min_scale_samples", "scale_window", "heading_window", "max_active",
+                     "global_rounds", "calibration_span"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"map parameter {name} must be >= 1, got {getattr(self, name)}")
+        if self.hops < 0 or self.global_period < 0 or self.global_growth < 0 or self.min_move < 0:
+            raise ConfigError("map parameters hops, global_period, global_growth and min_move "
+                              f"must be >= 0, got {self.hops}, {self.global_period}, "
+                              f"{self.global_growth}, {self.min_move}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> MapParams:
+        """Build from plain values (enums by name, spring stages as tables), refusing unknown
+        keys."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown map parameters {unknown}; known: {sorted(known)}")
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"bad map parameters: {exc}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class MapUpdate:
+    """What one :meth:`TopologicalMap.update` did.
+
+    Attributes
+    ----------
+    node : int
+        Index of the new node.
+    springs : Springs
+        Springs added with it (global node indices; appearance rest lengths in map units at
+        the time, odometry offsets as first set).
+    steps : int
+        Relaxation steps in all stages of this update.
+    energy : (s + 1,) float64
+        Energy trace of the neighbourhood relaxation (empty for the first node).
+    global_pass : bool
+        A global pass ran after the insertion.
+    folded : bool
+        Verdict of the latest fold check (after the latest global pass).
+    diverged : bool
+        Some stage had to recover from divergence.
+    """
+
+    node: int
+    springs: Springs
+    steps: int
+    energy: np.ndarray = field(repr=False)
+    global_pass: bool
+    folded: bool
+    diverged: bool
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "energy", readonly(np.asarray(self.energy, dtype=np.float64)))
+
+
+class _Ring:
+    """The last ``size`` values of a stream, for running medians."""
+
+    __slots__ = ("values", "count")
+
+    def __init__(self, size: int) -> None:
+        self.values = np.zeros(size)
+        self.count = 0
+
+    def push(self, value: float) -> None:
+        self.values[self.count % self.values.shape[0]] = value
+        self.count += 1
+
+    def median(self) -> float:
+        return float(np.median(self.values[: min(self.count, self.values.shape[0])]))
+
+
+class _Calibration:
+    """Descriptor distance to metres, learnt from pairs of frames a few odometry steps apart
+    (over such short spans odometry is accurate even when it drifts).
+
+    Piecewise linear through the medians of equal-count bins of descriptor distance, made
+    non-decreasing. Below the first bin it follows ``r**2 = a D**2 + b`` through the first two
+    bins: descriptor distance does not fall to 0 at the same place (noise, lighting), and this
+    removes that floor. Beyond the last bin it keeps the last slope. With one bin it is the
+    median ratio ``r / D``; with no samples, the identity.
+    """
+
+    __slots__ = ("d", "r", "count", "bins", "_fitted", "_kd", "_kr", "_a", "_b", "_slope")
+
+    def __init__(self, size: int, bins: int = 8) -> None:
+        self.d = np.zeros(size)
+        self.r = np.zeros(size)
+        self.count = 0
+        self.bins = bins
+        self._fitted = -1
+        self._kd = self._kr = np.ones(1)
+        self._a, self._b, self._slope = 1.0, 0.0, 1.0
+
+    def push(self, distance: float, metres: float) -> None:
+        at = self.count % self.d.shape[0]
+        self.d[at], self.r[at] = distance, metres
+        self.count += 1
+
+    def _fit(self) -> None:
+        self._fitted = self.count
+        m = min(self.count, self.d.shape[0])
+        order = np.argsort(self.d[:m], kind="stable")
+        d, r = self.d[:m][order], self.r[:m][order]
+        bins = max(1, min(self.bins, m // 6))
+        kd = np.array([np.median(c) for c in np.array_split(d, bins)])
+        kr = np.maximum.accumulate([np.median(c) for c in np.array_split(r, bins)])
+        keep = np.concatenate([[True], np.diff(kd) > 0])
+        kd, kr = kd[keep], kr[keep]
+        self._kd, self._kr = kd, kr
+        ratio = kr[0] / max(kd[0], 1e-300)
+        self._a, self._b, self._slope = ratio ** 2, 0.0, ratio
+        if kd.shape[0] >= 2:
+            a = (kr[1] ** 2 - kr[0] ** 2) / (kd[1] ** 2 - kd[0] ** 2)
+            if a > 0:
+                self._a, self._b = a, kr[0] ** 2 - a * kd[0] ** 2
+            self._slope = (kr[-1] - kr[-2]) / (kd[-1] - kd[-2])
+
+    def __call__(self, distance: np.ndarray) -> np.ndarray:
+        """Metres for descriptor distances ``distance`` (any shape)."""
+        d = np.asarray(distance, dtype=np.float64)
+        if self.count == 0:
+            return d.copy()
+        if self._fitted != self.count and (
+                self._fitted < 0 or self.count < 32 or self.count - self._fitted >= 8):
+            self._fit()
+        kd, kr = self._kd, self._kr
+        out = np.interp(d, kd, kr)
+        low = d < kd[0]
+        if low.any():
+            out[low] = np.sqrt(np.maximum(self._a * d[low] ** 2 + self._b, 0.0))
+        high = d > kd[-1]
+        if high.any():
+            out[high] = kr[-1] + max(self._slope, 0.0) * (d[high] - kd[-1])
+        return out
+
+
+def _grow(array: np.ndarray, size: int) -> np.ndarray:
+    if size <= array.shape[0]:
+        return array
+    bigger = np.zeros((max(size, 2 * array.shape[0]),) + array.shape[1:], dtype=array.dtype)
+    bigger[: array.shape[0]] = array
+    return bigger
+
+
+def _rotation(odom: np.ndarray, layout: np.ndarray) -> complex | None:
+    """Unit complex rotating odometry points onto layout points (least squares), or None."""
+    o = odom - odom.mean()
+    p = layout - layout.mean()
+    c = complex(np.vdot(o, p))
+    if abs(c) <= 1e-12 * float(np.vdot(o, o).real) or abs(c) == 0:
+        return None
+    return c / abs(c)
+
+
+class TopologicalMap:
+    """An incrementally built topological map; one verb, :meth:`update`.
+
+    Parameters
+    ----------
+    params : MapParams
+    """
+
+    def __init__(self, params: MapParams = MapParams()) -> None:
+        self.params = params
+        self._n = 0
+        self._d = -1
+        self._desc = np.zeros((0, 0), np.float32)
+        self._sq = np.zeros(0, np.float32)
+        self._pos = np.zeros(0, np.complex128)
+        self._odom = np.zeros(0, np.complex128)
+        self._stamps = np.zeros(0, np.int64)
+        self._link = np.zeros(0, bool)  # node t has an odometry spring to t - 1
+        self._chain = np.zeros(0, np.int64)  # first node of t's odometry chain
+        self._local = np.zeros(0, np.int64)  # scratch: node -> index in a local relaxation
+        self._odo_spring = np.zeros(0, np.int64)  # node t's odometry spring to t - 1, or -1
+        self._m = 0
+        self._si = np.zeros(0, np.int64)
+        self._sj = np.zeros(0, np.int64)
+        self._kind = np.zeros(0, np.int8)
+        self._k = np.zeros(0)
+        self._dist = np.zeros(0)  # descriptor distance (appearance springs)
+        self._step = np.zeros(0, np.complex128)  # odometry displacement (odometry springs)
+        self._turn = np.zeros(0, np.complex128)  # odometry-to-map rotation (odometry springs)
+        self._adj: list[list[int]] = []
+        self._inc: list[list[int]] = []
+        self._nn = _Ring(params.scale_window)
+        self._calib = _Calibration(params.scale_window * params.calibration_span)
+        self._heading = 1.0 + 0.0j
+        self._since_global = 0
+        self._folded = False
+
+    # -- read-only views
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 2) float64 node positions in the map frame (metres with odometry, descriptor
+        units without)."""
+        return readonly(self._pos[: self._n].copy().view(np.float64).reshape(self._n, 2))
+
+    @property
+    def edges(self) -> np.ndarray:
+        """(m, 2) int64 distinct node pairs joined by a spring, ``i < j``, sorted."""
+        if self._m == 0:
+            return readonly(np.zeros((0, 2), np.int64))
+        a, b = self._si[: self._m], self._sj[: self._m]
+        pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0)
+        return readonly(pairs)
+
+    @property
+    def stamps_ns(self) -> np.ndarray:
+        """(n,) int64 stamps of the nodes' frames."""
+        return readonly(self._stamps[: self._n].copy())
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(n, d) float32 descriptors of the nodes."""
+        return readonly(self._desc[: self._n].copy())
+
+    @property
+    def springs(self) -> Springs:
+        """Every spring of the map with its current rest length and offset."""
+        return self._springs(np.arange(self._m))
+
+    @property
+    def folded(self) -> bool:
+        """Verdict of the latest fold check."""
+        return self._folded
+
+    # -- scales
+    def _nn_scale(self) -> float | None:
+        if self._nn.count < self.params.min_scale_samples:
+            return None
+        value = self._nn.median()
+        return value if value > 0 else None
+
+    def _metres(self, distance) -> np.ndarray:
+        """Map length of appearance springs of descriptor distance ``distance``."""
+        return self._calib(distance)
+
+    def _threshold(self) -> float:
+        p = self.params
+        if p.threshold_mode is ThresholdMode.ABSOLUTE:
+            return p.threshold
+        scale = self._nn_scale()
+        return math.inf if scale is None else p.threshold * scale
+
+    # -- springs
+    def _springs(self, ids: np.ndarray) -> Springs:
+        kind = self._kind[ids]
+        app = kind == _APPEARANCE
+        rest = np.where(app, self._metres(self._dist[ids]), 0.0)
+        offset = np.where(app, 0.0, self._step[ids] * self._turn[ids])
+        return Springs._trusted(self._si[ids], self._sj[ids], rest, self._k[ids],
+                                offset.view(np.float64).reshape(-1, 2))
+
+    def _add_springs(self, i: int, js: list[int], kinds: list[int], ks: list[float],
+                     dists: list[float], steps: list[complex], turns: list[complex]) -> np.ndarray:
+        count = len(js)
+        lo, hi = self._m, self._m + count
+        for name in ("_si", "_sj", "_kind", "_k", "_dist", "_step", "_turn"):
+            setattr(self, name, _grow(getattr(self, name), hi))
+        self._si[lo:hi] = i
+        self._sj[lo:hi] = js
+        self._kind[lo:hi] = kinds
+        self._k[lo:hi] = ks
+        self._dist[lo:hi] = dists
+        self._step[lo:hi] = steps
+        self._turn[lo:hi] = turns
+        self._adj.append(list(js))
+        self._inc.append(list(range(lo, hi)))
+        for s, j in zip(range(lo, hi), js):
+            self._adj[j].append(i)
+            self._inc[j].append(s)
+        self._m = hi
+        return np.arange(lo, hi)
+
+    # -- the verb
+    def update(self, descriptor: np.ndarray, odom_xy: np.ndarray | None = None,
+               stamp_ns: int = 0) -> MapUpdate:
+        """Insert the node of one frame and relax the map around it.
+
+        Parameters
+        ----------
+        descriptor : (d,) float
+            The frame's position descriptor (compared by Euclidean distance).
+        odom_xy : (2,) float or None
+            Odometry position of the frame, metres, in the odometry frame; ignored when
+            ``params.use_odometry`` is False.
+        stamp_ns : int
+            Log time of the frame, nanoseconds.
+
+        Returns
+        -------
+        MapUpdate
+        """
+        p = self.params
+        q = np.asarray(descriptor, dtype=np.float32).reshape(-1)
+        if self._d < 0:
+            self._d = q.shape[0]
+            self._desc = np.zeros((0, self._d), np.float32)
+        if q.shape[0] != self._d:
+            raise ValueError(f"descriptor has {q.shape[0]} values, the map's have {self._d}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("descriptor has non-finite values")
+        odom = None
+        if p.use_odometry and odom_xy is not None:
+            o = np.asarray(odom_xy, dtype=np.float64).reshape(-1)
+            if o.shape[0] != 2:
+                raise ValueError(f"odom_xy must have 2 values, got {o.shape[0]}")
+            if np.all(np.isfinite(o)):
+                odom = complex(o[0], o[1])
+
+        t = self._n
+        self._grow_nodes(t + 1)
+        self._desc[t] = q
+        q64 = q.astype(np.float64)
+        self._sq[t] = float(q64 @ q64)
+        self._stamps[t] = int(stamp_ns)
+        self._odom[t] = complex(math.nan, math.nan) if odom is None else odom
+
+        # nearest nodes in descriptor space
+        near, near_d = self._nearest(t, q, q64)
+        threshold = self._threshold()
+        linked = odom is not None and t > 0 and not math.isnan(self._odom[t - 1].real)
+        step = odom - self._odom[t - 1] if linked else 0j
+        prev_d = 0.0
+        if linked:
+            self._link[t] = True
+            self._chain[t] = self._chain[t - 1]
+            back = np.arange(t - 1, max(int(self._chain[t]), t - p.calibration_span) - 1, -1)
+            spans = np.linalg.norm(self._desc[back].astype(np.float64) - q64, axis=1)
+            prev_d = float(spans[0])
+            for d_back, o_back in zip(spans, self._odom[back]):
+                if abs(odom - o_back) > p.min_move and d_back > 0:
+                    self._calib.push(float(d_back), abs(odom - o_back))
+        else:
+            self._chain[t] = t
+        if near_d.size:
+            self._nn.push(float(near_d[0]))
+
+        keep = near_d < threshold
+        js = [int(j) for j in near[keep][: p.k]]
+        ds = [float(d) for d in near_d[keep][: p.k]]
+        if not js and not linked and near.size:
+            js, ds = [int(near[0])], [float(near_d[0])]  # keep the graph connected
+        if linked and (t - 1) in js:  # the odometry spring stands for this pair
+            at = js.index(t - 1)
+            del js[at], ds[at]
+
+        law_scale = self._nn_scale() or (float(near_d[0]) if near_d.size and near_d[0] > 0
+                                         else 1.0)
+        ks = list(stiffness(np.asarray(ds), p.law, p.k_appearance, law_scale)) if ds else []
+
+        # placement
+        if linked:
+            turn = self._trailing_turn(t)
+            z0 = self._pos[t - 1] + turn * step
+            if math.isfinite(p.gate) and js:
+                typical = float(self._metres(self._nn_scale() or prev_d or 1.0))
+                length = np.abs(z0 - self._pos[js])
+                ok = length <= p.gate * self._metres(np.asarray(ds)) + typical
+                js = [j for j, good in zip(js, ok) if good]
+                ks = [k for k, good in zip(ks, ok) if good]
+                ds = [d for d, good in zip(ds, ok) if good]
+        else:
+            turn = 1.0 + 0.0j
+            if t == 0:
+                z0 = odom if odom is not None else 0j
+            else:
+                far = ~np.isin(near, js)
+                z0 = self._ring_search(js, self._metres(np.asarray(ds)), np.asarray(ks),
+                                       near[far], self._metres(near_d[far]))
+        self._pos[t] = z0
+        self._n = t + 1
+
+        kinds = [_APPEARANCE] * len(js)
+        steps_ = [0j] * len(js)
+        turns = [1.0 + 0.0j] * len(js)
+        if linked:
+            js.append(t - 1)
+            kinds.append(_ODOMETRY)
+            ks.append(p.k_odometry)
+            ds.append(prev_d)
+            steps_.append(step)
+            turns.append(turn)
+        added = self._add_springs(t, js, kinds, ks, ds, steps_, turns)
+        self._odo_spring[t] = added[-1] if linked else -1
+
+        total_steps, diverged, trace = 0, False, np.zeros(0)
+        if js:
+            # the new particle alone, everything else fixed
+            result = self._relax_nodes([t], p.place)
+            total_steps += result.steps
+            diverged |= result.diverged
+            # then its neighbourhood
+            result = self._relax_nodes(self._ball(t), p.local)
+            total_steps += result.steps
+            diverged |= result.diverged
+            trace = result.energy
+        if linked:
+            self._heading = turn
+
+        self._since_global += 1
+        global_pass = bool(p.global_period) and self._since_global >= max(
+            p.global_period, p.global_growth * self._n)
+        if global_pass:
+            steps_g, div_g = self._global_pass()
+            total_steps += steps_g
+            diverged |= div_g
+
+        return MapUpdate(node=t, springs=self._springs(added), steps=total_steps, energy=trace,
+                         global_pass=global_pass, folded=self._folded, diverged=diverged)
+
+    # -- pieces of an update
+    def _grow_nodes(self, size: int) -> None:
+        if size <= self._pos.shape[0]:
+            return
+        for name in ("_desc", "_sq", "_pos", "_odom", "_stamps", "_link", "_chain", "_local",
+                     "_odo_spring"):
+            setattr(self, name, _grow(getattr(self, name), size))
+
+    def _nearest(self, t: int, q: np.ndarray, q64: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest existing nodes to ``q`` by exact distance, nearest first."""
+        if t == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        approx = self._sq[:t] - 2.0 * (self._desc[:t] @ q)
+        count = min(t, self.params.k + 8)
+        cand = (np.argpartition(approx, count - 1)[:count] if count < t
+                else np.arange(t))
+        exact = np.linalg.norm(self._desc[cand].astype(np.float64) - q64, axis=1)
+        order = np.argsort(exact, kind="stable")
+        return cand[order].astype(np.int64), exact[order]
+
+    def _trailing_turn(self, t: int) -> complex:
+        """Rotation from the odometry frame to the map over the last nodes of t's chain."""
+        lo = max(int(self._chain[t]), t - self.params.heading_window)
+        if t - lo < 2:
+            return self._heading
+        turn = _rotation(self._odom[lo:t], self._pos[lo:t])
+        return self._heading if turn is None else turn
+
+    def _ring_search(self, js: list[int], rest: np.ndarray, ks: np.ndarray,
+                     others: np.ndarray, others_rest: np.ndarray) -> complex:
+        """A start position for an appearance-only node: the point of a ring around its best
+        match that best fits its springs while keeping the nodes it looks unlike (``others``,
+        with their descriptor distances in map units) at least that far away."""
+        centre = self._pos[js[0]]
+        radius = rest[0] if rest[0] > 0 else 1e-6
+        ring = centre + radius * np.exp(2j * np.pi * np.arange(24) / 24)
+        stress = (ks * (np.abs(ring[:, None] - self._pos[js][None, :]) - rest) ** 2).sum(axis=1)
+        if others.size:
+            gap = others_rest[None, :] - np.abs(ring[:, None] - self._pos[others][None, :])
+            stress = stress + (np.maximum(gap, 0.0) ** 2).sum(axis=1)
+            # among equally good points, the one furthest from the unlike nodes
+            stress = stress - 1e-6 * np.abs(ring[:, None] - self._pos[others][None, :]).min(
+                axis=1) * radius
+        return complex(ring[int(np.argmin(stress))])
+
+    def _ball(self, t: int) -> list[int]:
+        """Nodes within ``hops`` graph hops of ``t``, breadth first, at most ``max_active``."""
+        cap = self.params.max_active
+        seen = {t}
+        order = [t]
+        frontier = [t]
+        for _ in range(self.params.hops):
+            nxt = []
+            for u in frontier:
+                for v in self._adj[u]:
+                    if v not in seen:
+                        seen.add(v)
+                        order.append(v)
+                        nxt.append(v)
+                        if len(order) >= cap:
+                            return order
+            frontier = nxt
+        return order
+
+    def _relax_nodes(self, active: list[int], params: SpringParams):
+        """Relax the ``active`` nodes with every node they are tied to held fixed."""
+        ids = np.unique(np.fromiter((s for u in active for s in self._inc[u]), np.int64))
+        si, sj = self._si[ids], self._sj[ids]
+        act = np.asarray(active, dtype=np.int64)
+        # local numbering: the active nodes first, then the fixed ones they are tied to
+        others = np.setdiff1d(np.concatenate([si, sj]), act)
+        nodes = np.concatenate([act, others])
+        local = self._local
+        local[nodes] = np.arange(nodes.shape[0])
+        springs = self._springs(ids)
+        springs = Springs._trusted(local[si], local[sj], springs.rest, springs.stiffness,
+                                   springs.offset)
+        fixed = np.zeros(nodes.shape[0], dtype=bool)
+        fixed[act.shape[0]:] = True
+        start = self._pos[nodes].view(np.float64).reshape(-1, 2)
+        result = relax(start, springs, params, fixed=fixed)
+        self._pos[act] = result.positions[: act.shape[0]].view(np.complex128)[:, 0]
+        return result
+
+    def _reestimate_turns(self, first: int = 0, last: int | None = None) -> None:
+        """Odometry-to-map rotation of the odometry springs of nodes ``first..last`` from the
+        layout, each over a window of ``heading_window`` nodes of its chain centred on it."""
+        n = self._n
+        last = n - 1 if last is None else min(last, n - 1)
+        half = max(1, self.params.heading_window // 2)
+        a, b = max(0, first - half), min(n, last + half + 1)
+        link = self._link[a:b]
+        if not link[max(first, 0) - a:].any():
+            return
+        first = max(first, 0)
+        x = np.arange(first, last + 1)
+        # a chain ends before the next node without an odometry spring (or at the slice end)
+        breaks = a + np.flatnonzero(~link)
+        breaks = np.append(breaks[breaks > a], b)
+        end = breaks[np.searchsorted(breaks, x, side="right")] - 1
+        lo = np.maximum(np.maximum(x - half, self._chain[x]), a) - a
+        hi = np.minimum(x + half, end) - a
+        odom = self._odom[a:b]
+        known = ~np.isnan(odom.real)
+        o = np.where(known, odom - (odom[known][0] if known.any() else 0j), 0j)
+        z = self._pos[a:b] - self._pos[a]
+        zero = np.zeros(1, np.complex128)
+        c_oz, c_o, c_z = (np.concatenate([zero, np.cumsum(v)]) for v in (np.conj(o) * z, o, z))
+        c_oo = np.concatenate([[0.0], np.cumsum(np.abs(o) ** 2)])
+        count = (hi - lo + 1).astype(np.float64)
+        s_o, s_z = c_o[hi + 1] - c_o[lo], c_z[hi + 1] - c_z[lo]
+        cross = (c_oz[hi + 1] - c_oz[lo]) - np.conj(s_o) * s_z / count
+        spread = (c_oo[hi + 1] - c_oo[lo]) - np.abs(s_o) ** 2 / count
+        spring = self._odo_spring[x]
+        good = ((spring >= 0) & (count >= 3)
+                & (np.abs(cross) > 1e-9 * np.maximum(spread, 1e-300)))
+        self._turn[spring[good]] = cross[good] / np.abs(cross[good])
+
+    def _global_pass(self) -> tuple[int, bool]:
+        self._since_global = 0
+        steps, diverged = 0, False
+        for _ in range(self.params.global_rounds):
+            self._reestimate_turns()
+            springs = self.springs
+            start = self._pos[: self._n].view(np.float64).reshape(-1, 2)
+            result = relax(start, springs, self.params.whole)
+            steps += result.steps
+            diverged |= result.diverged
+            self._pos[: self._n] = np.ascontiguousarray(result.positions).view(
+                np.complex128)[:, 0]
+        positions = result.positions
+        if self.params.refine:
+            positions = refine(positions, springs)
+        self._pos[: self._n] = np.ascontiguousarray(positions).view(np.complex128)[:, 0]
+        if self.params.fold_check:
+            self._folded = detect_folds(positions, springs).folded
+        return steps, diverged
+
+
+# -- least squares polish --------------------------------------------------------------------
+
+def refine(positions: np.ndarray, springs: Springs, fixed: np.ndarray | None = None,
+           max_nfev: int = 50) -> np.ndarray:
+    """Minimise the spring potential ``sum k |rho|^2 / 2`` of a layout by least squares.
+
+    The same graph as :func:`appmap.spring.relax`, solved by
+    :func:`scipy.optimize.least_squares` (trust region, sparse Jacobian) instead of by
+    integrating the motion: it reaches the minimum near ``positions`` in a few iterations
+    where the damped motion crawls along the slow modes. It finds the same minimum only when
+    started near it; start it from a relaxed layout.
+
+    Parameters
+    ----------
+    positions : (n, 2) float
+        Start layout.
+    springs : Springs
+    fixed : (n,) bool or None
+        Nodes held in place.
+    max_nfev : int
+        Iteration budget.
+
+    Returns
+    -------
+    (n, 2) float64
+        The refined layout; ``positions`` itself (as a copy) when the solver fails or does not
+        lower the potential.
+    """
+    pos = np.array(positions, dtype=np.float64, copy=True).reshape(-1, 2)
+    n, m = pos.shape[0], len(springs)
+    if m == 0 or n < 2:
+        return pos
+    fixed_mask = np.zeros(n, bool) if fixed is None else np.asarray(fixed, bool).reshape(-1)
+    free = np.flatnonzero(~fixed_mask)
+    if free.size == 0:
+        return pos
+    column = np.full(n, -1)
+    column[free] = np.arange(free.size)
+    sk = np.sqrt(springs.stiffness)
+    si, sj, l0, off = springs.i, springs.j, springs.rest, springs.offset
+
+    def layout(x: np.ndarray) -> np.ndarray:
+        out = pos.copy()
+        out[free] = x.reshape(-1, 2)
+        return out
+
+    def geometry(x: np.ndarray):
+        r = layout(x)
+        e = r[si] - r[sj]
+        length = np.hypot(e[:, 0], e[:, 1])
+        safe = np.where(length > 0, length, 1.0)
+        u = np.where(length[:, None] > 0, e / safe[:, None], [1.0, 0.0])
+        return e, length, safe, u
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        e, _, _, u = geometry(x)
+        rho = e - off - l0[:, None] * u
+        return (sk[:, None] * rho).reshape(-1)
+
+    # Jacobian pattern: residual rows (2s, 2s+1) against the coordinates of i and j.
+    rows = np.repeat(np.arange(2 * m), 4)
+
+    def jacobian(x: np.ndarray) -> sparse.csr_matrix:
+        _, _, safe, u = geometry(x)
+        a = (l0 / safe)[:, None, None]
+        eye = np.eye(2)[None]
+        je = sk[:, None, None] * (eye - a * (eye - u[:, :, None] * u[:, None, :]))  # (m, 2, 2)
+        values, cols = [], []
+        for end, sign in ((si, 1.0), (sj, -1.0)):
+            c = column[end]
+            values.append(sign * je)
+            cols.append(np.stack([2 * c, 2 * c + 1], axis=1))  # (m, 2)
+        # entries per residual row: [i_x, i_y, j_x, j_y]
+        val = np.concatenate([values[0], values[1]], axis=2).reshape(-1)
+        col = np.concatenate([np.repeat(cols[0][:, None, :], 2, axis=1),
+                              np.repeat(cols[1][:, None, :], 2, axis=1)], axis=2).reshape(-1)
+        keep = col >= 0
+        return sparse.csr_matrix((val[keep], (rows[keep], col[keep])),
+                                 shape=(2 * m, 2 * free.size))
+
+    x0 = pos[free].reshape(-1)
+    cost0 = 0.5 * float(np.sum(residuals(x0) ** 2))
+    try:
+        solution = least_squares(residuals, x0, jac=jacobian, method="trf", tr_solver="lsmr",
+                                 max_nfev=max_nfev, x_scale=1.0)
+    except (ValueError, np.linalg.LinAlgError):
+        return pos
+    if not (np.all(np.isfinite(solution.x)) and solution.cost <= cost0):
+        return pos
+    return layout(solution.x)
+
+
+# -- the seed's batch construction -----------------------------------------------------------
+
+def appearance_springs(descriptors: np.ndarray, params: MapParams = MapParams()) -> Springs:
+    """Appearance springs among all images at once (the seed's non-incremental map).
+
+    Each image is tied to its ``params.k`` nearest images under the threshold (relative to the
+    median nearest-neighbour distance of the whole set in ``relative`` mode); a pair chosen
+    from both sides gives one spring. Rest length = descriptor distance.
+
+    Parameters
+    ----------
+    descriptors : (n, d) float
+    params : MapParams
+
+    Returns
+    -------
+    Springs
+        ``i < j``, sorted by ``(i, j)``.
+    """
+    x = np.asarray(descriptors, dtype=np.float64)
+    if x.ndim != 2 or x.shape[0] < 2:
+        raise ValueError(f"descriptors must be (n >= 2, d), got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("descriptors have non-finite values")
+    n = x.shape[0]
+    sq = np.einsum("ij,ij->i", x, x)
+    dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * (x @ x.T), 0.0))
+    np.fill_diagonal(dist, np.inf)
+    k = min(params.k, n - 1)
+    near = np.argpartition(dist, k - 1, axis=1)[:, :k]
+    near_d = np.take_along_axis(dist, near, axis=1)
+    nn = near_d.min(axis=1)
+    scale = float(np.median(nn)) if np.median(nn) > 0 else 1.0
+    threshold = (params.threshold * scale if params.threshold_mode is ThresholdMode.RELATIVE
+                 else params.threshold)
+    rows = np.repeat(np.arange(n), k)
+    cols = near.reshape(-1)
+    keep = near_d.reshape(-1) < threshold
+    keep[np.arange(n) * k + np.argmin(near_d, axis=1)] = True  # every image keeps one spring
+    a, b = np.minimum(rows[keep], cols[keep]), np.maximum(rows[keep], cols[keep])
+    pairs = np.unique(np.stack([a, b], axis=1), axis=0)
+    d = dist[pairs[:, 0], pairs[:, 1]]
+    return Springs.scalar(pairs[:, 0], pairs[:, 1], d,
+                          stiffness(d, params.law, params.k_appearance, scale))
+
+
+def build_batch(descriptors: np.ndarray, params: MapParams = MapParams(),
+                init: InitLayout = InitLayout.RANDOM, spring: SpringParams | None = None,
+                seed: int | None = None) -> np.ndarray:
+    """Build the map from all images at once and relax it in one go (seed section 2.2).
+
+    Parameters
+    ----------
+    descriptors : (n, d) float
+    params : MapParams
+        Neighbours, threshold, stiffness law.
+    init : InitLayout
+        Start layout: random (the seed lets the system "evolve freely") or PCA.
+    spring : SpringParams or None
+        Relaxation parameters; ``params.whole`` when None.
+    seed : int or None
+        Seed of the random layout; ``params.seed`` when None.
+
+    Returns
+    -------
+    (n, 2) float64
+        Node positions, descriptor units.
+    """
+    springs = appearance_springs(descriptors, params)
+    x = np.asarray(descriptors, dtype=np.float64)
+    n = x.shape[0]
+    init = InitLayout(init)
+    if init is InitLayout.PCA:
+        centred = x - x.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        start = centred @ vt[:2].T
+        if start.shape[1] < 2:
+            start = np.column_stack([start, np.zeros(n)])
+    else:
+        rng = np.random.default_rng(params.seed if seed is None else seed)
+        spacing = float(np.median(springs.rest)) if len(springs) else 1.0
+        start = rng.uniform(0.0, spacing * math.sqrt(n), size=(n, 2))
+    result = relax(start, springs, params.whole if spring is None else spring)
+    return np.array(result.positions)
+

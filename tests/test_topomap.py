@@ -1,0 +1,228 @@
+"""The incremental topological map on synthetic drives with known ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import procrustes
+
+from appmap.errors import ConfigError
+from appmap.mapmetrics import evaluate_map
+from appmap.spring import SpringParams, Springs, energy
+from appmap.topomap import (
+    InitLayout,
+    MapParams,
+    TopologicalMap,
+    appearance_springs,
+    build_batch,
+    refine,
+)
+
+STEP_M = 0.5
+
+
+def serpentine(nx: int, ny: int, step: float = STEP_M) -> np.ndarray:
+    rows = []
+    for iy in range(ny):
+        xs = np.arange(nx) if iy % 2 == 0 else np.arange(nx)[::-1]
+        rows.append(np.column_stack([xs * step, np.full(nx, iy * step)]))
+    return np.vstack(rows)
+
+
+def fourier_features(xy: np.ndarray, d: int = 896, sigma_m: float = 1.0, noise: float = 0.01,
+                     seed: int = 0) -> np.ndarray:
+    """Random Fourier features of the position plus noise: a smooth nonlinear descriptor whose
+    distance grows about linearly near a point and saturates far away (seed Fig. 4). d = 896
+    is the size of the working Fourier signature (56 rows x 16 harmonics)."""
+    rng = np.random.default_rng(seed)
+    w = rng.normal(0.0, 1.0 / sigma_m, (2, d))
+    b = rng.uniform(0.0, 2 * math.pi, d)
+    phi = math.sqrt(2.0 / d) * np.cos(xy @ w + b)
+    return (phi + noise * rng.normal(size=phi.shape)).astype(np.float32)
+
+
+def drifting_odometry(xy: np.ndarray, seed: int, length_noise: float = 0.03,
+                      heading_noise_deg: float = 1.0, bias_deg_per_m: float = 3.0) -> np.ndarray:
+    """Dead reckoning of the drive with step-length noise, heading noise and a heading bias."""
+    rng = np.random.default_rng(seed)
+    z = xy[:, 0] + 1j * xy[:, 1]
+    dz = np.diff(z)
+    heading = np.angle(dz)
+    turn = np.angle(np.exp(1j * np.diff(np.concatenate([heading[:1], heading]))))
+    length = np.abs(dz)
+    psi = heading[0] + np.cumsum(turn + np.deg2rad(bias_deg_per_m) * length
+                                 + np.deg2rad(heading_noise_deg) * rng.normal(size=dz.shape))
+    steps = length * (1 + length_noise * rng.normal(size=dz.shape)) * np.exp(1j * psi)
+    out = np.concatenate([[z[0]], z[0] + np.cumsum(steps)])
+    return np.column_stack([out.real, out.imag])
+
+
+def build(desc: np.ndarray, odom: np.ndarray | None, params: MapParams) -> TopologicalMap:
+    tmap = TopologicalMap(params)
+    for t in range(desc.shape[0]):
+        update = tmap.update(desc[t], None if odom is None else odom[t], t * 100_000_000)
+        assert update.node == t
+    return tmap
+
+
+def linear_descriptors(xy: np.ndarray, d: int = 16, seed: int = 0) -> np.ndarray:
+    """Descriptors whose distances are exactly the metric distances."""
+    basis = np.linalg.qr(np.random.default_rng(seed).normal(size=(d, 2)))[0].T
+    return (xy @ basis).astype(np.float32)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_map_with_drifting_odometry_recovers_the_grid(seed):
+    xy = serpentine(6, 8)
+    desc = fourier_features(xy, seed=seed)
+    odom = drifting_odometry(xy, seed=seed + 100)
+    dead_reckoning = evaluate_map(odom, xy, step=STEP_M)
+    assert dead_reckoning.disparity > 0.03  # the drift is real
+    tmap = build(desc, odom, MapParams(global_period=16))
+    quality = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M, allow_reflection=False)
+    assert quality.disparity <= 0.005
+    assert quality.neighbours >= 0.95
+    assert quality.scale == pytest.approx(1.0, abs=0.1)  # metres, from the odometry
+    assert not tmap.folded
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_appearance_only_map_is_roughly_right(seed):
+    xy = serpentine(6, 8)
+    desc = fourier_features(xy, seed=seed)
+    tmap = build(desc, None, MapParams(use_odometry=False, global_period=16))
+    quality = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M)
+    # measured: disparity 0.0007-0.0019 and neighbours 1.0 over seeds 0-7 (d = 896);
+    # with d = 64 features (more anisotropic) up to 0.010 and 0.95
+    assert quality.disparity <= 0.01
+    assert quality.neighbours >= 0.95
+    assert np.all(np.isfinite(tmap.positions))
+
+
+def test_descriptor_scale_does_not_matter():
+    xy = serpentine(5, 4)
+    desc = fourier_features(xy, d=64)
+    params = MapParams(use_odometry=False, global_period=8)
+    base = build(desc, None, params).positions
+    for factor in (2.0 ** -10, 2.0 ** 10):
+        scaled = build(desc * np.float32(factor), None, params).positions
+        assert np.allclose(scaled / factor, base, rtol=1e-6, atol=1e-9 * np.abs(base).max())
+
+
+def test_incremental_and_batch_agree_on_exact_distances():
+    xy = serpentine(4, 5)
+    desc = linear_descriptors(xy)
+    params = MapParams(use_odometry=False, global_period=10)
+    incremental = build(desc, None, params).positions
+    batch = build_batch(desc, params, init=InitLayout.PCA)
+    assert procrustes(xy, incremental)[2] < 1e-8
+    assert procrustes(xy, batch)[2] < 1e-8
+    assert procrustes(incremental, batch)[2] < 1e-8
+    # from a random start the batch map also converges on a small grid
+    small = serpentine(3, 3)
+    d_small = linear_descriptors(small)
+    random_start = build_batch(d_small, MapParams(k=8, threshold=3.0), init=InitLayout.RANDOM,
+                               seed=3)
+    assert procrustes(small, random_start)[2] < 1e-6
+
+
+def test_update_reports_what_it_did():
+    xy = serpentine(4, 4)
+    desc = linear_descriptors(xy)
+    odom = xy + 0.01
+    tmap = TopologicalMap(MapParams(global_period=5, global_growth=0.0, k=3))
+    updates = [tmap.update(desc[t], odom[t], 1000 + t) for t in range(len(xy))]
+    assert updates[0].node == 0 and len(updates[0].springs) == 0
+    assert all(1 <= len(u.springs) <= 4 for u in updates[1:])
+    # the odometry spring of each later node ties it to the previous one
+    assert all(np.any(u.springs.is_vector & (u.springs.j == u.node - 1)) for u in updates[1:])
+    assert [u.global_pass for u in updates].count(True) == 3  # after 5, 10 and 15 insertions
+    assert updates[4].global_pass and not updates[3].global_pass
+    assert all(u.energy.ndim == 1 and np.all(np.isfinite(u.energy)) for u in updates)
+    assert tmap.positions.shape == (16, 2) and tmap.descriptors.shape == (16, 16)
+    assert np.array_equal(tmap.stamps_ns, 1000 + np.arange(16))
+    edges = tmap.edges
+    assert edges.shape[1] == 2 and np.all(edges[:, 0] < edges[:, 1])
+    with pytest.raises(ValueError):
+        tmap.positions[0, 0] = 1.0  # read-only
+    quality = evaluate_map(tmap.positions, xy, edges, STEP_M)
+    assert quality.disparity < 1e-4
+
+
+def test_odometry_can_be_ignored_or_missing():
+    xy = serpentine(4, 4)
+    desc = fourier_features(xy, d=64)
+    odom = drifting_odometry(xy, seed=5)
+    ignored = build(desc, odom, MapParams(use_odometry=False))
+    appearance = build(desc, None, MapParams(use_odometry=False))
+    assert np.array_equal(ignored.positions, appearance.positions)
+    gappy = TopologicalMap(MapParams())
+    for t in range(len(xy)):
+        gappy.update(desc[t], None if t % 5 == 2 else odom[t], t)
+    assert np.all(np.isfinite(gappy.positions))
+
+
+def test_no_nan_on_hostile_input():
+    rng = np.random.default_rng(0)
+    tmap = TopologicalMap(MapParams(global_period=10))
+    same = rng.normal(size=32).astype(np.float32)
+    for t in range(40):
+        if t < 10:
+            desc = same  # the robot stands still: identical images
+        else:
+            desc = rng.normal(size=32).astype(np.float32) * 10 ** rng.uniform(-3, 3)
+        odom = np.array([0.0, 0.0]) if t < 15 else rng.normal(size=2) * 100
+        update = tmap.update(desc, odom, t)
+        assert np.all(np.isfinite(update.energy))
+    assert np.all(np.isfinite(tmap.positions))
+    # a much too large step everywhere, without the stability cap
+    wild = SpringParams(xi=50.0, s_tot=200)
+    tmap = TopologicalMap(MapParams(use_odometry=False, place=wild, local=wild, whole=wild,
+                                    global_period=5))
+    xy = serpentine(4, 4)
+    for t, desc in enumerate(fourier_features(xy, d=64)):
+        tmap.update(desc, None, t)
+    assert np.all(np.isfinite(tmap.positions))
+    with pytest.raises(ValueError):
+        tmap.update(np.zeros(5, np.float32), None, 99)  # wrong size
+    with pytest.raises(ValueError):
+        tmap.update(np.full(64, np.nan, np.float32), None, 99)
+
+
+def test_refine_does_not_raise_the_potential():
+    xy = serpentine(5, 5)
+    desc = fourier_features(xy, d=128)
+    springs = appearance_springs(desc, MapParams())
+    start = build_batch(desc, MapParams(), init=InitLayout.PCA)
+    polished = refine(start, springs)
+    assert np.all(np.isfinite(polished))
+    assert energy(polished, None, springs) <= energy(start, None, springs) + 1e-12
+    fixed = np.zeros(len(xy), bool)
+    fixed[:3] = True
+    held = refine(start + 0.1, springs, fixed=fixed)
+    assert np.array_equal(held[:3], start[:3] + 0.1)
+
+
+def test_refine_solves_vector_springs_exactly():
+    truth = np.cumsum(np.random.default_rng(4).normal(size=(12, 2)), axis=0)
+    i, j = np.arange(1, 12), np.arange(11)
+    springs = Springs.vector(i, j, truth[i] - truth[j], 1.0)
+    fixed = np.zeros(12, bool)
+    fixed[0] = True
+    out = refine(np.vstack([truth[:1], np.zeros((11, 2))]), springs, fixed=fixed)
+    assert np.allclose(out, truth, atol=1e-6)
+
+
+def test_params_from_plain_values():
+    params = MapParams.from_dict({"k": 5, "law": "gaussian", "threshold_mode": "absolute",
+                                  "whole": {"xi": 0.2, "s_tot": 50, "law": "constant"}})
+    assert params.k == 5 and params.law.value == "gaussian"
+    assert params.whole.xi == 0.2 and params.whole.s_tot == 50
+    with pytest.raises(ConfigError):
+        MapParams.from_dict({"nope": 1})
+    with pytest.raises(ConfigError):
+        MapParams(k=0)
+    with pytest.raises(ConfigError):
+        MapParams.from_dict({"whole": {"bogus": 1}})
