@@ -195,7 +195,7 @@ class _Importer:
             pass
 
 
-def _images_in(folder: Path) -> list[Path]:
+def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir()
                   if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
@@ -275,7 +275,7 @@ def import_folder(folder: str | Path, poses_csv: str | Path | None, output: str 
     folder = Path(folder)
     if not folder.is_dir():
         raise RecorderError(f"no such image folder: {folder}")
-    images = _images_in(folder)
+    images = list_images(folder)
     if not images:
         raise RecorderError(f"no image files ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
     poses: dict[str, tuple[Pose2D, int | None]] = {}
