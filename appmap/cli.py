@@ -295,8 +295,9 @@ def record() -> None:
               show_default=True, help="Write CompressedImage frames.")
 @click.option("--noise", type=float, default=0.01, show_default=True,
               help="Sensor noise (std, fraction of full scale).")
-@click.option("--heading", type=click.Choice(["drive", "random"]), default="drive",
-              show_default=True, help="Robot heading at each pose.")
+@click.option("--heading", type=click.Choice(["drive", "random", "fixed"]), default="drive",
+              show_default=True, help="Robot heading at each pose: along the drive, random, "
+              "or fixed along +x (as the papers' image sets were taken).")
 @click.option("--occluders", type=click.IntRange(0), default=0, show_default=True,
               help="People walking through the scene.")
 @click.option("--offset", type=float, nargs=2, default=(0.0, 0.0), show_default=True,

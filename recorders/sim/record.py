@@ -69,6 +69,8 @@ def _grid_drive(image_set, heading: str, rng: np.random.Generator,
     for i, (x, y) in enumerate(xy):
         if heading == "random":
             yaw = rng.uniform(-math.pi, math.pi)
+        elif heading == "fixed":  # every image facing +x, as in the papers' image sets
+            yaw = 0.0
         else:
             nxt = xy[i + 1] if i + 1 < len(xy) else xy[i] + (xy[i] - xy[i - 1])
             yaw = math.atan2(nxt[1] - y, nxt[0] - x)
@@ -86,8 +88,8 @@ def _random_drive(image_set, frames: int, heading: str, rng: np.random.Generator
     yaw = rng.uniform(-math.pi, math.pi)
     poses = []
     for _ in range(frames):
-        poses.append(Pose2D(x + offset[0], y + offset[1],
-                            rng.uniform(-math.pi, math.pi) if heading == "random" else yaw))
+        shown = {"random": rng.uniform(-math.pi, math.pi), "fixed": 0.0}.get(heading, yaw)
+        poses.append(Pose2D(x + offset[0], y + offset[1], shown))
         yaw += rng.normal(0.0, 0.35)
         nx, ny = x + step * math.cos(yaw), y + step * math.sin(yaw)
         if not (0 <= nx <= ex and 0 <= ny <= ey):  # turn back towards the middle
