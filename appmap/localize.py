@@ -44,24 +44,56 @@ class Localization:
         return self.candidates[0] if self.candidates else None
 
 
+class _Projection:
+    """A PCA projection of the stored descriptors, for a coarse first pass over large maps."""
+
+    def __init__(self, rows: np.ndarray, dims: int, rng: np.random.Generator) -> None:
+        sample = rows if len(rows) <= 4096 else rows[rng.choice(len(rows), 4096, replace=False)]
+        self.mean = sample.mean(axis=0)
+        _, _, vt = np.linalg.svd(sample - self.mean, full_matrices=False)
+        self.basis = np.ascontiguousarray(vt[:dims].T, dtype=np.float32)   # (d, dims)
+        self.rows = np.ascontiguousarray((rows - self.mean) @ self.basis)  # (n, dims)
+        self.sq = np.einsum("ij,ij->i", self.rows, self.rows)
+        self.size = len(rows)
+
+
 class DescriptorStore:
-    """A growing table of position descriptors, orientation records and frame stamps."""
+    """A growing table of position descriptors, orientation records and frame stamps.
+
+    Nearest-neighbour queries scan the whole table exactly while it is small. From
+    ``index_from`` rows on, a PCA projection of the rows to ``index_dims`` dimensions is kept
+    (rebuilt when the table has grown by a quarter): a query ranks all rows in the projection,
+    then re-ranks the best ``index_candidates`` with the full descriptors, so its cost grows
+    with ``index_dims`` instead of the full dimension. The result equals the exact scan
+    whenever the true neighbours are among the candidates (checked by
+    ``benchmarks/bench_localize.py``).
+    """
 
     def __init__(self, dim: int, orientation_shape: tuple[int, ...], orientation_dtype,
-                 capacity: int = 256) -> None:
+                 capacity: int = 256, *, index_from: int = 4096, index_dims: int = 64,
+                 index_candidates: int = 128) -> None:
         self._pos = np.zeros((capacity, dim), dtype=np.float32)
         self._sq = np.zeros(capacity, dtype=np.float32)
         self._orient = np.zeros((capacity, *orientation_shape), dtype=orientation_dtype)
         self._stamps = np.zeros(capacity, dtype=np.int64)
         self.size = 0
+        self.index_from = index_from
+        self.index_dims = min(index_dims, dim)
+        self.index_candidates = index_candidates
+        self._projection: _Projection | None = None
+        self._rng = np.random.default_rng(0)
 
     @classmethod
     def from_arrays(cls, position: np.ndarray, orientation: np.ndarray,
-                    stamps_ns: np.ndarray) -> DescriptorStore:
+                    stamps_ns: np.ndarray, **options) -> DescriptorStore:
+        n = len(position)
         store = cls(position.shape[1], orientation.shape[1:], orientation.dtype,
-                    capacity=max(1, len(position)))
-        for row in range(len(position)):
-            store.add(position[row], orientation[row], int(stamps_ns[row]))
+                    capacity=max(1, n), **options)
+        store._pos[:n] = position
+        store._sq[:n] = np.einsum("ij,ij->i", store._pos[:n], store._pos[:n])
+        store._orient[:n] = orientation
+        store._stamps[:n] = stamps_ns
+        store.size = n
         return store
 
     def _grow(self) -> None:
@@ -77,7 +109,7 @@ class DescriptorStore:
             self._grow()
         i = self.size
         self._pos[i] = position
-        self._sq[i] = float(np.dot(position, position))
+        self._sq[i] = float(np.dot(self._pos[i], self._pos[i]))
         self._orient[i] = orientation
         self._stamps[i] = stamp_ns
         self.size += 1
@@ -95,15 +127,43 @@ class DescriptorStore:
     def stamps_ns(self) -> np.ndarray:
         return self._stamps[: self.size]
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the stored rows (and the index, when built)."""
+        n = self.size
+        total = self._pos[:n].nbytes + self._sq[:n].nbytes + self._orient[:n].nbytes + 8 * n
+        if self._projection is not None:
+            total += self._projection.rows.nbytes + self._projection.basis.nbytes
+        return total
+
+    def _exact(self, q: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
+        return self._sq[rows] - 2.0 * (self._pos[rows] @ q) + np.float32(np.dot(q, q))
+
     def nearest(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(indices, Euclidean distances) of the ``k`` nearest rows, nearest first."""
         n = self.size
         if n == 0:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)
         q = np.asarray(query, dtype=np.float32)
-        sq = self._sq[:n] - 2.0 * (self._pos[:n] @ q) + np.float32(np.dot(q, q))
         k = min(k, n)
-        idx = np.argpartition(sq, k - 1)[:k] if k < n else np.arange(n)
+        if n < self.index_from or self.index_candidates <= k:
+            sq = self._exact(q, slice(0, n))
+            idx = np.argpartition(sq, k - 1)[:k] if k < n else np.arange(n)
+        else:
+            proj = self._projection
+            if proj is None or n > 1.25 * proj.size:
+                proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
+            pq = (q - proj.mean) @ proj.basis
+            coarse = proj.sq - 2.0 * (proj.rows @ pq)
+            m = min(self.index_candidates, proj.size)
+            cand = np.argpartition(coarse, m - 1)[:m]
+            cand = np.concatenate([cand, np.arange(proj.size, n)])  # rows added since
+            sq_c = self._exact(q, cand)
+            keep = np.argpartition(sq_c, k - 1)[:k] if k < len(cand) else np.arange(len(cand))
+            idx, sq = cand[keep], None
+            sq = self._exact(q, idx)
+            order = np.argsort(sq, kind="stable")
+            return idx[order], np.sqrt(np.maximum(sq[order], 0.0))
         idx = idx[np.argsort(sq[idx], kind="stable")]
         return idx, np.sqrt(np.maximum(sq[idx], 0.0))
 
