@@ -17,8 +17,11 @@ Scales, so that descriptors of any magnitude work:
   "absolute"`` takes ``threshold`` in descriptor units instead);
 - without odometry the layout is in descriptor units (spring length = descriptor distance, as
   in the seed); with odometry it is in metres: appearance springs convert descriptor distance
-  with the median ratio of odometry step length to descriptor distance between consecutive
-  frames (the seed's Fig. 4: the relation is about linear near a point).
+  to metres with a curve learnt online from pairs of frames up to ``calibration_span``
+  odometry steps apart (over such spans odometry is accurate even when it drifts). Near a
+  point the relation is about linear (the seed's Fig. 4), so the curve starts as the median
+  ratio of odometry distance to descriptor distance; with more samples it also removes the
+  floor that noise adds to descriptor distances and the flattening further out.
 
 Odometry drifts in heading, so odometry displacements are not used in the odometry frame: each
 odometry spring's rest displacement is the odometry step rotated by the local rotation from the
@@ -118,6 +121,9 @@ class MapParams:
         odometry steps apart.
     heading_window : int
         Nodes over which the odometry-to-map rotation is estimated.
+    heading_bias : bool
+        Estimate a constant odometry heading bias (rad per metre) at each global pass and
+        remove it from the odometry (see ``TopologicalMap._estimate_bias``).
     gate : float
         With odometry, drop an appearance spring whose length at the predicted position is
         more than ``gate`` times its rest length plus one typical step (``inf``: keep all).
@@ -153,6 +159,7 @@ class MapParams:
     min_move: float = 1e-3
     calibration_span: int = 3
     heading_window: int = 8
+    heading_bias: bool = True
     gate: float = math.inf
     hops: int = 2
     max_active: int = 64
@@ -161,8 +168,8 @@ class MapParams:
     global_rounds: int = 1
     fold_check: bool = True
     refine: bool = False
-    place: SpringParams = field(default_factory=lambda: _stage(60, 2.0, 1e-3))
-    local: SpringParams = field(default_factory=lambda: _stage(100, 0.5, 1e-3))
+    place: SpringParams = field(default_factory=lambda: _stage(60, 2.0, 3e-3))
+    local: SpringParams = field(default_factory=lambda: _stage(100, 2.0, 3e-3))
     whole: SpringParams = field(default_factory=lambda: _stage(1000, 0.3, 1e-4))
     seed: int = 0
 
@@ -288,8 +295,9 @@ class _Calibration:
         order = np.argsort(self.d[:m], kind="stable")
         d, r = self.d[:m][order], self.r[:m][order]
         bins = max(1, min(self.bins, m // 6))
-        kd = np.array([np.median(c) for c in np.array_split(d, bins)])
-        kr = np.maximum.accumulate([np.median(c) for c in np.array_split(r, bins)])
+        size = m // bins
+        kd = np.median(d[: bins * size].reshape(bins, size), axis=1)
+        kr = np.maximum.accumulate(np.median(r[: bins * size].reshape(bins, size), axis=1))
         keep = np.concatenate([[True], np.diff(kd) > 0])
         kd, kr = kd[keep], kr[keep]
         self._kd, self._kr = kd, kr
@@ -307,7 +315,7 @@ class _Calibration:
         if self.count == 0:
             return d.copy()
         if self._fitted != self.count and (
-                self._fitted < 0 or self.count < 32 or self.count - self._fitted >= 8):
+                self._fitted < 0 or self.count < 64 or self.count - self._fitted >= 64):
             self._fit()
         kd, kr = self._kd, self._kr
         out = np.interp(d, kd, kr)
@@ -353,7 +361,10 @@ class TopologicalMap:
         self._desc = np.zeros((0, 0), np.float32)
         self._sq = np.zeros(0, np.float32)
         self._pos = np.zeros(0, np.complex128)
-        self._odom = np.zeros(0, np.complex128)
+        self._odom = np.zeros(0, np.complex128)  # odometry as given (NaN: none)
+        self._codom = np.zeros(0, np.complex128)  # odometry with the heading bias removed
+        self._travel = np.zeros(0)  # odometry path length from the start of t's chain
+        self._bias = 0.0  # estimated odometry heading bias, rad per metre
         self._stamps = np.zeros(0, np.int64)
         self._link = np.zeros(0, bool)  # node t has an odometry spring to t - 1
         self._chain = np.zeros(0, np.int64)  # first node of t's odometry chain
@@ -370,6 +381,7 @@ class TopologicalMap:
         self._adj: list[list[int]] = []
         self._inc: list[list[int]] = []
         self._nn = _Ring(params.scale_window)
+        self._nn_cached: tuple[int, float | None] = (-1, None)
         self._calib = _Calibration(params.scale_window * params.calibration_span)
         self._heading = 1.0 + 0.0j
         self._since_global = 0
@@ -416,10 +428,15 @@ class TopologicalMap:
 
     # -- scales
     def _nn_scale(self) -> float | None:
-        if self._nn.count < self.params.min_scale_samples:
-            return None
-        value = self._nn.median()
-        return value if value > 0 else None
+        """Running median nearest-neighbour distance (descriptor units), None while unknown;
+        computed once per insertion."""
+        if self._nn_cached[0] != self._nn.count:
+            value = None
+            if self._nn.count >= self.params.min_scale_samples:
+                median = self._nn.median()
+                value = median if median > 0 else None
+            self._nn_cached = (self._nn.count, value)
+        return self._nn_cached[1]
 
     def _metres(self, distance) -> np.ndarray:
         """Map length of appearance springs of descriptor distance ``distance``."""
@@ -510,7 +527,16 @@ class TopologicalMap:
         near, near_d = self._nearest(t, q, q64)
         threshold = self._threshold()
         linked = odom is not None and t > 0 and not math.isnan(self._odom[t - 1].real)
-        step = odom - self._odom[t - 1] if linked else 0j
+        step = 0j
+        if linked:
+            raw = odom - self._odom[t - 1]
+            self._travel[t] = self._travel[t - 1] + abs(raw)
+            step = raw * complex(math.cos(self._bias * self._travel[t]),
+                                 -math.sin(self._bias * self._travel[t]))
+            self._codom[t] = self._codom[t - 1] + step
+        else:
+            self._travel[t] = 0.0
+            self._codom[t] = self._odom[t]
         prev_d = 0.0
         if linked:
             self._link[t] = True
@@ -523,7 +549,7 @@ class TopologicalMap:
                     self._calib.push(float(d_back), abs(odom - o_back))
         else:
             self._chain[t] = t
-        if near_d.size:
+        if near_d.size and near_d[0] > 0:  # exact repeats say nothing about the spacing
             self._nn.push(float(near_d[0]))
 
         keep = near_d < threshold
@@ -603,8 +629,8 @@ class TopologicalMap:
     def _grow_nodes(self, size: int) -> None:
         if size <= self._pos.shape[0]:
             return
-        for name in ("_desc", "_sq", "_pos", "_odom", "_stamps", "_link", "_chain", "_local",
-                     "_odo_spring"):
+        for name in ("_desc", "_sq", "_pos", "_odom", "_codom", "_travel", "_stamps", "_link",
+                     "_chain", "_local", "_odo_spring"):
             setattr(self, name, _grow(getattr(self, name), size))
 
     def _nearest(self, t: int, q: np.ndarray, q64: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -624,7 +650,7 @@ class TopologicalMap:
         lo = max(int(self._chain[t]), t - self.params.heading_window)
         if t - lo < 2:
             return self._heading
-        turn = _rotation(self._odom[lo:t], self._pos[lo:t])
+        turn = _rotation(self._codom[lo:t], self._pos[lo:t])
         return self._heading if turn is None else turn
 
     def _ring_search(self, js: list[int], rest: np.ndarray, ks: np.ndarray,
@@ -669,10 +695,12 @@ class TopologicalMap:
         si, sj = self._si[ids], self._sj[ids]
         act = np.asarray(active, dtype=np.int64)
         # local numbering: the active nodes first, then the fixed ones they are tied to
-        others = np.setdiff1d(np.concatenate([si, sj]), act)
-        nodes = np.concatenate([act, others])
         local = self._local
-        local[nodes] = np.arange(nodes.shape[0])
+        local[np.concatenate([si, sj])] = -1
+        local[act] = np.arange(act.shape[0])
+        others = np.unique(np.concatenate([si[local[si] < 0], sj[local[sj] < 0]]))
+        local[others] = np.arange(act.shape[0], act.shape[0] + others.shape[0])
+        nodes = np.concatenate([act, others])
         springs = self._springs(ids)
         springs = Springs._trusted(local[si], local[sj], springs.rest, springs.stiffness,
                                    springs.offset)
@@ -701,7 +729,7 @@ class TopologicalMap:
         end = breaks[np.searchsorted(breaks, x, side="right")] - 1
         lo = np.maximum(np.maximum(x - half, self._chain[x]), a) - a
         hi = np.minimum(x + half, end) - a
-        odom = self._odom[a:b]
+        odom = self._codom[a:b]
         known = ~np.isnan(odom.real)
         o = np.where(known, odom - (odom[known][0] if known.any() else 0j), 0j)
         z = self._pos[a:b] - self._pos[a]
@@ -717,9 +745,48 @@ class TopologicalMap:
                 & (np.abs(cross) > 1e-9 * np.maximum(spread, 1e-300)))
         self._turn[spring[good]] = cross[good] / np.abs(cross[good])
 
+    def _estimate_bias(self) -> None:
+        """Update the odometry heading bias (rad per metre) from the layout.
+
+        A bias turns the odometry path by the same angle per metre whichever way the robot
+        drives, while the appearance springs hold the layout to the places it saw; over the
+        consecutive step pairs of every chain, the robust mean of (odometry turn - layout turn)
+        per metre is what is left of the bias. Then the corrected odometry and the odometry
+        springs' steps are recomputed.
+        """
+        n, p = self._n, self.params
+        link = self._link[:n]
+        pairs = np.flatnonzero(link[1:] & link[:-1]) + 1  # t with steps t-1 -> t and t-2 -> t-1
+        if pairs.size >= 20:
+            c, z = self._codom, self._pos
+            dc1, dc0 = c[pairs] - c[pairs - 1], c[pairs - 1] - c[pairs - 2]
+            dz1, dz0 = z[pairs] - z[pairs - 1], z[pairs - 1] - z[pairs - 2]
+            ds = self._travel[pairs] - self._travel[pairs - 1]
+            ok = ((np.abs(dc1) > p.min_move) & (np.abs(dc0) > p.min_move)
+                  & (np.abs(dz1) > 0) & (np.abs(dz0) > 0))
+            if ok.sum() >= 20:
+                r = np.angle(dc1[ok] * np.conj(dc0[ok]) * np.conj(dz1[ok]) * dz0[ok])
+                mid = np.median(r)
+                spread = 3.0 * 1.4826 * np.median(np.abs(r - mid)) + 1e-12
+                inlier = np.abs(r - mid) <= spread
+                self._bias += float(r[inlier].sum() / max(ds[ok][inlier].sum(), 1e-300))
+        # corrected odometry: each chain restarts at its first odometry position
+        raw = np.where(link, self._odom[:n] - np.roll(self._odom[:n], 1), 0j)
+        inc = np.where(link, raw * np.exp(-1j * self._bias * self._travel[:n]),
+                       np.where(np.isnan(self._odom[:n].real), 0j, self._odom[:n]))
+        total = np.cumsum(inc)
+        chain = self._chain[:n]
+        base = np.where(chain > 0, total[np.maximum(chain - 1, 0)], 0j)
+        self._codom[:n] = np.where(np.isnan(self._odom[:n].real), self._odom[:n], total - base)
+        odo = np.flatnonzero(self._kind[: self._m] == _ODOMETRY)
+        node = self._si[odo]
+        self._step[odo] = self._codom[node] - self._codom[node - 1]
+
     def _global_pass(self) -> tuple[int, bool]:
         self._since_global = 0
         steps, diverged = 0, False
+        if self.params.heading_bias and self._link[: self._n].any():
+            self._estimate_bias()
         for _ in range(self.params.global_rounds):
             self._reestimate_turns()
             springs = self.springs

@@ -99,14 +99,16 @@ def odometry(xy: np.ndarray, length_noise: float = 0.03, heading_noise_deg: floa
 
 # -- benchmarks ------------------------------------------------------------------------------
 
-def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str) -> None:
+def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per_m: float,
+                 heading_noise_deg: float) -> None:
     if trajectory == "serpentine":
         side = int(math.ceil(math.sqrt(n_nodes)))
         xy = serpentine(side, int(math.ceil(n_nodes / side)), 0.5)[:n_nodes]
     else:
         xy = random_walk(n_nodes, 0.5, 0.5 * math.sqrt(n_nodes) / 2)
     desc = descriptors(xy)
-    odom = odometry(xy)
+    odom = odometry(xy, length_noise=0.02, heading_noise_deg=heading_noise_deg,
+                    heading_bias_deg_per_m=bias_deg_per_m)
     tmap = TopologicalMap(MapParams(use_odometry=use_odometry))
     times = np.zeros(n_nodes)
     global_at = np.zeros(n_nodes, bool)
@@ -117,8 +119,10 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str) -> None:
         times[t] = time.perf_counter() - t0
         global_at[t] = update.global_pass
     total = time.perf_counter() - start
-    print(f"\n== insertion cost, {trajectory}, {'with' if use_odometry else 'without'} "
-          f"odometry, d = {desc.shape[1]}, {n_nodes} nodes, total {total:.1f} s ==")
+    drift = (f"odometry: 2% length noise, {heading_noise_deg} deg/step heading noise, "
+             f"{bias_deg_per_m} deg/m heading bias" if use_odometry else "no odometry")
+    print(f"\n== insertion cost, {trajectory}, {drift}, d = {desc.shape[1]}, {n_nodes} nodes, "
+          f"total {total:.1f} s ==")
     print(f"{'map size':>10} {'median ms':>10} {'mean ms':>9} {'p95 ms':>8} {'max ms':>8} "
           f"{'mean incl. global ms':>21} {'global passes':>14}")
     edges = [0, 100, 500, 1000, 2000, 5000, 10000, 20000, 50000]
@@ -135,8 +139,10 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str) -> None:
     print(f"last {last.size} insertions without a global pass: median {np.median(last)*1e3:.2f} "
           f"ms (target <= 5 ms)")
     q = evaluate_map(tmap.positions, xy, tmap.edges, 0.5 if trajectory == "serpentine" else None)
-    print(f"map quality: disparity {q.disparity:.4f}, 4-neighbour preservation "
-          f"{q.neighbours:.3f}, rmse {q.rmse_m:.3f} (truth units), folded {tmap.folded}")
+    dr = evaluate_map(odom, xy, step=0.5 if trajectory == "serpentine" else None)
+    print(f"map quality: disparity {q.disparity:.4f}, neighbour preservation "
+          f"{q.neighbours:.3f}, rmse {q.rmse_m:.3f} m, folded {tmap.folded}; dead reckoning: "
+          f"disparity {dr.disparity:.4f}, rmse {dr.rmse_m:.2f} m")
 
 
 def _grid_case(nx: int, ny: int, seed: int = 0):
@@ -244,10 +250,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--trajectory", choices=["serpentine", "walk"], default="serpentine")
     parser.add_argument("--no-odometry", action="store_true")
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--bias", type=float, default=1.0, help="odometry heading bias, deg/m")
+    parser.add_argument("--heading-noise", type=float, default=0.5, help="deg per step")
     args = parser.parse_args(argv)
     only = set(args.only or ["insert", "fig6", "compare"])
     if "insert" in only:
-        bench_insert(args.nodes, not args.no_odometry, args.trajectory)
+        bench_insert(args.nodes, not args.no_odometry, args.trajectory, args.bias,
+                     args.heading_noise)
     if "fig6" in only:
         bench_fig6([(3, 3), (4, 4), (5, 5), (6, 6), (6, 8), (8, 10)], [0.5, 0.1, 0.01])
     if "compare" in only:

@@ -73,14 +73,15 @@ def linear_descriptors(xy: np.ndarray, d: int = 16, seed: int = 0) -> np.ndarray
     return (xy @ basis).astype(np.float32)
 
 
+@pytest.mark.parametrize("global_period", [16, 100])  # 100 (default): no global pass here
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_map_with_drifting_odometry_recovers_the_grid(seed):
+def test_map_with_drifting_odometry_recovers_the_grid(seed, global_period):
     xy = serpentine(6, 8)
     desc = fourier_features(xy, seed=seed)
     odom = drifting_odometry(xy, seed=seed + 100)
     dead_reckoning = evaluate_map(odom, xy, step=STEP_M)
     assert dead_reckoning.disparity > 0.03  # the drift is real
-    tmap = build(desc, odom, MapParams(global_period=16))
+    tmap = build(desc, odom, MapParams(global_period=global_period))
     quality = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M, allow_reflection=False)
     assert quality.disparity <= 0.005
     assert quality.neighbours >= 0.95
