@@ -668,11 +668,13 @@ def _adjacency(springs: Springs, n: int) -> sparse.csr_matrix:
 def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
     """Neighbourhood consistency of a relaxed layout, per particle.
 
-    A particle with ``m`` distinct spring neighbours scores the share of them that are among
-    its ``m`` nearest particles in the layout. In a faithful layout the particles a node is
-    tied to are the ones around it (score near 1); where the map folds over itself (the seed's
-    "false minimum", its Fig. 5) particles from elsewhere in the graph come to lie among them
-    and the score drops towards 0.5 or below. Particles with no spring score 1.
+    A particle with ``m`` distinct spring neighbours scores the share of its ``m`` nearest
+    particles in the layout that are within two spring hops of it. Where the layout is
+    faithful, what lies next to a particle is tied to it directly or through a common
+    neighbour, even when noise shuffles the order of its nearest neighbours; where the map
+    folds over itself (the seed's "false minimum", its Fig. 5), particles from a distant part
+    of the graph come to lie next to it and the score drops towards 0.5 or below. Particles
+    with no spring score 1.
 
     Parameters
     ----------
@@ -694,16 +696,19 @@ def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
     kmax = int(min(degree.max(), n - 1))
     _, near = cKDTree(pos).query(pos, k=kmax + 1)
     near = np.asarray(near).reshape(n, kmax + 1)
-    # Drop each particle itself (coincident particles may come first in any order).
+    # drop each particle itself (coincident particles may come first in any order)
     rows = np.arange(n)
     not_self = near != rows[:, None]
     rank = np.cumsum(not_self, axis=1)
     keep = not_self & (rank <= degree[:, None])
-    rr = np.broadcast_to(rows[:, None], near.shape)[keep]
-    nearest = sparse.csr_matrix((np.ones(rr.shape[0]), (rr, near[keep])), shape=(n, n))
-    shared = np.asarray(adj.multiply(nearest).sum(axis=1)).reshape(-1)
-    has = degree > 0
-    scores[has] = shared[has] / np.minimum(degree[has], n - 1)
+    us = np.broadcast_to(rows[:, None], near.shape)[keep]
+    vs = near[keep]
+    reach = (adj + adj @ adj).tocsr()
+    close = np.asarray(reach[us, vs]).reshape(-1) > 0
+    counted = np.bincount(us, minlength=n)
+    hits = np.bincount(us, close.astype(np.float64), minlength=n)
+    has = counted > 0
+    scores[has] = hits[has] / counted[has]
     return scores
 
 
@@ -716,8 +721,8 @@ def detect_folds(positions: np.ndarray, springs: Springs, node_threshold: float 
     positions : (n, 2) float
     springs : Springs
     node_threshold : float
-        A particle is inconsistent when fewer than this share of its spring neighbours are
-        among its nearest layout neighbours (default 0.6: where two sheets of the map lie on
+        A particle is inconsistent when fewer than this share of its nearest layout
+        neighbours are within two spring hops (default 0.6: where two sheets of the map lie on
         top of each other, about half of a particle's layout neighbours come from the other
         sheet, so its score is near 0.5).
     max_fraction : float
