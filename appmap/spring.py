@@ -384,6 +384,9 @@ def _fixed_mask(fixed, n: int) -> np.ndarray:
     return mask
 
 
+_RE_IM = np.array([0, 1])
+
+
 class _System:
     """Spring arrays prepared once for the time loop (complex layout, scatter indices)."""
 
@@ -400,8 +403,8 @@ class _System:
         self.has_offset = bool(np.any(self.d != 0))
         self.kd = self.k * self.d
         # Force on i is -f and on j is +f, scattered on interleaved (re, im) slots.
-        self.to_j = np.stack([2 * self.sj, 2 * self.sj + 1], axis=1).reshape(-1)
-        self.to_i = np.stack([2 * self.si, 2 * self.si + 1], axis=1).reshape(-1)
+        self.to_j = (2 * self.sj[:, None] + _RE_IM).reshape(-1)
+        self.to_i = (2 * self.si[:, None] + _RE_IM).reshape(-1)
         self.free = free  # float mask, or None when nothing is fixed
         self.kappa = params.damping
         self.drag = params.drag
@@ -442,8 +445,10 @@ class _System:
         hence their force, is undefined): the free end steps ``1e-6 * scale`` along +x."""
         if not self.has_rest:
             return
-        e = z[self.si] - z[self.sj]
-        stuck = np.flatnonzero((e == 0) & (self.l0 > 0))
+        same = z.take(self.si) == z.take(self.sj)
+        if not same.any():
+            return
+        stuck = np.flatnonzero(same & (self.l0 > 0))
         for s in stuck:
             a, b = int(self.si[s]), int(self.sj[s])
             if z[a] != z[b]:
@@ -510,16 +515,17 @@ def stable_step(springs: Springs, n: int, params: SpringParams,
     if len(springs) == 0:
         return 2.0 / params.drag if params.drag else math.inf
     free = ~_fixed_mask(fixed, n)
-    moving = free[springs.i] | free[springs.j]
-    if not moving.any():
+    if not free.any():
         return math.inf
-    ends = np.concatenate([springs.i[moving], springs.j[moving]])
-    degree = np.bincount(ends, minlength=n)[free].max()
-    w2_max = 2.0 * np.bincount(ends, np.tile(springs.stiffness[moving], 2), minlength=n)[free].max()
-    k_max = springs.stiffness[moving].max()
+    si, sj, k = springs.i, springs.j, springs.stiffness
+    degree = (np.bincount(si, minlength=n) + np.bincount(sj, minlength=n))[free].max()
+    if degree == 0:
+        return 2.0 / params.drag if params.drag else math.inf
+    w2_max = 2.0 * (np.bincount(si, k, n) + np.bincount(sj, k, n))[free].max()
+    k_max = k.max()  # over every spring: a bound, if a loose one
     c_max = 2.0 * params.damping * degree + params.drag
     bound = 2.0 / c_max if c_max > 0 else math.inf
-    if k_max > 0:
+    if k_max > 0 and w2_max > 0:
         bound = min(bound, 2.0 * params.damping / k_max + 2.0 * params.drag / w2_max)
     return float(bound)
 
