@@ -27,7 +27,12 @@ Odometry drifts in heading, so odometry displacements are not used in the odomet
 odometry spring's rest displacement is the odometry step rotated by the local rotation from the
 odometry frame to the map, estimated (least squares over a short window of nodes) from the
 layout itself, so that only the locally accurate shape of the odometry path is imposed and the
-appearance springs decide the rest. The rotations are re-estimated at every global pass.
+appearance springs decide the rest. The rotations are re-estimated at every global pass, and so
+is a constant heading bias per metre (a robot that drives back and forth shows it as opposite
+bends), which is then removed from the odometry.
+
+The map never holds NaN or inf: :func:`appmap.spring.relax` recovers from divergence and
+rejects nothing silently; non-finite input is refused with ``ValueError``.
 """
 
 from __future__ import annotations
@@ -162,7 +167,7 @@ class MapParams:
     heading_bias: bool = True
     gate: float = math.inf
     hops: int = 2
-    max_active: int = 64
+    max_active: int = 32
     global_period: int = 100
     global_growth: float = 0.25
     global_rounds: int = 1
@@ -348,6 +353,17 @@ def _rotation(odom: np.ndarray, layout: np.ndarray) -> complex | None:
 
 class TopologicalMap:
     """An incrementally built topological map; one verb, :meth:`update`.
+
+    An update (1) finds the ``k`` nearest nodes to the new descriptor (one matrix-vector
+    product over a preallocated float32 matrix, then exact distances for a few candidates),
+    (2) places the new particle at the odometry prediction, or, without odometry, on the
+    ring around its best match that best fits its springs, (3) adds its springs, (4) relaxes
+    the new particle with every other particle fixed, (5) relaxes the nodes within ``hops``
+    graph hops (at most ``max_active``) with the nodes they are tied to fixed, and (6) every
+    ``max(global_period, global_growth * n)`` insertions runs a global pass: re-estimate the
+    odometry heading bias and rotations, relax the whole map, check it for folds. Steps 1-5
+    cost about the same whatever the size of the map; step 6 is linear in it but rarer as the
+    map grows, so the total cost grows about linearly.
 
     Parameters
     ----------

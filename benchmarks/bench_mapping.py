@@ -21,6 +21,7 @@ import argparse
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -139,10 +140,12 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
     print(f"last {last.size} insertions without a global pass: median {np.median(last)*1e3:.2f} "
           f"ms (target <= 5 ms)")
     q = evaluate_map(tmap.positions, xy, tmap.edges, 0.5 if trajectory == "serpentine" else None)
-    dr = evaluate_map(odom, xy, step=0.5 if trajectory == "serpentine" else None)
-    print(f"map quality: disparity {q.disparity:.4f}, neighbour preservation "
-          f"{q.neighbours:.3f}, rmse {q.rmse_m:.3f} m, folded {tmap.folded}; dead reckoning: "
-          f"disparity {dr.disparity:.4f}, rmse {dr.rmse_m:.2f} m")
+    line = (f"map quality: disparity {q.disparity:.4f}, neighbour preservation "
+            f"{q.neighbours:.3f}, rmse {q.rmse_m:.3f} m, folded {tmap.folded}")
+    if use_odometry:
+        dr = evaluate_map(odom, xy, step=0.5 if trajectory == "serpentine" else None)
+        line += f"; dead reckoning: disparity {dr.disparity:.4f}, rmse {dr.rmse_m:.2f} m"
+    print(line)
 
 
 def _grid_case(nx: int, ny: int, seed: int = 0):
@@ -193,7 +196,8 @@ def bench_compare(nx: int, ny: int, seeds: int) -> None:
         from sklearn.manifold import MDS, Isomap
     except ImportError:
         MDS = Isomap = None
-    print(f"\n== layout methods, {nx}x{ny} grid at 0.5 m, serpentine, d = 896, mean over "
+    print(f"\n== layout methods, {nx}x{ny} grid at 0.5 m, serpentine, d = 896, odometry with 3% "
+          f"length noise, 1 deg/step heading noise, 3 deg/m heading bias, mean over "
           f"{seeds} seeds (disparity / 4-neighbour preservation / seconds) ==")
     rows: dict[str, list[tuple[float, float, float]]] = {}
 
@@ -231,8 +235,10 @@ def bench_compare(nx: int, ny: int, seeds: int) -> None:
             add("sklearn Isomap (k=8)", emb, xy, time.perf_counter() - t0)
             dist = np.linalg.norm(desc[:, None, :].astype(np.float64) - desc[None], axis=2)
             t0 = time.perf_counter()
-            emb = MDS(n_components=2, dissimilarity="precomputed", random_state=seed,
-                      n_init=4, normalized_stress="auto").fit_transform(dist)
+            with warnings.catch_warnings():  # parameter renames across scikit-learn versions
+                warnings.simplefilter("ignore", FutureWarning)
+                emb = MDS(n_components=2, dissimilarity="precomputed", random_state=seed,
+                          n_init=4).fit_transform(dist)
             add("sklearn metric MDS", emb, xy, time.perf_counter() - t0)
     if Isomap is None:
         print("sklearn Isomap / MDS: skipped (scikit-learn not installed)")
