@@ -31,8 +31,9 @@ appearance springs decide the rest. The rotations are re-estimated at every glob
 is a constant heading bias per metre (a robot that drives back and forth shows it as opposite
 bends), which is then removed from the odometry.
 
-The map never holds NaN or inf: :func:`appmap.spring.relax` recovers from divergence and
-rejects nothing silently; non-finite input is refused with ``ValueError``.
+The map never holds NaN or inf: :func:`appmap.spring.relax` recovers from divergence, a
+non-finite descriptor is refused with ``ValueError`` and a non-finite ``odom_xy`` counts as
+missing.
 """
 
 from __future__ import annotations
