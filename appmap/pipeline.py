@@ -66,6 +66,42 @@ class _Truths:
         return np.array(self._rows, dtype=np.float64).reshape(-1, 3)
 
 
+class _EdgeSet:
+    """The distinct node pairs joined by springs (``i < j``, sorted), kept up to date from
+    the springs each map update reports, so that a per-frame snapshot costs a sorted insert
+    instead of re-sorting every spring of the map (``TopologicalMap.edges``). Springs are
+    only ever added to a map; the final map is still read from ``TopologicalMap.edges``."""
+
+    def __init__(self) -> None:
+        self._codes = np.zeros(0, dtype=np.int64)  # i << 32 | j, sorted
+        self._pairs: np.ndarray | None = None
+
+    def add(self, i: np.ndarray, j: np.ndarray) -> None:
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
+        if i.size == 0:
+            return
+        codes = np.unique((np.minimum(i, j) << 32) | np.maximum(i, j))
+        at = np.searchsorted(self._codes, codes)
+        present = np.zeros(codes.shape, dtype=bool)
+        inside = at < len(self._codes)
+        present[inside] = self._codes[at[inside]] == codes[inside]
+        if not present.all():
+            self._codes = np.insert(self._codes, at[~present], codes[~present])
+            self._pairs = None
+
+    @property
+    def pairs(self) -> np.ndarray:
+        """(m, 2) int64, read-only."""
+        if self._pairs is None:
+            pairs = np.empty((len(self._codes), 2), dtype=np.int64)
+            np.right_shift(self._codes, 32, out=pairs[:, 0])
+            np.bitwise_and(self._codes, 0xFFFFFFFF, out=pairs[:, 1])
+            pairs.flags.writeable = False
+            self._pairs = pairs
+        return self._pairs
+
+
 class Pipeline:
     """Runs every stage on one frame at a time.
 
@@ -94,6 +130,7 @@ class Pipeline:
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
             self.map = TopologicalMap(config.map)
+        self._edges = _EdgeSet()
         self.localizer: Localizer | None = None
         self.sink.camera(camera.image_shape)
         if reference is not None:
@@ -139,7 +176,13 @@ class Pipeline:
             update = self.map.update(position, odom_xy, frame.stamp_ns)
             self.store.add(position, orientation, frame.stamp_ns)
             self.truths.add(frame.truth)
-            snapshot = MapSnapshot(positions=self.map.positions, edges=self.map.edges,
+            springs = getattr(update, "springs", None)
+            if springs is not None:
+                self._edges.add(springs.i, springs.j)
+                edges = self._edges.pairs
+            else:
+                edges = self.map.edges
+            snapshot = MapSnapshot(positions=self.map.positions, edges=edges,
                                    energy=np.asarray(getattr(update, "energy", ())),
                                    new_node=int(getattr(update, "node", self.store.size - 1)),
                                    folded=bool(getattr(update, "folded", False)))

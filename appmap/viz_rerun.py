@@ -14,19 +14,23 @@ tree that mirrors the stages::
     timing/<stage>_ms                                  per-stage timing
     log                                                warnings and the summary
 
-Time series are collected and sent as columns at the end (``send_columns``), which keeps the
-per-frame cost to the images and the map. Timelines: ``frame`` (sequence) and ``log_time``
+Per-frame rows and time series are collected for a few frames and sent as columns
+(``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
+logged less often as it grows. Timelines: ``frame`` (sequence) and ``log_time``
 (timestamp, so the log's raw topics line up when embedded with ``--embed-log``).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections import defaultdict
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.components import LineStrip2DBatch
 
 from appmap.sinks import FrameResult, Summary
 
@@ -83,9 +87,46 @@ def _to_u8(image: np.ndarray) -> np.ndarray:
     return ((image - lo) * scale).astype(np.uint8)
 
 
+def _strips(positions: np.ndarray, edges: np.ndarray) -> pa.Array:
+    """The springs as two-point line strips, built as one Arrow array (no loop per strip)."""
+    points = np.ascontiguousarray(positions[edges], dtype=np.float32).reshape(-1)
+    kind = LineStrip2DBatch._ARROW_DATATYPE
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(points, type=pa.float32()),
+                                              type=kind.value_type)
+    offsets = pa.array(np.arange(0, 2 * len(edges) + 1, 2, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, inner, type=kind)
+
+
+class _Rows:
+    """Rows of one entity waiting to be sent as columns: their frame, stamp and values."""
+
+    __slots__ = ("frames", "stamps", "values")
+
+    def __init__(self) -> None:
+        self.frames: list[int] = []
+        self.stamps: list[int] = []
+        self.values: list = []
+
+    def add(self, frame: int, stamp_ns: int, value) -> None:
+        self.frames.append(frame)
+        self.stamps.append(stamp_ns)
+        self.values.append(value)
+
+    def indexes(self, sel: slice = slice(None)) -> list[rr.TimeColumn]:
+        return [rr.TimeColumn("frame", sequence=np.asarray(self.frames[sel], dtype=np.int64)),
+                rr.TimeColumn("log_time", timestamp=np.asarray(self.stamps[sel],
+                                                               dtype="datetime64[ns]"))]
+
+
 class RerunSink:
     """Logs every stage of a replay to Rerun: a file, a spawned viewer, a running viewer, or
     a server on 127.0.0.1.
+
+    Per-frame entities (images, the current node, candidates, heading) and the time series
+    are collected for a few frames and sent as columns (``send_columns``): one row per frame
+    as with ``log``, at a fraction of the cost per row. They go out every ``flush_frames``
+    frames or ``flush_s`` seconds, whichever comes first, so a live viewer lags by at most
+    about that much; :meth:`finish` and :meth:`close` send the rest.
 
     Parameters
     ----------
@@ -95,12 +136,16 @@ class RerunSink:
     connect : stream to a running viewer at this URL
     serve : serve the recording on 127.0.0.1 for a browser
     embed_log : also log the raw topics of this MCAP file (Rerun's MCAP loader)
-    map_every : log the whole map graph at most this often for large maps (frames)
+    map_every, max_map_logs : the whole map graph (nodes and springs) of ``n`` nodes is
+        logged every ``max(map_every, ceil(n / max_map_logs))`` frames (and at the end), so
+        that its cost per frame stays bounded as the map grows
+    flush_frames, flush_s : how often the collected per-frame rows are sent
     """
 
     def __init__(self, name: str, *, rrd: str | None = None, spawn: bool = False,
                  connect: str | None = None, serve: bool = False, embed_log: str | None = None,
-                 max_map_logs: int = 400) -> None:
+                 map_every: int = 4, max_map_logs: int = 100, flush_frames: int = 32,
+                 flush_s: float = 0.25) -> None:
         self.rec = rr.RecordingStream("appmap", recording_id=None)
         self.rec.send_recording_name(name)
         bp = blueprint()
@@ -118,15 +163,20 @@ class RerunSink:
         if serve:
             url = self.rec.serve_grpc(default_blueprint=bp)
             rr.serve_web_viewer(connect_to=url, open_browser=False)
-        self.max_map_logs = max_map_logs
-        self._times: list[int] = []
-        self._frames: list[int] = []
-        self._series: dict[str, list[tuple[int, float]]] = defaultdict(list)
-        self._energy_steps: list[float] = []
-        self._energy_frame: list[int] = []
+        self.map_every = max(1, int(map_every))
+        self.max_map_logs = max(1, int(max_map_logs))
+        self.flush_frames = max(1, int(flush_frames))
+        self.flush_s = float(flush_s)
+        self._images: dict[str, _Rows] = defaultdict(_Rows)
+        self._points: dict[str, _Rows] = defaultdict(_Rows)   # (positions, colour, radius, labels)
+        self._arrows = _Rows()                                 # map/heading: (origin, vector)
+        self._series: dict[str, _Rows] = defaultdict(_Rows)
+        self._pending = 0
+        self._flushed_at = time.monotonic()
         self._map_logged_at = -10**9
         self._last_map = None
         self._last_frame = -1
+        self._last_stamp = 0
         if embed_log:
             rr.log_file_from_path(embed_log, entity_path_prefix="log_topics", recording=self.rec)
 
@@ -145,80 +195,138 @@ class RerunSink:
 
     def frame(self, result: FrameResult) -> None:
         frame = result.frame
-        self._time(frame.index, frame.stamp_ns)
-        self._frames.append(frame.index)
-        self._times.append(frame.stamp_ns)
-        self._last_frame = frame.index
-        rec = self.rec
-        rec.log("camera/raw", rr.Image(_to_u8(np.asarray(frame.image))))
-        rec.log("camera/panorama", rr.Image(_to_u8(result.panorama)))
-        rec.log("camera/filtered", rr.Image(_to_u8(result.filtered)))
-        self._log_descriptor(result)
+        index, stamp = frame.index, int(frame.stamp_ns)
+        self._last_frame, self._last_stamp = index, stamp
+        images = self._images
+        images["camera/raw"].add(index, stamp, _to_u8(np.asarray(frame.image)))
+        images["camera/panorama"].add(index, stamp, _to_u8(result.panorama))
+        images["camera/filtered"].add(index, stamp, _to_u8(result.filtered))
+        self._collect_descriptor(result, index, stamp)
+        series = self._series
         for stage, seconds in result.timings_s.items():
-            self._series[f"timing/{stage}_ms"].append((frame.index, seconds * 1e3))
+            series[f"timing/{stage}_ms"].add(index, stamp, seconds * 1e3)
         loc = result.localization
         if loc is not None and loc.candidates:
-            self._series["descriptor/distance/best"].append(
-                (frame.index, loc.candidates[0].distance))
+            series["descriptor/distance/best"].add(index, stamp, loc.candidates[0].distance)
             if len(loc.candidates) > 1:
-                self._series["descriptor/distance/second"].append(
-                    (frame.index, loc.candidates[1].distance))
-            self._series["descriptor/confidence"].append((frame.index, loc.confidence))
+                series["descriptor/distance/second"].add(index, stamp,
+                                                         loc.candidates[1].distance)
+            series["descriptor/confidence"].add(index, stamp, loc.confidence)
         if result.position_error_m is not None:
-            self._series["errors/position_m"].append((frame.index, result.position_error_m))
+            series["errors/position_m"].add(index, stamp, result.position_error_m)
         if result.heading_error_deg is not None:
-            self._series["errors/heading_deg"].append((frame.index, result.heading_error_deg))
-        self._log_map(result)
+            series["errors/heading_deg"].add(index, stamp, result.heading_error_deg)
+        self._collect_map(result, index, stamp)
+        self._pending += 1
+        if (self._pending >= self.flush_frames
+                or time.monotonic() - self._flushed_at >= self.flush_s):
+            self._flush()
 
-    def _log_descriptor(self, result: FrameResult) -> None:
+    def _collect_descriptor(self, result: FrameResult, index: int, stamp: int) -> None:
         orient = np.asarray(result.orientation)
+        images = self._images
         if np.iscomplexobj(orient) and orient.ndim == 2:
             mag = np.log1p(np.abs(orient))
-            self.rec.log("descriptor/magnitude", rr.Image(_to_u8(mag.astype(np.float32))))
+            images["descriptor/magnitude"].add(index, stamp, _to_u8(mag.astype(np.float32)))
             phase = (np.angle(orient) + math.pi) / (2 * math.pi)
-            self.rec.log("descriptor/phase", rr.Image(_to_u8(phase.astype(np.float32))))
+            images["descriptor/phase"].add(index, stamp, _to_u8(phase.astype(np.float32)))
         else:
             pos = np.asarray(result.position, dtype=np.float32)
-            self.rec.log("descriptor/magnitude", rr.Image(_to_u8(pos[None, :])))
+            images["descriptor/magnitude"].add(index, stamp, _to_u8(pos[None, :]))
 
-    def _log_map(self, result: FrameResult) -> None:
+    def _collect_map(self, result: FrameResult, index: int, stamp: int) -> None:
         snap = result.map
-        rec = self.rec
         if snap is not None:
             positions = np.asarray(snap.positions, dtype=np.float32).reshape(-1, 2)
             self._last_map = positions
             n = len(positions)
             if snap.energy.size:
-                self._series["map/energy/final"].append((result.frame.index,
-                                                         float(snap.energy[-1])))
-                self._series["map/energy/steps"].append((result.frame.index,
-                                                         float(snap.energy.size)))
-            every = max(1, math.ceil(n / self.max_map_logs))
-            if result.frame.index - self._map_logged_at >= every:
-                self._map_logged_at = result.frame.index
+                self._series["map/energy/final"].add(index, stamp, float(snap.energy[-1]))
+                self._series["map/energy/steps"].add(index, stamp, float(snap.energy.size))
+            every = max(self.map_every, math.ceil(n / self.max_map_logs))
+            if index - self._map_logged_at >= every:
+                self._map_logged_at = index
+                self._time(index, stamp)
                 self._log_graph(positions, np.asarray(snap.edges).reshape(-1, 2))
             if n:
-                rec.log("map/current", rr.Points2D(positions[snap.new_node][None],
-                                                   colors=[_CURRENT], radii=[0.06]))
+                self._points["map/current"].add(
+                    index, stamp, (positions[snap.new_node][None], _CURRENT, 0.06, None))
         loc = result.localization
         positions = self._last_map
         if loc is not None and positions is not None and loc.candidates:
-            nodes = [c.node for c in loc.candidates if c.node < len(positions)]
-            rec.log("map/candidates", rr.Points2D(positions[nodes], colors=[_CAND],
-                                                  radii=[0.05], labels=[str(c.rank) for c in
-                                                                        loc.candidates]))
+            kept = [c for c in loc.candidates if c.node < len(positions)]
+            self._points["map/candidates"].add(
+                index, stamp, (positions[[c.node for c in kept]].reshape(-1, 2), _CAND, 0.05,
+                               [str(c.rank) for c in kept]))
             best = loc.candidates[0]
             if best.node < len(positions):
                 yaw = best.heading_rad
-                vec = 0.3 * np.array([[math.cos(yaw), math.sin(yaw)]], dtype=np.float32)
-                rec.log("map/heading", rr.Arrows2D(origins=positions[best.node][None],
-                                                   vectors=vec, colors=[_CURRENT]))
+                self._arrows.add(index, stamp, (positions[best.node],
+                                                (0.3 * math.cos(yaw), 0.3 * math.sin(yaw))))
+
+    def _flush(self) -> None:
+        """Send every collected row as columns."""
+        rec = self.rec
+        for path, rows in self._images.items():
+            self._send_images(path, rows)
+        for path, rows in self._points.items():
+            if not rows.frames:
+                continue
+            lengths = np.array([len(v[0]) for v in rows.values], dtype=np.int64)
+            positions = np.concatenate([v[0] for v in rows.values]).astype(np.float32)
+            colors = np.repeat(np.array([v[1] for v in rows.values], dtype=np.uint8),
+                               lengths, axis=0)
+            radii = np.repeat(np.array([v[2] for v in rows.values], dtype=np.float32), lengths)
+            labels = ([label for v in rows.values for label in v[3]]
+                      if rows.values[0][3] is not None else None)
+            columns = rr.Points2D.columns(positions=positions, colors=colors, radii=radii,
+                                          labels=labels).partition(lengths)
+            rr.send_columns(path, indexes=rows.indexes(), columns=columns, recording=rec)
+        if self._arrows.frames:
+            rows = self._arrows
+            origins = np.array([v[0] for v in rows.values], dtype=np.float32).reshape(-1, 2)
+            vectors = np.array([v[1] for v in rows.values], dtype=np.float32).reshape(-1, 2)
+            colors = np.tile(np.array(_CURRENT, dtype=np.uint8), (len(origins), 1))
+            rr.send_columns("map/heading", indexes=rows.indexes(),
+                            columns=rr.Arrows2D.columns(origins=origins, vectors=vectors,
+                                                        colors=colors), recording=rec)
+        for path, rows in self._series.items():
+            if rows.frames:
+                rr.send_columns(path, indexes=rows.indexes(), recording=rec,
+                                columns=rr.Scalars.columns(
+                                    scalars=np.asarray(rows.values, dtype=np.float64)))
+        self._images.clear()
+        self._points.clear()
+        self._arrows = _Rows()
+        self._series.clear()
+        self._pending = 0
+        self._flushed_at = time.monotonic()
+
+    def _send_images(self, path: str, rows: _Rows) -> None:
+        # one send per run of frames whose images have the same shape and type
+        start, n = 0, len(rows.values)
+        while start < n:
+            first = rows.values[start]
+            stop = start + 1
+            while (stop < n and rows.values[stop].shape == first.shape
+                   and rows.values[stop].dtype == first.dtype):
+                stop += 1
+            shape = first.shape
+            channels = shape[2] if first.ndim == 3 else 1
+            fmt = rr.encodings.ImageFormat(
+                width=shape[1], height=shape[0],
+                color_model={1: "L", 3: "RGB", 4: "RGBA"}[channels],
+                channel_datatype=rr.ChannelDatatype.from_np_dtype(first.dtype))
+            buffer = np.stack(rows.values[start:stop]).reshape(stop - start, -1).view(np.uint8)
+            rr.send_columns(path, indexes=rows.indexes(slice(start, stop)), recording=self.rec,
+                            columns=rr.Image.columns(buffer=buffer, format=[fmt] * (stop - start)))
+            start = stop
 
     def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
         self.rec.log("map/nodes", rr.Points2D(positions, colors=[_NODE], radii=[0.03]))
         if edges.size:
-            strips = positions[edges]
-            self.rec.log("map/springs", rr.LineStrips2D(strips, colors=[_SPRING], radii=[0.005]))
+            self.rec.log("map/springs", rr.LineStrips2D(_strips(positions, edges),
+                                                        colors=[_SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
 
@@ -228,9 +336,10 @@ class RerunSink:
         self.rec.log("log", rr.TextLog(text, level=rr.TextLogLevel.WARN))
 
     def finish(self, summary: Summary) -> None:
+        self._flush()
         rec = self.rec
         if self._last_frame >= 0:
-            self.rec.set_time("frame", sequence=self._last_frame)
+            self._time(self._last_frame, self._last_stamp)
         if summary.node_xy is not None and len(summary.node_xy):
             self._log_graph(np.asarray(summary.node_xy, dtype=np.float32),
                             np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2))
@@ -242,22 +351,8 @@ class RerunSink:
                                                        colors=[_TRUTH], radii=[0.004]))
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
-        for path, values in self._series.items():
-            if not values:
-                continue
-            idx = np.array([v[0] for v in values], dtype=np.int64)
-            vals = np.array([v[1] for v in values], dtype=np.float64)
-            stamps = np.array([self._stamp_of(i) for i in idx], dtype="datetime64[ns]")
-            rr.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=idx),
-                                           rr.TimeColumn("log_time", timestamp=stamps)],
-                            columns=rr.Scalars.columns(scalars=vals), recording=rec)
-        self._series.clear()
-
-    def _stamp_of(self, index: int) -> int:
-        # frames arrive with increasing index; look the stamp up by position
-        k = int(np.searchsorted(np.asarray(self._frames), index))
-        return self._times[min(k, len(self._times) - 1)]
 
     def close(self) -> None:
+        self._flush()
         self.rec.flush()
         self.rec.disconnect()
