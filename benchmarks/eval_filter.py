@@ -1,7 +1,7 @@
 """Which homomorphic filter to use by default: measured, not guessed.
 
-A map is recorded under day light; queries at other poses (the grid shifted by a fraction of
-the step, random headings) are recorded under every other lighting and through a
+A map is recorded under day light; queries at other poses (the grid shifted by 0.24 and 0.14
+of its step, random headings) are recorded under every other lighting and through a
 catadioptric camera. For each filter setting the Fourier signature localizes each query;
 a query is correct when its best node is the map node nearest to its true position.
 
@@ -74,7 +74,10 @@ def main() -> None:
         t = Path(tmp)
         map_p, map_xy = load(record(t / "map.mcap", "--set", args.set))
         queries = {}
-        shift = ["--offset", "0.12", "0.07", "--heading", "random"]
+        from recorders.sim.sets import get_set
+        step = get_set(args.set).step_m
+        dx, dy = 0.24 * step, 0.14 * step  # off the grid, nearest to the same grid node
+        shift = ["--offset", f"{dx:.3f}", f"{dy:.3f}", "--heading", "random"]
         for light in ("day", "night", "lamps-off", "dim"):
             queries[light] = load(record(t / f"{light}.mcap", "--set", args.set, "--lighting",
                                          light, *shift))
@@ -94,7 +97,7 @@ def main() -> None:
     if args.out:
         args.out.write_text(
             f"Recall@1 of the Fourier signature (16 coefficients), map: set {args.set} under day "
-            "light; queries: the grid shifted by (0.12, 0.07) m with random headings.\n\n"
+            "light; queries: the grid shifted by (0.24, 0.14) grid steps, random headings.\n\n"
             f"Command: `python benchmarks/eval_filter.py --set {args.set}`\n\n{table}\n")
 
 
