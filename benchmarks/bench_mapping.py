@@ -8,6 +8,9 @@ Run from the repository root::
     python benchmarks/bench_mapping.py --only fig6
     python benchmarks/bench_mapping.py --only compare
 
+Insertion timings are wall-clock per ``update``; on a shared machine run with
+``OPENBLAS_NUM_THREADS=1`` (a multi-threaded BLAS matrix-vector product stalls under load).
+
 Synthetic data: descriptors are random Fourier features of the true position (d = 896, the
 size of a 56-row Fourier signature with 16 harmonics per row) plus noise, so that descriptor
 distance grows about linearly with metric distance near a point and saturates further away
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 import warnings
@@ -112,20 +116,22 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
                     heading_bias_deg_per_m=bias_deg_per_m)
     tmap = TopologicalMap(MapParams(use_odometry=use_odometry))
     times = np.zeros(n_nodes)
+    cpu = np.zeros(n_nodes)  # process CPU time: less sensitive to other load on the machine
     global_at = np.zeros(n_nodes, bool)
     start = time.perf_counter()
     for t in range(n_nodes):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         update = tmap.update(desc[t], odom[t], t * 100_000_000)
         times[t] = time.perf_counter() - t0
+        cpu[t] = time.process_time() - c0
         global_at[t] = update.global_pass
     total = time.perf_counter() - start
     drift = (f"odometry: 2% length noise, {heading_noise_deg} deg/step heading noise, "
              f"{bias_deg_per_m} deg/m heading bias" if use_odometry else "no odometry")
     print(f"\n== insertion cost, {trajectory}, {drift}, d = {desc.shape[1]}, {n_nodes} nodes, "
           f"total {total:.1f} s ==")
-    print(f"{'map size':>10} {'median ms':>10} {'mean ms':>9} {'p95 ms':>8} {'max ms':>8} "
-          f"{'mean incl. global ms':>21} {'global passes':>14}")
+    print(f"{'map size':>10} {'median ms':>10} {'cpu ms':>7} {'mean ms':>8} {'p95 ms':>7} "
+          f"{'max ms':>7} {'mean incl. global ms':>21} {'global passes':>14}")
     edges = [0, 100, 500, 1000, 2000, 5000, 10000, 20000, 50000]
     for lo, hi in zip(edges[:-1], edges[1:]):
         if lo >= n_nodes:
@@ -133,12 +139,19 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
         hi = min(hi, n_nodes)
         sel = slice(lo, hi)
         local = times[sel][~global_at[sel]]
-        print(f"{lo:>5}-{hi:<5} {np.median(local) * 1e3:>9.2f} {local.mean() * 1e3:>9.2f} "
-              f"{np.percentile(local, 95) * 1e3:>8.2f} {local.max() * 1e3:>8.2f} "
-              f"{times[sel].mean() * 1e3:>21.2f} {int(global_at[sel].sum()):>14}")
-    last = times[-min(500, n_nodes):][~global_at[-min(500, n_nodes):]]
+        local_cpu = cpu[sel][~global_at[sel]]
+        print(f"{lo:>5}-{hi:<5} {np.median(local) * 1e3:>9.2f} {np.median(local_cpu) * 1e3:>7.2f} "
+              f"{local.mean() * 1e3:>8.2f} {np.percentile(local, 95) * 1e3:>7.2f} "
+              f"{local.max() * 1e3:>7.2f} {times[sel].mean() * 1e3:>21.2f} "
+              f"{int(global_at[sel].sum()):>14}")
+    tail = slice(-min(500, n_nodes), None)
+    last, last_cpu = times[tail][~global_at[tail]], cpu[tail][~global_at[tail]]
+    half = times[n_nodes // 2:]
     print(f"last {last.size} insertions without a global pass: median {np.median(last)*1e3:.2f} "
-          f"ms (target <= 5 ms)")
+          f"ms wall, {np.median(last_cpu)*1e3:.2f} ms cpu (target <= 5 ms); mean over the "
+          f"second half with global passes amortised: {half.mean()*1e3:.2f} ms")
+    print(f"(OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; on a "
+          "loaded machine a multi-threaded matrix-vector product stalls: set it to 1)")
     q = evaluate_map(tmap.positions, xy, tmap.edges, 0.5 if trajectory == "serpentine" else None)
     line = (f"map quality: disparity {q.disparity:.4f}, neighbour preservation "
             f"{q.neighbours:.3f}, rmse {q.rmse_m:.3f} m, folded {tmap.folded}")
