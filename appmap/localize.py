@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from appmap.descriptors.base import Descriptor
 
@@ -50,8 +51,14 @@ class _Projection:
     def __init__(self, rows: np.ndarray, dims: int, rng: np.random.Generator) -> None:
         sample = rows if len(rows) <= 4096 else rows[rng.choice(len(rows), 4096, replace=False)]
         self.mean = sample.mean(axis=0)
-        _, _, vt = np.linalg.svd(sample - self.mean, full_matrices=False)
-        self.basis = np.ascontiguousarray(vt[:dims].T, dtype=np.float32)   # (d, dims)
+        centred = sample - self.mean
+        # the leading eigenvectors of the (d, d) scatter matrix span the same subspace as the
+        # leading right singular vectors of the sample, at a sixth of the cost of its SVD
+        scatter = (centred.T @ centred).astype(np.float64)
+        d = scatter.shape[0]
+        _, vectors = scipy.linalg.eigh(scatter, subset_by_index=[d - dims, d - 1],
+                                       driver="evr")
+        self.basis = np.ascontiguousarray(vectors[:, ::-1], dtype=np.float32)  # (d, dims)
         self.rows = np.ascontiguousarray((rows - self.mean) @ self.basis)  # (n, dims)
         self.sq = np.einsum("ij,ij->i", self.rows, self.rows)
         self.size = len(rows)
@@ -70,8 +77,8 @@ class DescriptorStore:
     """
 
     def __init__(self, dim: int, orientation_shape: tuple[int, ...], orientation_dtype,
-                 capacity: int = 256, *, index_from: int = 4096, index_dims: int = 64,
-                 index_candidates: int = 128) -> None:
+                 capacity: int = 256, *, index_from: int = 4096, index_dims: int = 128,
+                 index_candidates: int = 192) -> None:
         self._pos = np.zeros((capacity, dim), dtype=np.float32)
         self._sq = np.zeros(capacity, dtype=np.float32)
         self._orient = np.zeros((capacity, *orientation_shape), dtype=orientation_dtype)

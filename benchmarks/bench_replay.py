@@ -1,0 +1,251 @@
+"""End-to-end replay speed: frames per second of ``appmap process``, without and with a Rerun
+recording (.rrd) being written, start-up measured apart from the steady state.
+
+    python benchmarks/bench_replay.py [--log LOG.mcap] [--repeat 3]
+
+Each run is a fresh child process (one thread for BLAS, OpenMP and OpenCV) that times:
+
+* ``imports``: the appmap modules with numpy, scipy, OpenCV (and rerun when recording);
+* ``start-up``: from the call of :func:`appmap.process.run` to the end of the first frame,
+  less one steady-state frame (the log's first pass, the pipeline and the sink being made);
+* ``steady``: frames per second from the end of the first frame to the end of the last;
+* ``finish``: summary, map quality, the time series and closing the recording;
+* ``total``: frames over the whole :func:`run` call, start-up and finish included.
+
+Besides mapping runs (the default pipeline: every frame becomes a map node) it times a run
+localizing against a fixed map made from the same log (no map insertions), which bounds what
+the stages other than mapping cost, and it times reading the log alone (MCAP chunks, CDR,
+pixels) with the rosbags deserializer against the fast path of ``appmap.mcaplog``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+             "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"
+os.environ.setdefault("CI", "1")
+
+import time  # noqa: E402
+
+_T_START = time.perf_counter()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from run_all import (  # noqa: E402
+    DEFAULT_CACHE, Measurement, at_least, child_env, sim_log,
+)
+
+SECTION = "replay"
+TARGET_FPS = 200.0
+
+
+# --------------------------------------------------------------------------- child process
+
+
+class _TimedSink:
+    """Forwards to a sink and adds up the time spent in it and the stage timings."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.sink_s = 0.0
+        self.stages: dict[str, float] = defaultdict(float)
+
+    def camera(self, shape) -> None:
+        self.inner.camera(shape)
+
+    def reference_map(self, positions, edges) -> None:
+        self.inner.reference_map(positions, edges)
+
+    def frame(self, result) -> None:
+        for stage, seconds in result.timings_s.items():
+            self.stages[stage] += seconds
+        t = time.perf_counter()
+        self.inner.frame(result)
+        self.sink_s += time.perf_counter() - t
+
+    def warning(self, stamp_ns, text) -> None:
+        self.inner.warning(stamp_ns, text)
+
+    def finish(self, summary) -> None:
+        self.inner.finish(summary)
+
+
+def child(log: str, rrd: str | None, map_file: str | None) -> dict:
+    """One replay, timed; returns plain numbers (printed as JSON to the parent)."""
+    import cv2
+    cv2.setNumThreads(1)
+    from appmap.config import load_config
+    from appmap.mapfile import load_map
+    from appmap.process import run
+    from appmap.sinks import NullSink
+    if rrd:
+        from appmap.viz_rerun import RerunSink
+    imported = time.perf_counter()
+    config = load_config()
+    reference = load_map(map_file) if map_file else None
+    stamps: list[float] = []
+    t0 = time.perf_counter()
+    inner = RerunSink(Path(log).stem, rrd=rrd) if rrd else NullSink()
+    sink = _TimedSink(inner)
+    result = run(log, config, sink=sink, reference=reference,
+                 progress=lambda done, total: stamps.append(time.perf_counter()))
+    t_run = time.perf_counter()
+    if rrd:
+        inner.close()
+    t_end = time.perf_counter()
+    n = len(stamps)
+    steady = (n - 1) / (stamps[-1] - stamps[0]) if n > 1 else float("nan")
+    return {
+        "frames": n,
+        "imports_s": imported - _T_START,
+        "startup_s": (stamps[0] - t0) - (1.0 / steady if n > 1 else 0.0),
+        "steady_fps": steady,
+        "finish_s": t_end - stamps[-1],
+        "close_s": t_end - t_run,
+        "total_fps": n / (t_end - t0),
+        "sink_ms": 1e3 * sink.sink_s / n,
+        "stages_ms": {k: 1e3 * v / n for k, v in sink.stages.items()},
+        "rrd_bytes": os.path.getsize(rrd) if rrd else 0,
+        "map_nodes": result.summary.map_nodes,
+    }
+
+
+def run_child(log: Path, rrd: Path | None = None, map_file: Path | None = None) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(log)]
+    if rrd:
+        cmd += ["--rrd", str(rrd)]
+    if map_file:
+        cmd += ["--map", str(map_file)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=child_env())
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _best(runs: list[dict]) -> dict:
+    """The run with the best steady state, with the best start-up/finish of all runs."""
+    best = dict(max(runs, key=lambda r: r["steady_fps"]))
+    for key in ("imports_s", "startup_s", "finish_s"):
+        best[key] = min(r[key] for r in runs)
+    best["total_fps"] = max(r["total_fps"] for r in runs)
+    return best
+
+
+# --------------------------------------------------------------------------- reading alone
+
+
+def reading_rates(log: Path, repeat: int) -> dict[str, float]:
+    """ms per frame: the whole Replay iteration, and CDR decoding of one Image by rosbags
+    and by the fast path."""
+    from appmap import mcaplog
+    from appmap.replay import Replay
+    from run_all import best_of
+
+    replay = Replay(log)
+    n = len(replay)
+    iterate = best_of(lambda: sum(1 for _ in replay), repeat) / n
+    opened = best_of(lambda: Replay(log), repeat)
+    scanner = mcaplog.LogScanner(log)
+    payloads = [d for c, _, _, d in scanner.messages() if c.msgtype == mcaplog.IMAGE][:500]
+    rosbags = best_of(lambda: [mcaplog.decode(mcaplog.IMAGE, d) for d in payloads], repeat)
+    fast = getattr(mcaplog, "decode_image", None)
+    fast_s = (best_of(lambda: [fast(d) for d in payloads], repeat) if fast is not None
+              else float("nan"))
+    return {"iterate_ms": 1e3 * iterate, "open_s": opened,
+            "cdr_rosbags_ms": 1e3 * rosbags / len(payloads),
+            "cdr_fast_ms": 1e3 * fast_s / len(payloads)}
+
+
+# --------------------------------------------------------------------------- the benchmark
+
+
+def measure(cache: Path = DEFAULT_CACHE, repeat: int = 3, log: Path | None = None,
+            out=print) -> list[Measurement]:
+    log = log or sim_log(cache, "corridor2")
+    work = Path(tempfile.mkdtemp(prefix="bench-replay-"))
+    map_file = work / "map.npz"
+    subprocess.run([sys.executable, "-m", "appmap", "process", str(log), "--save-map",
+                    str(map_file), "--no-progress"], check=True, env=child_env(),
+                   capture_output=True)
+    cases = {
+        "mapping, no recording": dict(),
+        "mapping, writing .rrd": dict(rrd=work / "replay.rrd"),
+        "localizing, no recording": dict(map_file=map_file),
+        "localizing, writing .rrd": dict(rrd=work / "localize.rrd", map_file=map_file),
+    }
+    results = {name: _best([run_child(log, **kw) for _ in range(repeat)])
+               for name, kw in cases.items()}
+    reading = reading_rates(log, repeat)
+
+    frames = results["mapping, no recording"]["frames"]
+    out(f"\nReplay of {log.name} ({frames} frames), best of {repeat} child processes")
+    out(f"{'run':<26} {'steady fps':>10} {'total fps':>10} {'imports s':>10} "
+        f"{'start-up s':>10} {'finish s':>9} {'sink ms/fr':>10} {'rrd MB':>7}")
+    for name, r in results.items():
+        out(f"{name:<26} {r['steady_fps']:>10.1f} {r['total_fps']:>10.1f} "
+            f"{r['imports_s']:>10.2f} {r['startup_s']:>10.2f} {r['finish_s']:>9.2f} "
+            f"{r['sink_ms']:>10.2f} {r['rrd_bytes'] / 1e6:>7.1f}")
+    out("\nStage cost in the best runs (ms per frame, from the pipeline's own timings)")
+    stages = sorted({s for r in results.values() for s in r["stages_ms"]},
+                    key=["unwarp", "filter", "describe", "localize", "map"].index)
+    out(f"{'run':<26} " + " ".join(f"{s:>9}" for s in stages) + f" {'sink':>9} {'rest':>9}")
+    for name, r in results.items():
+        per_frame = 1e3 / r["steady_fps"]
+        known = sum(r["stages_ms"].values()) + r["sink_ms"]
+        out(f"{name:<26} " + " ".join(f"{r['stages_ms'].get(s, 0.0):>9.3f}" for s in stages)
+            + f" {r['sink_ms']:>9.3f} {per_frame - known:>9.3f}")
+    out("('rest': reading and decoding the log, pose pairing, the run loop)")
+    out(f"\nReading the log alone: {reading['iterate_ms']:.3f} ms/frame (Replay iteration), "
+        f"first pass (Replay()) {reading['open_s']:.2f} s; CDR decoding of one Image message: "
+        f"rosbags {reading['cdr_rosbags_ms']:.3f} ms, appmap fast path "
+        f"{reading['cdr_fast_ms']:.3f} ms")
+
+    rows = []
+    rec, plain = results["mapping, writing .rrd"], results["mapping, no recording"]
+    rows.append(at_least(SECTION, "replay writing .rrd, steady state", rec["steady_fps"],
+                         "frames/s", TARGET_FPS, f"{log.name}, {frames} frames, mapping"))
+    rows.append(Measurement(SECTION, "replay writing .rrd, whole run", rec["total_fps"],
+                            "frames/s", note=f"start-up {rec['startup_s']:.2f} s + imports "
+                            f"{rec['imports_s']:.2f} s not included in fps"))
+    rows.append(Measurement(SECTION, "replay without recording, steady state",
+                            plain["steady_fps"], "frames/s"))
+    loc = results["localizing, writing .rrd"]
+    rows.append(at_least(SECTION, "localizing writing .rrd, steady state", loc["steady_fps"],
+                         "frames/s", TARGET_FPS, "against a fixed map, no insertions"))
+    rows.append(Measurement(SECTION, "replay start-up (first pass, set-up)", rec["startup_s"],
+                            "s"))
+    rows.append(Measurement(SECTION, "CDR decode of an Image, rosbags",
+                            reading["cdr_rosbags_ms"], "ms"))
+    rows.append(Measurement(SECTION, "CDR decode of an Image, fast path",
+                            reading["cdr_fast_ms"], "ms"))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--rrd", help=argparse.SUPPRESS)
+    parser.add_argument("--map", help=argparse.SUPPRESS)
+    parser.add_argument("--log", type=Path, help="log to replay (default: sim corridor2)")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(child(args.child, args.rrd, args.map)))
+        return
+    from run_all import pin_threads, print_table
+    pin_threads()
+    print_table(measure(args.cache, args.repeat, args.log))
+
+
+if __name__ == "__main__":
+    main()
