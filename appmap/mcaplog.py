@@ -11,9 +11,11 @@ mid-run leaves every finished chunk readable.
 
 from __future__ import annotations
 
+import io
 import logging
 import math
 import os
+import struct
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -22,11 +24,13 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.records import (
     Channel, Chunk, DataEnd, Footer, Message, MessageIndex, Metadata, Schema, Statistics,
 )
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.opcode import Opcode
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -37,7 +41,7 @@ __all__ = [
     "IMAGE", "COMPRESSED_IMAGE", "ODOMETRY", "POSE_STAMPED", "TF", "DEFAULT_TOPICS",
     "ChannelInfo", "Damage", "LogScanner", "LogWriter", "decode", "ros_type",
     "yaw_from_quaternion",
-    "pose_of", "scan_summary",
+    "pose_of", "decode_pose", "scan_summary",
 ]
 
 log = logging.getLogger(__name__)
@@ -234,10 +238,44 @@ def breakup_chunk_checked(chunk: Chunk) -> list[Any]:
     data = _decompress(chunk)
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise McapError("chunk CRC mismatch")
-    plain = Chunk(compression="", data=data, message_end_time=chunk.message_end_time,
-                  message_start_time=chunk.message_start_time, uncompressed_crc=0,
-                  uncompressed_size=len(data))
-    return breakup_chunk(plain, validate_crc=False)
+    return _chunk_records(data)
+
+
+_RECORD_HEADER = struct.Struct("<BQ")        # opcode, length
+_MESSAGE_HEADER = struct.Struct("<HIQQ")     # channel id, sequence, log time, publish time
+
+
+def _chunk_records(data: bytes) -> list[Any]:
+    """The Schema, Channel and Message records of a decompressed chunk, in order.
+
+    Message headers are unpacked here in one call each: the ``mcap`` library reads every
+    field through a stream object, which made parsing the larger part of a log scan. Schemas
+    and channels (a few per log) go through the library's readers.
+    """
+    records: list[Any] = []
+    unpack_record = _RECORD_HEADER.unpack_from
+    unpack_message = _MESSAGE_HEADER.unpack_from
+    pos, end = 0, len(data)
+    while pos < end:
+        if pos + 9 > end:
+            raise McapError(f"record header cut short at byte {pos} of a chunk")
+        opcode, length = unpack_record(data, pos)
+        start = pos + 9
+        stop = start + length
+        if stop > end:
+            raise McapError(f"record at byte {pos} runs past the end of its chunk")
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                raise McapError(f"message record of {length} bytes at byte {pos} of a chunk")
+            channel_id, sequence, log_time, publish_time = unpack_message(data, start)
+            records.append(Message(channel_id=channel_id, log_time=log_time,
+                                   data=data[start + 22:stop], publish_time=publish_time,
+                                   sequence=sequence))
+        elif opcode == Opcode.CHANNEL or opcode == Opcode.SCHEMA:
+            kind = Channel if opcode == Opcode.CHANNEL else Schema
+            records.append(kind.read(ReadDataStream(io.BytesIO(data[start:stop]))))
+        pos = stop
+    return records
 
 
 def ros_type(msgtype: str) -> Any:
@@ -259,13 +297,51 @@ def pose_of(msgtype: str, msg: Any) -> Pose2D | None:
     """The planar pose in an Odometry or PoseStamped message; None when not finite."""
     pose = msg.pose.pose if msgtype == ODOMETRY else msg.pose
     p, q = pose.position, pose.orientation
-    values = (p.x, p.y, q.x, q.y, q.z, q.w)
-    if not all(math.isfinite(v) for v in values):
+    return _planar(p.x, p.y, q.x, q.y, q.z, q.w)
+
+
+def _planar(px: float, py: float, qx: float, qy: float, qz: float, qw: float) -> Pose2D | None:
+    if not all(math.isfinite(v) for v in (px, py, qx, qy, qz, qw)):
         return None
-    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if norm < 1e-9:
         return None
-    return Pose2D(float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w))
+    return Pose2D(float(px), float(py), yaw_from_quaternion(qx, qy, qz, qw))
+
+
+_CDR_LE = b"\x00\x01\x00\x00"
+_POSE_DOUBLES = struct.Struct("<3d4d")  # position x y z, orientation x y z w
+
+
+def _skip_string(data: bytes, pos: int) -> int:
+    """Offset after a CDR string starting (4-aligned, relative to byte 4) at ``pos``."""
+    pos += -(pos - 4) % 4
+    (length,) = struct.unpack_from("<I", data, pos)
+    return pos + 4 + length
+
+
+def decode_pose(msgtype: str, data: bytes) -> Pose2D | None:
+    """The planar pose of a CDR-encoded Odometry or PoseStamped message.
+
+    Little-endian CDR is read straight from the bytes (header stamp, frame id, the child frame
+    id of an Odometry, then the seven doubles of the pose): a tenth of the cost of a full
+    deserialization, which made the larger part of a log's first pass. Anything else goes
+    through rosbags (:func:`decode` and :func:`pose_of`), which raises on malformed data.
+    """
+    try:
+        if data[:4] == _CDR_LE:
+            pos = _skip_string(data, 12)               # after stamp (8 bytes) + frame_id
+            if msgtype == ODOMETRY:
+                pos = _skip_string(data, pos)          # child_frame_id
+            pos += -(pos - 4) % 8
+            # a message cut short anywhere is left to rosbags (which refuses it): an Odometry
+            # has its pose covariance and twist (78 doubles) after the pose
+            if pos + (56 + 78 * 8 if msgtype == ODOMETRY else 56) <= len(data):
+                px, py, _, qx, qy, qz, qw = _POSE_DOUBLES.unpack_from(data, pos)
+                return _planar(px, py, qx, qy, qz, qw)
+    except struct.error:
+        pass
+    return pose_of(msgtype, decode(msgtype, data))
 
 
 def scan_summary(path: str | Path) -> tuple[LogScanner, Counter, int, int]:

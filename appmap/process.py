@@ -223,7 +223,7 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
                                  f"{cand.distance:.6g}", f"{math.degrees(cand.heading_rad):.4f}"))
             if result.position_error_m is not None:
                 errors.append((result.position_error_m, result.heading_error_deg))
-            if frame.truth is not None:
+            if reference is not None and frame.truth is not None:  # for the recall summary
                 query_truth.append((frame.truth.x, frame.truth.y, frame.truth.yaw_rad))
                 ranked.append([c.node for c in loc.candidates])
         if progress is not None:

@@ -156,7 +156,7 @@ class Replay:
                 continue
             if channel.msgtype in (mcaplog.ODOMETRY, mcaplog.POSE_STAMPED):
                 try:
-                    pose = mcaplog.pose_of(channel.msgtype, mcaplog.decode(channel.msgtype, data))
+                    pose = mcaplog.decode_pose(channel.msgtype, data)
                 except Exception:  # noqa: BLE001 - a message that does not deserialize
                     scanner.damage.undecodable[channel.topic] += 1
                     continue
