@@ -92,6 +92,7 @@ def child(log: str, rrd: str | None, map_file: str | None) -> dict:
     if rrd:
         from appmap.viz_rerun import RerunSink
     imported = time.perf_counter()
+    rss_imported = _rss_mb()
     config = load_config()
     reference = load_map(map_file) if map_file else None
     stamps: list[float] = []
@@ -118,7 +119,19 @@ def child(log: str, rrd: str | None, map_file: str | None) -> dict:
         "stages_ms": {k: 1e3 * v / n for k, v in sink.stages.items()},
         "rrd_bytes": os.path.getsize(rrd) if rrd else 0,
         "map_nodes": result.summary.map_nodes,
+        "rss_after_imports_mb": rss_imported,
+        # VmHWM, not ru_maxrss: on Linux ru_maxrss keeps the parent's RSS across fork + exec
+        "peak_rss_mb": _rss_mb("VmHWM:"),
+        "store_bytes": result.pipeline.store.nbytes if result.pipeline.store else 0,
     }
+
+
+def _rss_mb(field: str = "VmRSS:") -> float:
+    """Resident set size now (``VmRSS``) or at its peak (``VmHWM``), MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
 
 
 def run_child(log: Path, rrd: Path | None = None, map_file: Path | None = None) -> dict:

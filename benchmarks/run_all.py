@@ -1,0 +1,443 @@
+"""Every benchmark in one command: prints a table of measured numbers against the targets and
+writes ``docs/benchmarks.md`` with the machine it ran on.
+
+Run from the repository root::
+
+    python benchmarks/run_all.py                 # everything (about 15 minutes on 2 cores)
+    python benchmarks/run_all.py --quick         # smaller logs and maps, no 10k-frame runs
+    python benchmarks/run_all.py --only replay --only localize
+
+Numerical libraries are held to one thread (set before numpy is imported, here and in every
+child process); each timing is the best of ``--repeat`` runs (default 3), because the machine
+may be shared: the load average before and after is recorded with the results. Simulated logs
+are rendered once into ``--cache`` (default ``$TMPDIR/appmap-bench``) and reused.
+
+The other benchmark scripts import the helpers below (thread pinning, machine description,
+the cache of simulated logs, :class:`Measurement`).
+"""
+
+from __future__ import annotations
+
+import os
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                    "NUMEXPR_NUM_THREADS")
+for _var in THREAD_VARIABLES:
+    os.environ[_var] = "1"
+os.environ.setdefault("CI", "1")  # keeps Rerun's analytics off
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+for _p in (str(ROOT), str(BENCH)):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
+
+DEFAULT_CACHE = Path(tempfile.gettempdir()) / "appmap-bench"
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One number of the table.
+
+    ``target`` is the goal as text (``">= 50000"``, ``"<= 1"``) or empty; ``met`` is None
+    when there is no target.
+    """
+
+    section: str
+    name: str
+    value: float
+    unit: str
+    target: str = ""
+    met: bool | None = None
+    note: str = ""
+
+    def formatted(self) -> str:
+        v = self.value
+        if v != v:  # NaN: not measured
+            return "n/a"
+        if abs(v) >= 1000:
+            return f"{v:,.0f}"
+        if abs(v) >= 100:
+            return f"{v:.0f}"
+        if abs(v) >= 10:
+            return f"{v:.1f}"
+        if abs(v) >= 1:
+            return f"{v:.2f}"
+        return f"{v:.3g}"
+
+
+def at_least(section: str, name: str, value: float, unit: str, goal: float,
+             note: str = "") -> Measurement:
+    return Measurement(section, name, value, unit, f">= {goal:g}", value >= goal, note)
+
+
+def at_most(section: str, name: str, value: float, unit: str, goal: float,
+            note: str = "") -> Measurement:
+    return Measurement(section, name, value, unit, f"<= {goal:g}", value <= goal, note)
+
+
+def pin_threads() -> None:
+    """One thread for BLAS/OpenMP (already set in the environment) and for OpenCV."""
+    import cv2
+    cv2.setNumThreads(1)
+
+
+def best_of(func: Callable[[], object], repeat: int = 3, warmup: bool = True) -> float:
+    """Best wall time (s) of ``repeat`` calls, after one warm-up call."""
+    if warmup:
+        func()
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        func()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def child_env() -> dict[str, str]:
+    """The environment for child processes: one thread, the repository importable."""
+    env = dict(os.environ)
+    for var in THREAD_VARIABLES:
+        env[var] = "1"
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(BENCH), env.get("PYTHONPATH", "")])
+    env.setdefault("CI", "1")
+    return env
+
+
+def sim_log(cache: Path, set_name: str, *, frames: int | None = None,
+            trajectory: str = "grid", seed: int = 0) -> Path:
+    """A simulated log rendered once into ``cache`` (``appmap record sim``) and reused."""
+    cache.mkdir(parents=True, exist_ok=True)
+    tag = f"{set_name}_{trajectory}_{frames or 'all'}_s{seed}"
+    path = cache / f"{tag}.mcap"
+    if path.exists():
+        return path
+    cmd = [sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
+           "--trajectory", trajectory, "--seed", str(seed), "-o", str(path) + ".part"]
+    if frames is not None:
+        cmd += ["--frames", str(frames)]
+    print(f"rendering {path.name} ...", file=sys.stderr, flush=True)
+    subprocess.run(cmd, check=True, env=child_env(), stdout=subprocess.DEVNULL)
+    os.replace(str(path) + ".part", path)
+    return path
+
+
+# --------------------------------------------------------------------------- the machine
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def load_average() -> str:
+    try:
+        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
+def machine() -> list[tuple[str, str]]:
+    """(what, value) lines describing the machine and the numerical stack."""
+    import numpy as np
+    import scipy
+    from threadpoolctl import threadpool_info
+
+    blas = []
+    for info in threadpool_info():
+        if info.get("user_api") == "blas":
+            lib = Path(info.get("filepath", "")).name
+            blas.append(f"{info.get('internal_api')} {info.get('version')} "
+                        f"({info.get('architecture', '?')}, {info.get('num_threads')} "
+                        f"thread(s), {lib})")
+    try:
+        import cv2
+        cv = cv2.__version__
+    except ImportError:
+        cv = "absent"
+    try:
+        import rerun
+        rr = rerun.__version__
+    except ImportError:
+        rr = "absent"
+    total_kb = 0
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal"):
+                total_kb = int(line.split()[1])
+    except OSError:
+        pass
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                            capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                           capture_output=True, text=True).stdout.strip()
+    return [
+        ("CPU", _cpu_model()),
+        ("cores", f"{os.cpu_count()} logical"),
+        ("memory", f"{total_kb / 2**20:.1f} GiB" if total_kb else "unknown"),
+        ("OS", f"{platform.system()} {platform.release()}"),
+        ("Python", platform.python_version()),
+        ("numpy", np.__version__),
+        ("BLAS", "; ".join(blas) or "unknown"),
+        ("scipy", scipy.__version__),
+        ("OpenCV", cv),
+        ("rerun-sdk", rr),
+        ("threads", ", ".join(f"{v}={os.environ.get(v)}" for v in THREAD_VARIABLES)
+         + ", cv2.setNumThreads(1)"),
+        ("commit", commit + (" (with uncommitted changes in the tree)" if dirty else "")),
+    ]
+
+
+# --------------------------------------------------------------------------- the report
+
+
+SECTIONS = ("descriptors", "localize", "mapping", "pca", "replay", "memory")
+
+
+def _table(rows: list[Measurement]) -> list[str]:
+    out = ["| section | measurement | value | unit | target | met | note |",
+           "| --- | --- | ---: | --- | --- | --- | --- |"]
+    for m in rows:
+        met = "" if m.met is None else ("yes" if m.met else "**no**")
+        out.append(f"| {m.section} | {m.name} | {m.formatted()} | {m.unit} | {m.target} | "
+                   f"{met} | {m.note} |")
+    return out
+
+
+def print_table(rows: list[Measurement]) -> None:
+    name_w = max([len(m.name) for m in rows] + [10])
+    print(f"\n{'section':<12} {'measurement':<{name_w}} {'value':>12} {'unit':<14} "
+          f"{'target':<12} met")
+    for m in rows:
+        met = "" if m.met is None else ("yes" if m.met else "NO")
+        print(f"{m.section:<12} {m.name:<{name_w}} {m.formatted():>12} {m.unit:<14} "
+              f"{m.target:<12} {met}")
+
+
+def write_report(path: Path, rows: list[Measurement], details: dict[str, str],
+                 host: list[tuple[str, str]], loads: tuple[str, str], command: str,
+                 seconds: float) -> None:
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Written by `{command}` on {datetime.datetime.now().isoformat(timespec='minutes')} "
+        f"in {seconds / 60:.1f} minutes. Single-threaded numerical libraries; every timing is "
+        "the best of the repeats. The machine was shared with other jobs while this ran: "
+        "read the load average with the numbers.",
+        "",
+        "## Machine",
+        "",
+        "| | |",
+        "| --- | --- |",
+    ]
+    lines += [f"| {k} | {v} |" for k, v in host]
+    lines += [f"| load average (1, 5, 15 min) at start | {loads[0]} |",
+              f"| load average at end | {loads[1]} |", ""]
+    lines += ["## Results", ""] + _table(rows) + [""]
+    for section in SECTIONS:
+        if section in details and details[section].strip():
+            lines += [f"## Details: {section}", "", "```", details[section].rstrip(), "```", ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+
+
+# --------------------------------------------------------------------------- sections
+
+
+class _Capture:
+    """Collects the lines a section prints, and echoes them."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def __call__(self, text: str = "") -> None:
+        print(text, flush=True)
+        self.lines.append(text)
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+
+def descriptors_section(repeat: int, quick: bool, out) -> list[Measurement]:
+    """Images per second of each descriptor and of the homomorphic filter (56 x 256)."""
+    import numpy as np
+    from bench_descriptors import smooth_panoramas
+
+    from appmap.descriptors.fourier import FourierParams, FourierSignature
+    from appmap.descriptors.gist import GistGabor, GistParams
+    from appmap.descriptors.pca import PCAParams, RotationalPCA
+    from appmap.homomorphic import PRESETS, HomomorphicFilter
+
+    base = smooth_panoramas(746)
+    many = np.concatenate([base] * (2 if quick else 8))  # 5,968 panoramas
+    rows = []
+
+    def rate(name: str, func, count: int, target: float | None = None, note: str = ""):
+        per_s = count / best_of(func, repeat)
+        out(f"{name:<34} {per_s:>12,.0f} images/s  {note}")
+        if target is None:
+            rows.append(Measurement("descriptors", name, per_s, "images/s", note=note))
+        else:
+            rows.append(at_least("descriptors", name, per_s, "images/s", target, note))
+
+    out(f"Throughput on 56x256 float32 panoramas, one core, best of {repeat}")
+    for preset, params in PRESETS.items():
+        filt = HomomorphicFilter(params, (56, 256))
+        rate(f"homomorphic filter [{preset}]", lambda f=filt: f.apply(many), len(many),
+             note=f"batch of {len(many)}")
+    one = HomomorphicFilter(PRESETS["robust"], (56, 256))
+    rate("homomorphic filter [robust], 1 at a time", lambda: [one(p) for p in base[:200]], 200,
+         note="as the pipeline calls it")
+    fourier = FourierSignature(FourierParams(coefficients=16))
+    rate("Fourier signature K=16", lambda: fourier.describe(many), len(many), 50_000,
+         note=f"batch of {len(many)}")
+    rate("Fourier signature K=16, 1 at a time", lambda: [fourier.describe(p[None])
+                                                         for p in base[:200]], 200,
+         note="as the pipeline calls it")
+    gist = GistGabor(GistParams())
+    rate("gist 2x4 Gabor", lambda: gist.describe(base), len(base), note="batch of 746")
+    pca = RotationalPCA(PCAParams(rotations=256, components=100))
+    pca.fit(base)
+    rate("rotational PCA N=256 k=100 describe", lambda: pca.describe(base), len(base),
+         note="batch of 746")
+    return rows
+
+
+def pca_section(repeat: int, quick: bool, out) -> list[Measurement]:
+    """Rotational PCA build (fit) time against the number of rotations, 746 images."""
+    import numpy as np
+    from bench_descriptors import smooth_panoramas
+
+    from appmap.descriptors.pca import PCAParams, RotationalPCA
+
+    images = smooth_panoramas(746)
+    rows = []
+    out(f"Rotational PCA fit on {len(images)} panoramas of 56x256, k = 100, best of {repeat}")
+    out(f"{'rotations N':>11} {'fit s':>8}  eigenproblems")
+    rotations = (8, 32, 256) if quick else (8, 16, 32, 64, 128, 256)
+    for n_rot in rotations:
+        seconds = best_of(lambda: RotationalPCA(PCAParams(rotations=n_rot, components=100))
+                          .fit(images), repeat, warmup=False)
+        dim = 56 * 256 // n_rot
+        kind = f"{n_rot // 2 + 1} x {min(dim, len(images))}^2" + (
+            " (Gram)" if len(images) < dim else "")
+        out(f"{n_rot:>11} {seconds:>8.2f}  {kind}")
+        name = f"rotational PCA fit, N = {n_rot}"
+        if n_rot == 256:
+            rows.append(at_most("pca", name + " (full rotation)", seconds, "s", 5.0,
+                                "746 images"))
+        else:
+            rows.append(Measurement("pca", name, seconds, "s", note=kind))
+    del np
+    return rows
+
+
+def mapping_section(quick: bool, out) -> list[Measurement]:
+    """Insertion cost against map size and total time, from bench_mapping.py."""
+    import re
+    nodes = 2000 if quick else 10_000
+    cmd = [sys.executable, str(BENCH / "bench_mapping.py"), "--only", "insert", "--nodes",
+           str(nodes)]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=child_env(), cwd=ROOT)
+    for line in done.stdout.splitlines():
+        out(line)
+    if done.returncode:
+        out(f"bench_mapping.py failed ({done.returncode}): {done.stderr[-2000:]}")
+        return [Measurement("mapping", "insertion into a 10,000-node map", float("nan"), "ms",
+                            "<= 5", False, "bench_mapping.py failed")]
+    text = done.stdout
+    median = re.search(r"last (\d+) insertions without a global pass: median ([\d.]+) ms", text)
+    total = re.search(r"nodes, total ([\d.]+) s", text)
+    rows = []
+    if median:
+        rows.append(at_most("mapping", f"insertion into a {nodes:,}-node map (median)",
+                            float(median.group(2)), "ms", 5.0,
+                            f"last {median.group(1)} insertions without a global pass"))
+    header = next((line for line in text.splitlines() if line.strip().startswith("map size")),
+                  None)
+    last_bin = [line.split() for line in text.splitlines()
+                if re.match(r"^\s*\d+-\d+\s", line)]
+    if header and last_bin:
+        names = [h.strip() for h in re.split(r"\s{2,}", header.strip())]
+        values = dict(zip(names, last_bin[-1]))  # columns of the last map-size bin
+        mean_all = values.get("mean incl. global ms")
+        if mean_all is not None:
+            rows.append(Measurement("mapping", f"insertion, {last_bin[-1][0]} nodes, mean "
+                                    "incl. global passes", float(mean_all), "ms",
+                                    note=f"{values.get('global passes', '?')} global passes"))
+    if total:
+        rows.append(Measurement("mapping", f"total build, {nodes:,} insertions",
+                                float(total.group(1)), "s", note="bench_mapping.py, odometry"))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=SECTIONS, action="append")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--quick", action="store_true",
+                        help="smaller logs and maps (a smoke run, not for the report)")
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    parser.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks.md")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    pin_threads()
+    only = [s for s in SECTIONS if s in set(args.only or SECTIONS)]
+    start = time.perf_counter()
+    load_start = load_average()
+    host = machine()
+    print("\n".join(f"{k}: {v}" for k, v in host))
+    print(f"load average: {load_start}", flush=True)
+
+    import bench_localize
+    import bench_memory
+    import bench_replay
+
+    runners = {
+        "descriptors": lambda out: descriptors_section(args.repeat, args.quick, out),
+        "localize": lambda out: bench_localize.measure(args.cache, args.repeat, args.quick,
+                                                       out=out),
+        "mapping": lambda out: mapping_section(args.quick, out),
+        "pca": lambda out: pca_section(args.repeat, args.quick, out),
+        "replay": lambda out: bench_replay.measure(args.cache, args.repeat, out=out),
+        "memory": lambda out: bench_memory.measure(args.cache, args.quick, out=out),
+    }
+    rows: list[Measurement] = []
+    details: dict[str, str] = {}
+    for section in only:
+        print(f"\n===== {section} (load average {load_average()})", flush=True)
+        capture = _Capture()
+        section_start = time.perf_counter()
+        rows += runners[section](capture)
+        capture(f"({section}: {time.perf_counter() - section_start:.0f} s, load average "
+                f"after {load_average()})")
+        details[section] = capture.text
+    load_end = load_average()
+    print_table(rows)
+    command = "python benchmarks/run_all.py" + (" " + " ".join(argv if argv is not None
+                                                                else sys.argv[1:])).rstrip()
+    if not args.no_write:
+        write_report(args.output, rows, details, host, (load_start, load_end), command.strip(),
+                     time.perf_counter() - start)
+        print(f"\nwrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()
