@@ -68,7 +68,8 @@ class GistParams:
     """Parameters of the panorama Gist-Gabor descriptor.
 
     scales : int
-        Gabor scales; scale ``i`` (from 1) is centred on ``0.3 / 1.85**(i-1)`` cycles per pixel.
+        Gabor scales; scale ``i`` (from 1) is centred on ``frequency / 1.85**(i-1)`` cycles
+        per pixel.
     orientations : int
         Orientations per scale, spread evenly over [0, 180) degrees.
     horizontal_cells : int
@@ -80,8 +81,17 @@ class GistParams:
         overlap by half, which makes the matching cost smoother between whole-cell shifts and
         the parabolic refinement better: mean error ~1 degree against ~3 with width ``D`` on
         random integer rolls of 56x256 test panoramas).
+    frequency : float
+        Centre of the finest scale, cycles per pixel. LEAR's bank starts at 0.3, which on a
+        56 x 256 working panorama is close to the pixel grid: there the same place seen through
+        two cameras (a panoramic one and an unwarped catadioptric one) differs most, and
+        cross-camera recall@1 on the sample logs is 0.13. Starting at 0.08 gives 0.98
+        (measured with the robust homomorphic filter, without prefilter).
     prefilter : bool
-        Log and local contrast normalisation before the Gabor bank (LEAR's ``prefilt``).
+        Log and local contrast normalisation before the Gabor bank (LEAR's ``prefilt``). Off by
+        default: the pipeline's homomorphic filter already normalises the illumination, and
+        the local contrast normalisation amplifies fine texture (cross-camera recall 0.77
+        instead of 0.98 with ``frequency = 0.08``).
     prefilter_sigma : float
         Gaussian scale (pixels) of the local mean and contrast of the prefilter.
     vertical_padding : int
@@ -93,7 +103,8 @@ class GistParams:
     horizontal_cells: int = 4
     vertical_cells: int = 16
     vertical_cell_width: int | None = None
-    prefilter: bool = True
+    frequency: float = 0.08
+    prefilter: bool = False
     prefilter_sigma: float = 4.0
     vertical_padding: int = 8
 
@@ -109,6 +120,9 @@ class GistParams:
             raise ConfigError(
                 f"gist vertical_padding must be an int >= 0, got {self.vertical_padding!r}"
             )
+        if not 0.0 < float(self.frequency) <= 0.5:
+            raise ConfigError(f"gist frequency must be in (0, 0.5] cycles/pixel, got "
+                              f"{self.frequency!r}")
         if not (float(self.prefilter_sigma) > 0.0):
             raise ConfigError(f"gist prefilter_sigma must be > 0, got {self.prefilter_sigma!r}")
 
@@ -123,11 +137,12 @@ class GistParams:
         return self.scales * self.orientations
 
 
-def gabor_bank(scales: int, orientations: int, shape: tuple[int, int]) -> np.ndarray:
+def gabor_bank(scales: int, orientations: int, shape: tuple[int, int],
+               frequency: float = 0.3) -> np.ndarray:
     """Gabor transfer functions on a DFT grid, in cycles per pixel.
 
     ``G(f, t) = exp(-10 a (|f| / f_i - 1)**2 - 2 pi c t**2)`` with ``a = 0.35``,
-    ``f_i = 0.3 / 1.85**(i-1)``, ``c = 16 o**2 / 32**2`` and ``t`` the angle of ``f`` plus
+    ``f_i = frequency / 1.85**(i-1)``, ``c = 16 o**2 / 32**2`` and ``t`` the angle of ``f`` plus
     ``pi j / o`` wrapped to [-pi, pi] (Oliva & Torralba's ``createGabor`` without its
     square-image assumption).
 
@@ -149,7 +164,7 @@ def gabor_bank(scales: int, orientations: int, shape: tuple[int, int]) -> np.nda
     bank = np.empty((scales * orientations, height, width), dtype=np.float32)
     c = 16.0 * orientations**2 / 32.0**2
     for i in range(scales):
-        centre = 0.3 / 1.85**i
+        centre = frequency / 1.85**i
         for j in range(orientations):
             t = np.angle(np.exp(1j * (angle + math.pi * j / orientations)))
             bank[i * orientations + j] = np.exp(
@@ -197,7 +212,7 @@ class GistGabor:
                 f"gist vertical_padding {p.vertical_padding} exceeds the panorama height {rows}"
             )
         height = rows + 2 * p.vertical_padding
-        self._bank = gabor_bank(p.scales, p.orientations, (height, cols))
+        self._bank = gabor_bank(p.scales, p.orientations, (height, cols), p.frequency)
         fy = np.fft.fftfreq(height)[:, None]
         fx = np.fft.rfftfreq(cols)[None, :]
         sigma = float(p.prefilter_sigma)
