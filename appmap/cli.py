@@ -165,7 +165,10 @@ def info(log_path: str) -> None:
 @click.option("--spawn", is_flag=True, help="Stream to a native Rerun viewer it starts.")
 @click.option("--connect", metavar="URL", help="Stream to a running Rerun viewer "
               "(e.g. rerun+http://127.0.0.1:9876/proxy).")
-@click.option("--serve", is_flag=True, help="Serve the recording to a browser on 127.0.0.1.")
+@click.option("--serve", is_flag=True, help="Serve the recording to a browser (web viewer and "
+              "gRPC) until Ctrl-C.")
+@click.option("--bind", default="127.0.0.1", show_default=True, help="Address --serve and "
+              "--spawn listen on (this machine only unless told otherwise).")
 @click.option("--embed-log", is_flag=True, help="Embed the log's raw topics in the recording.")
 @click.option("--matches", type=click.Path(dir_okay=False), help="Write the best map nodes of "
               "every frame (CSV).")
@@ -188,7 +191,7 @@ def info(log_path: str) -> None:
 @topic_options
 @handle_errors
 def process(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
-            connect: str | None, serve: bool, embed_log: bool, matches: str | None,
+            connect: str | None, serve: bool, bind: str, embed_log: bool, matches: str | None,
             nodes: str | None, save_map: str | None, no_odometry: bool,
             descriptor: str | None, params: tuple[str, ...], filter_name: str | None,
             k: int | None, config_file: str | None, progress: bool | None,
@@ -216,7 +219,9 @@ def process(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     if rrd or spawn or connect or serve:
         from appmap.viz_rerun import RerunSink
         sink = RerunSink(Path(log_path).stem, rrd=rrd, spawn=spawn, connect=connect,
-                         serve=serve, embed_log=log_path if embed_log else None)
+                         serve=serve, bind=bind, embed_log=log_path if embed_log else None)
+        if sink.serve_url:
+            click.echo(f"serving the recording: open {sink.serve_url}", err=True)
     reference = None
     if map_path is not None:
         # the map log is read with its own camera record; the same topic choices apply
@@ -242,6 +247,9 @@ def process(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
         write_map(save_map, result.pipeline.map_data())
     for line in result.summary.lines:
         click.echo(line, err=True)
+    if sink is not None and sink.serve_url:
+        click.echo(f"still serving at {sink.serve_url} (Ctrl-C to stop)", err=True)
+        sink.wait_while_serving()
 
 
 def _parse_params(items: tuple[str, ...]) -> dict[str, Any]:

@@ -23,8 +23,13 @@ logged less often as it grows. Timelines: ``frame`` (sequence) and ``log_time``
 from __future__ import annotations
 
 import math
+import shutil
+import socket
+import subprocess
+import sys
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -32,6 +37,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.components import LineStrip2DBatch
 
+from appmap.errors import AppmapError
 from appmap.sinks import FrameResult, Summary
 
 __all__ = ["RerunSink", "blueprint"]
@@ -75,6 +81,34 @@ def blueprint() -> rrb.Blueprint:
         rrb.TimePanel(state="collapsed"),
         collapse_panels=True,
     )
+
+
+def _rerun_binary() -> str:
+    beside = Path(sys.executable).parent / "rerun"
+    found = str(beside) if beside.exists() else shutil.which("rerun")
+    if not found:
+        raise AppmapError("the rerun viewer binary (from rerun-sdk) is not on PATH")
+    return found
+
+
+def _host(bind: str) -> str:
+    return "127.0.0.1" if bind in ("0.0.0.0", "::", "") else bind
+
+
+def _free_port(bind: str) -> int:
+    with socket.socket() as sock:
+        sock.bind((_host(bind), 0))
+        return int(sock.getsockname()[1])
+
+
+def _start_rerun(args: list[str]) -> subprocess.Popen:
+    """A viewer or server process of the rerun binary, listening where ``args`` say."""
+    proc = subprocess.Popen([_rerun_binary(), *args], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(0.5)  # let it bind before the SDK connects (the SDK also retries)
+    if proc.poll() is not None:
+        raise AppmapError(f"rerun {' '.join(args)} exited at once (status {proc.returncode})")
+    return proc
 
 
 def _to_u8(image: np.ndarray) -> np.ndarray:
@@ -134,7 +168,9 @@ class RerunSink:
     rrd : write the recording to this file
     spawn : start a native viewer and stream to it
     connect : stream to a running viewer at this URL
-    serve : serve the recording on 127.0.0.1 for a browser
+    serve : serve the recording (gRPC and the web viewer) for a browser
+    bind : the address the spawned viewer or the server listens on (127.0.0.1: this machine
+        only, unless told otherwise)
     embed_log : also log the raw topics of this MCAP file (Rerun's MCAP loader)
     map_every, max_map_logs : the whole map graph (nodes and springs) of ``n`` nodes is
         logged every ``max(map_every, ceil(n / max_map_logs))`` frames (and at the end), so
@@ -143,26 +179,33 @@ class RerunSink:
     """
 
     def __init__(self, name: str, *, rrd: str | None = None, spawn: bool = False,
-                 connect: str | None = None, serve: bool = False, embed_log: str | None = None,
+                 connect: str | None = None, serve: bool = False, bind: str = "127.0.0.1",
+                 embed_log: str | None = None,
                  map_every: int = 4, max_map_logs: int = 100, flush_frames: int = 32,
                  flush_s: float = 0.25) -> None:
         self.rec = rr.RecordingStream("appmap", recording_id=None)
         self.rec.send_recording_name(name)
         bp = blueprint()
         sinks = []
+        self._servers: list[subprocess.Popen] = []
+        self.serve_url: str | None = None
         if rrd:
             sinks.append(rr.FileSink(rrd))
         if connect:
             sinks.append(rr.GrpcSink(connect))
+        if spawn:
+            port = _free_port(bind)
+            self._servers.append(_start_rerun(["--bind", bind, "--port", str(port)]))
+            sinks.append(rr.GrpcSink(f"rerun+http://{_host(bind)}:{port}/proxy"))
+        if serve:
+            port, web = _free_port(bind), _free_port(bind)
+            self._servers.append(_start_rerun(["--serve-web", "--bind", bind, "--port",
+                                               str(port), "--web-viewer-port", str(web)]))
+            grpc_url = f"rerun+http://{_host(bind)}:{port}/proxy"
+            sinks.append(rr.GrpcSink(grpc_url))
+            self.serve_url = f"http://{_host(bind)}:{web}/?url={grpc_url}"
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=bp)
-        if spawn:
-            self.rec.spawn(default_blueprint=bp, connect=not sinks)
-            if sinks:
-                self.rec.set_sinks(*sinks, rr.GrpcSink(), default_blueprint=bp)
-        if serve:
-            url = self.rec.serve_grpc(default_blueprint=bp)
-            rr.serve_web_viewer(connect_to=url, open_browser=False)
         self.map_every = max(1, int(map_every))
         self.max_map_logs = max(1, int(max_map_logs))
         self.flush_frames = max(1, int(flush_frames))
@@ -356,3 +399,17 @@ class RerunSink:
         self._flush()
         self.rec.flush()
         self.rec.disconnect()
+
+    def wait_while_serving(self) -> None:
+        """Keep a served recording available until the user interrupts (Ctrl-C), then stop
+        the server. Returns at once when nothing is served; leaves a spawned viewer open."""
+        server = self._servers[-1] if self.serve_url else None
+        if server is None:
+            return
+        try:
+            server.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.terminate()
+            server.wait(timeout=10)
