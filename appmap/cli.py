@@ -86,8 +86,9 @@ def check_writable(path: str | None, what: str) -> None:
 class Progress:
     """A one-line progress display on a terminal (frames, frames per second); silent otherwise."""
 
-    def __init__(self, label: str, enabled: bool | None = None) -> None:
+    def __init__(self, label: str, enabled: bool | None = None, unit: str = "frames") -> None:
         self.label = label
+        self.unit = unit
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.start = time.perf_counter()
         self.last = 0.0
@@ -103,8 +104,8 @@ class Progress:
         width = 30
         filled = int(width * done / total) if total else width
         bar = "#" * filled + "-" * (width - filled)
-        click.echo(f"\r{self.label} [{bar}] {done}/{total} frames  {fps:6.0f} fps",
-                   err=True, nl=False)
+        click.echo(f"\r{self.label} [{bar}] {done}/{total} {self.unit}  {fps:6.0f} "
+                   f"{self.unit}/s", err=True, nl=False)
 
     def close(self) -> None:
         if self.enabled:
@@ -502,6 +503,39 @@ def record_find_mirror(image: str, elevation_min: float, elevation_max: float) -
     if frame is None:
         raise AppmapError(f"cannot read image {image}")
     click.echo(format_camera_toml(find_mirror(frame[:, :, ::-1]), elevation_min, elevation_max))
+
+
+# --------------------------------------------------------------------------- evaluate
+
+
+@main.command()
+@click.argument("config_path", metavar="CONFIG", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+              help="Output folder (JSON, Markdown, PNG plots).")
+@click.option("--scheduler", metavar="ADDRESS", help="Run the sweep on this Dask scheduler "
+              "(e.g. tcp://10.0.0.5:8786) instead of a local process pool.")
+@click.option("--workers", type=click.IntRange(1), help="Local processes (default: one per "
+              "CPU).")
+@click.option("--rrd", type=click.Path(dir_okay=False), help="Also write the curves to a "
+              "Rerun recording.")
+@click.option("--progress/--no-progress", default=None, help="Progress bar (default: on a "
+              "terminal).")
+@handle_errors
+def evaluate(config_path: str, output: str, scheduler: str | None, workers: int | None,
+             rrd: str | None, progress: bool | None) -> None:
+    """Reproduce the papers' experiments (and more) as a CONFIG file describes them."""
+    check_writable(rrd, "recording")
+    if not Path(config_path).is_file():
+        raise AppmapError(f"no such evaluation config: {config_path} (see evaluations/*.toml)")
+    from appmap.evaluation import evaluate as run_evaluation
+    bar = Progress("evaluate", progress, unit="tasks")
+    try:
+        summary = run_evaluation(config_path, output, scheduler=scheduler, workers=workers,
+                                 rrd=rrd, progress=bar)
+    finally:
+        bar.close()
+    for line in summary.lines:
+        click.echo(line, err=True)
 
 
 # --------------------------------------------------------------------------- recover
