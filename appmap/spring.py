@@ -671,7 +671,7 @@ def _adjacency(springs: Springs, n: int) -> sparse.csr_matrix:
     return adj
 
 
-def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
+def fold_scores(positions: np.ndarray, springs: Springs, hops: int = 2) -> np.ndarray:
     """Neighbourhood consistency of a relaxed layout, per particle.
 
     A particle with ``m`` distinct spring neighbours scores the share of its ``m`` nearest
@@ -686,6 +686,10 @@ def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
     ----------
     positions : (n, 2) float
     springs : Springs
+    hops : int
+        Spring hops that count as close (2; 3 suits a sparse graph such as an odometry chain
+        with one loop closure per node, where a node's neighbour in the next pass is often
+        three hops away).
 
     Returns
     -------
@@ -709,7 +713,11 @@ def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
     keep = not_self & (rank <= degree[:, None])
     us = np.broadcast_to(rows[:, None], near.shape)[keep]
     vs = near[keep]
-    reach = (adj + adj @ adj).tocsr()
+    reach, power = adj.copy(), adj
+    for _ in range(max(1, hops) - 1):
+        power = (power @ adj).tocsr()
+        reach = reach + power
+    reach = reach.tocsr()
     close = np.asarray(reach[us, vs]).reshape(-1) > 0
     counted = np.bincount(us, minlength=n)
     hits = np.bincount(us, close.astype(np.float64), minlength=n)
@@ -719,7 +727,7 @@ def fold_scores(positions: np.ndarray, springs: Springs) -> np.ndarray:
 
 
 def detect_folds(positions: np.ndarray, springs: Springs, node_threshold: float = 0.6,
-                 max_fraction: float = 0.1) -> FoldReport:
+                 max_fraction: float = 0.1, hops: int = 2) -> FoldReport:
     """Flag false minima (folds) in a relaxed layout.
 
     Parameters
@@ -734,12 +742,14 @@ def detect_folds(positions: np.ndarray, springs: Springs, node_threshold: float 
     max_fraction : float
         The layout is folded when more than this share of particles is inconsistent (default
         0.1; a faithful layout of noisy springs has a few inconsistent border particles).
+    hops : int
+        See :func:`fold_scores`.
 
     Returns
     -------
     FoldReport
     """
-    scores = fold_scores(positions, springs)
+    scores = fold_scores(positions, springs, hops)
     flagged = scores < node_threshold
     fraction = float(flagged.mean()) if flagged.size else 0.0
     return FoldReport(scores=scores, folded_nodes=flagged, folded=fraction > max_fraction,

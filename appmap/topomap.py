@@ -132,7 +132,33 @@ class MapParams:
         remove it from the odometry (see ``TopologicalMap._estimate_bias``).
     gate : float
         With odometry, drop an appearance spring whose length at the predicted position is
-        more than ``gate`` times its rest length plus one typical step (``inf``: keep all).
+        more than ``gate`` times the larger of its rest length and the typical odometry step
+        (``inf``: keep all): the odometry layout is locally right, so a match far from the
+        prediction is a false one.
+    loop_k : int
+        With odometry, appearance springs per new node (the ``loop_k`` nearest in descriptor
+        space that pass the gates); ``k`` is the appearance-only count.
+    k_loop : float
+        ``k0`` of those appearance springs: weak against the odometry springs, whose steps
+        are right to a few per cent where a descriptor distance is right to a step at best;
+        their main use is the heading-bias fit, which does not depend on their stiffness.
+    loop_exclude : int
+        With odometry, no appearance spring to the last ``loop_exclude`` nodes of the same
+        odometry chain: the odometry springs already hold them, better than a descriptor
+        distance that saturates within a few steps.
+    linear_range : float
+        With odometry, appearance springs only for descriptor distances below
+        ``linear_range`` times the running median descriptor distance of one odometry step:
+        real descriptor distances grow about linearly over a step or so and then saturate
+        (seed Fig. 4), so only the closest looking nodes say how far apart they are; their
+        rest lengths are capped at the running median step length (``inf``: no gate).
+    bias_range : float
+        Half-width (rad per metre) of the search of the odometry heading bias (see
+        ``TopologicalMap._estimate_bias``).
+    local_turns : bool
+        Rotate each odometry step by the local odometry-to-map rotation estimated from the
+        layout (lets strong appearance springs bend the odometry path); False keeps the steps
+        in the (bias-corrected) odometry frame.
     hops, max_active : int
         After an insertion the nodes within ``hops`` graph hops of the new node, at most
         ``max_active`` of them, relax; the nodes they are tied to stay fixed.
@@ -166,10 +192,16 @@ class MapParams:
     calibration_span: int = 3
     heading_window: int = 8
     heading_bias: bool = True
-    gate: float = math.inf
+    gate: float = 1.5
+    loop_k: int = 1
+    k_loop: float = 0.01
+    loop_exclude: int = 3
+    linear_range: float = 1.5
+    bias_range: float = 0.1
+    local_turns: bool = False
     hops: int = 2
     max_active: int = 32
-    global_period: int = 100
+    global_period: int = 16
     global_growth: float = 0.25
     global_rounds: int = 1
     fold_check: bool = True
@@ -190,13 +222,17 @@ class MapParams:
                 raise ConfigError(f"map parameter {name} must be spring parameters, got {value!r}")
         if self.k < 1:
             raise ConfigError(f"map parameter k must be >= 1, got {self.k}")
-        for name in ("threshold", "k_appearance", "k_odometry", "gate"):
+        for name in ("threshold", "k_appearance", "k_odometry", "gate", "bias_range", "k_loop",
+                     "linear_range"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"map parameter {name} must be > 0, got {getattr(self, name)}")
         for name in ("min_scale_samples", "scale_window", "heading_window", "max_active",
                      "global_rounds", "calibration_span"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"map parameter {name} must be >= 1, got {getattr(self, name)}")
+        if self.loop_k < 0 or self.loop_exclude < 0:
+            raise ConfigError(f"map parameters loop_k and loop_exclude must be >= 0, got "
+                              f"{self.loop_k}, {self.loop_exclude}")
         if self.hops < 0 or self.global_period < 0 or self.global_growth < 0 or self.min_move < 0:
             raise ConfigError("map parameters hops, global_period, global_growth and min_move "
                               f"must be >= 0, got {self.hops}, {self.global_period}, "
@@ -400,6 +436,8 @@ class TopologicalMap:
         self._nn = _Ring(params.scale_window)
         self._nn_cached: tuple[int, float | None] = (-1, None)
         self._calib = _Calibration(params.scale_window * params.calibration_span)
+        self._d_step = _Ring(params.scale_window)  # descriptor distance of one odometry step
+        self._m_step = _Ring(params.scale_window)  # length of one odometry step, metres
         self._heading = 1.0 + 0.0j
         self._since_global = 0
         self._folded = False
@@ -459,6 +497,22 @@ class TopologicalMap:
         """Map length of appearance springs of descriptor distance ``distance``."""
         return self._calib(distance)
 
+    def _step_scale(self) -> tuple[float, float] | None:
+        """(descriptor distance, metres) of a typical odometry step, None while unknown."""
+        if self._m_step.count < self.params.min_scale_samples:
+            return None
+        d, m = self._d_step.median(), self._m_step.median()
+        return (d, m) if d > 0 and m > 0 else None
+
+    def _rest(self, distance) -> np.ndarray:
+        """Rest length of appearance springs: the calibrated metres, capped at one typical
+        step when ``linear_range`` gates them (the curve is only trusted that far)."""
+        out = self._metres(distance)
+        scale = self._step_scale()
+        if scale is not None and math.isfinite(self.params.linear_range):
+            out = np.minimum(out, scale[1])
+        return out
+
     def _threshold(self) -> float:
         p = self.params
         if p.threshold_mode is ThresholdMode.ABSOLUTE:
@@ -470,7 +524,7 @@ class TopologicalMap:
     def _springs(self, ids: np.ndarray) -> Springs:
         kind = self._kind[ids]
         app = kind == _APPEARANCE
-        rest = np.where(app, self._metres(self._dist[ids]), 0.0)
+        rest = np.where(app, self._rest(self._dist[ids]), 0.0)
         offset = np.where(app, 0.0, self._step[ids] * self._turn[ids])
         return Springs._trusted(self._si[ids], self._sj[ids], rest, self._k[ids],
                                 offset.view(np.float64).reshape(-1, 2))
@@ -561,6 +615,9 @@ class TopologicalMap:
             back = np.arange(t - 1, max(int(self._chain[t]), t - p.calibration_span) - 1, -1)
             spans = np.linalg.norm(self._desc[back].astype(np.float64) - q64, axis=1)
             prev_d = float(spans[0])
+            if abs(raw) > p.min_move and prev_d > 0:
+                self._d_step.push(prev_d)
+                self._m_step.push(abs(raw))
             for d_back, o_back in zip(spans, self._odom[back]):
                 if abs(odom - o_back) > p.min_move and d_back > 0:
                     self._calib.push(float(d_back), abs(odom - o_back))
@@ -569,9 +626,21 @@ class TopologicalMap:
         if near_d.size and near_d[0] > 0:  # exact repeats say nothing about the spacing
             self._nn.push(float(near_d[0]))
 
-        keep = near_d < threshold
-        js = [int(j) for j in near[keep][: p.k]]
-        ds = [float(d) for d in near_d[keep][: p.k]]
+        if linked:
+            # loop closures only: not the recent nodes of this chain (the odometry holds
+            # them), and only as far as descriptor distance still measures metres
+            keep = ~((self._chain[near] == self._chain[t]) & (t - near <= p.loop_exclude))
+            scale = self._step_scale()
+            if scale is not None and math.isfinite(p.linear_range):
+                keep &= near_d <= p.linear_range * scale[0]
+            else:
+                keep &= near_d < threshold
+            count = p.loop_k
+        else:
+            keep = near_d < threshold
+            count = p.k
+        js = [int(j) for j in near[keep][:count]]
+        ds = [float(d) for d in near_d[keep][:count]]
         if not js and not linked and near.size:
             js, ds = [int(near[0])], [float(near_d[0])]  # keep the graph connected
         if linked and (t - 1) in js:  # the odometry spring stands for this pair
@@ -580,16 +649,18 @@ class TopologicalMap:
 
         law_scale = self._nn_scale() or (float(near_d[0]) if near_d.size and near_d[0] > 0
                                          else 1.0)
-        ks = list(stiffness(np.asarray(ds), p.law, p.k_appearance, law_scale)) if ds else []
+        k0 = p.k_loop if linked else p.k_appearance
+        ks = list(stiffness(np.asarray(ds), p.law, k0, law_scale)) if ds else []
 
         # placement
         if linked:
-            turn = self._trailing_turn(t)
+            turn = self._trailing_turn(t) if p.local_turns else 1.0 + 0.0j
             z0 = self._pos[t - 1] + turn * step
             if math.isfinite(p.gate) and js:
-                typical = float(self._metres(self._nn_scale() or prev_d or 1.0))
+                scale = self._step_scale()
+                typical = scale[1] if scale is not None else abs(step)
                 length = np.abs(z0 - self._pos[js])
-                ok = length <= p.gate * self._metres(np.asarray(ds)) + typical
+                ok = length <= p.gate * np.maximum(self._rest(np.asarray(ds)), typical)
                 js = [j for j, good in zip(js, ok) if good]
                 ks = [k for k, good in zip(ks, ok) if good]
                 ds = [d for d, good in zip(ds, ok) if good]
@@ -763,32 +834,50 @@ class TopologicalMap:
         self._turn[spring[good]] = cross[good] / np.abs(cross[good])
 
     def _estimate_bias(self) -> None:
-        """Update the odometry heading bias (rad per metre) from the layout.
+        """Update the odometry heading bias (rad per metre) from the appearance springs.
 
         A bias turns the odometry path by the same angle per metre whichever way the robot
-        drives, while the appearance springs hold the layout to the places it saw; over the
-        consecutive step pairs of every chain, the robust mean of (odometry turn - layout turn)
-        per metre is what is left of the bias. Then the corrected odometry and the odometry
-        springs' steps are recomputed.
+        drives, so a serpentine drive comes out as rows bent alternately and fanned apart.
+        The bias is the one that best lets the appearance springs of each odometry chain
+        (loop closures: places seen again a row or a revisit later) keep their rest lengths
+        in the corrected odometry: a robust (Cauchy) fit over a grid of biases in
+        ``[-bias_range, bias_range]``, then a finer grid around the best. A wrong rest length
+        moves every pair of two passes by about the same amount, which the bias cannot
+        explain, so the fit follows how the pair lengths change along the passes. With fewer
+        than ten loop closures the bias is left as it is. Then the corrected odometry and the
+        odometry springs' steps are recomputed.
         """
         n, p = self._n, self.params
         link = self._link[:n]
-        pairs = np.flatnonzero(link[1:] & link[:-1]) + 1  # t with steps t-1 -> t and t-2 -> t-1
-        if pairs.size >= 20:
-            c, z = self._codom, self._pos
-            dc1, dc0 = c[pairs] - c[pairs - 1], c[pairs - 1] - c[pairs - 2]
-            dz1, dz0 = z[pairs] - z[pairs - 1], z[pairs - 1] - z[pairs - 2]
-            ds = self._travel[pairs] - self._travel[pairs - 1]
-            ok = ((np.abs(dc1) > p.min_move) & (np.abs(dc0) > p.min_move)
-                  & (np.abs(dz1) > 0) & (np.abs(dz0) > 0))
-            if ok.sum() >= 20:
-                r = np.angle(dc1[ok] * np.conj(dc0[ok]) * np.conj(dz1[ok]) * dz0[ok])
-                mid = np.median(r)
-                spread = 3.0 * 1.4826 * np.median(np.abs(r - mid)) + 1e-12
-                inlier = np.abs(r - mid) <= spread
-                self._bias += float(r[inlier].sum() / max(ds[ok][inlier].sum(), 1e-300))
-        # corrected odometry: each chain restarts at its first odometry position
         raw = np.where(link, self._odom[:n] - np.roll(self._odom[:n], 1), 0j)
+        m = self._m
+        app = np.flatnonzero(self._kind[:m] == _APPEARANCE)
+        i, j = self._si[app], self._sj[app]
+        same = self._chain[i] == self._chain[j]
+        i, j = i[same], j[same]
+        scale = self._step_scale()
+        if i.size >= 10 and scale is not None:
+            rest = self._rest(self._dist[app[same]])
+            sigma = 0.5 * scale[1]
+            lo = int(min(i.min(), j.min()))
+            travel = self._travel[lo:n]
+            steps = raw[lo:n].copy()
+            steps[0] = 0.0  # pairs lie in one chain: positions relative to node lo suffice
+            ii, jj = i - lo, j - lo
+
+            def cost(biases: np.ndarray) -> np.ndarray:
+                path = np.cumsum(steps[None, :] * np.exp(-1j * biases[:, None] * travel[None, :]),
+                                 axis=1)
+                r = (np.abs(path[:, ii] - path[:, jj]) - rest[None, :]) / sigma
+                return np.log1p(r * r).sum(axis=1)
+
+            grid = np.linspace(-p.bias_range, p.bias_range, 41)
+            grid = np.append(grid, self._bias)
+            best = float(grid[int(np.argmin(cost(grid)))])
+            fine = best + np.linspace(-1.0, 1.0, 21) * (2.0 * p.bias_range / 40)
+            fine = np.append(fine, best)
+            self._bias = float(fine[int(np.argmin(cost(fine)))])
+        # corrected odometry: each chain restarts at its first odometry position
         inc = np.where(link, raw * np.exp(-1j * self._bias * self._travel[:n]),
                        np.where(np.isnan(self._odom[:n].real), 0j, self._odom[:n]))
         total = np.cumsum(inc)
@@ -798,6 +887,12 @@ class TopologicalMap:
         odo = np.flatnonzero(self._kind[: self._m] == _ODOMETRY)
         node = self._si[odo]
         self._step[odo] = self._codom[node] - self._codom[node - 1]
+        if not p.local_turns:
+            # the layout restarts from the corrected odometry, each chain from where its
+            # first node lies (the slow modes of a long chain would take long to get there)
+            known = ~np.isnan(self._codom[:n].real)
+            shift = self._pos[chain] - self._codom[chain]
+            self._pos[:n] = np.where(known, self._codom[:n] + shift, self._pos[:n])
 
     def _global_pass(self) -> tuple[int, bool]:
         self._since_global = 0
@@ -805,7 +900,8 @@ class TopologicalMap:
         if self.params.heading_bias and self._link[: self._n].any():
             self._estimate_bias()
         for _ in range(self.params.global_rounds):
-            self._reestimate_turns()
+            if self.params.local_turns:
+                self._reestimate_turns()
             springs = self.springs
             start = self._pos[: self._n].view(np.float64).reshape(-1, 2)
             result = relax(start, springs, self.params.whole)
@@ -818,7 +914,9 @@ class TopologicalMap:
             positions = refine(positions, springs)
         self._pos[: self._n] = np.ascontiguousarray(positions).view(np.complex128)[:, 0]
         if self.params.fold_check:
-            self._folded = detect_folds(positions, springs).folded
+            # with odometry the graph is a chain plus loop_k loop closures per node: sparse
+            sparse_graph = bool(self._link[: self._n].any()) and self.params.loop_k < 3
+            self._folded = detect_folds(positions, springs, hops=3 if sparse_graph else 2).folded
         return steps, diverged
 
 

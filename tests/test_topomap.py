@@ -73,7 +73,9 @@ def linear_descriptors(xy: np.ndarray, d: int = 16, seed: int = 0) -> np.ndarray
     return (xy @ basis).astype(np.float32)
 
 
-@pytest.mark.parametrize("global_period", [16, 100])  # 100 (default): no global pass here
+# The heading bias is fitted in the global passes (16, the default: three on 48 nodes); without
+# one the map is the dead reckoning, which this drift (3 deg/m) puts far off.
+@pytest.mark.parametrize("global_period", [8, 16])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_map_with_drifting_odometry_recovers_the_grid(seed, global_period):
     xy = serpentine(6, 8)
