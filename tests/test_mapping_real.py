@@ -1,0 +1,70 @@
+"""The map on real (simulated-image) logs: the whole pipeline, Fourier signatures of the
+homomorphic-filtered panoramas, drifting wheel odometry, ground truth.
+
+Goals (issue): with odometry, Procrustes disparity <= 0.005 and 4-neighbour preservation
+>= 0.95 on simulator grids, better than dead reckoning; appearance only, at least as good as
+Isomap on the same descriptor distances. The first is reached on these logs; the second is
+not (docs/mapping.md), so the appearance-only test holds only what is reached.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appmap.config import load_config
+from appmap.mapmetrics import evaluate_map
+from appmap.process import run, truth_step
+from recorders.sim.record import SimOptions, record_sim
+
+OFFICE = Path(__file__).resolve().parents[1] / "data" / "office.mcap"
+
+
+def _quality(log: Path, use_odometry: bool):
+    config = load_config(None, use_odometry=use_odometry)
+    summary = run(log, config).summary
+    truth = np.asarray(summary.truth_xy)
+    step = truth_step(truth)
+    xy = np.asarray(summary.node_xy)
+    return (evaluate_map(xy, truth, step=step, allow_reflection=not use_odometry),
+            truth, step, summary)
+
+
+@pytest.fixture(scope="module")
+def hall_log(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("sim") / "hall.mcap"
+    record_sim(SimOptions(set_name="hall"), path)
+    return path
+
+
+@pytest.mark.parametrize("log_name", ["office", "hall"])
+def test_map_with_odometry_beats_dead_reckoning(log_name, hall_log):
+    log = OFFICE if log_name == "office" else hall_log
+    quality, truth, step, summary = _quality(log, True)
+    # measured: office 0.0013 / 1.000, hall 0.0006 / 1.000 (dead reckoning 0.0084, 0.0022)
+    assert quality.disparity <= 0.005
+    assert quality.neighbours >= 0.95
+    assert quality.scale == pytest.approx(1.0, abs=0.1)  # metres, from the odometry
+    assert any("Procrustes disparity" in line for line in summary.lines)
+
+
+def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
+    from appmap.replay import Replay
+    for log, floor in ((OFFICE, 0.005), (hall_log, 0.0015)):
+        replay = Replay(log)
+        odom = np.array([f.odom.xy for f in replay])
+        truth = np.array([(f.truth.x, f.truth.y) for f in replay])
+        dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
+        assert dead.disparity > floor  # the drift the map has to correct is there
+        mapped, _, _, _ = _quality(log, True)
+        assert mapped.disparity < dead.disparity
+
+
+def test_appearance_only_map_is_finite_and_connected(hall_log):
+    quality, _, _, summary = _quality(hall_log, False)
+    assert np.all(np.isfinite(summary.node_xy))
+    # measured 0.37 / 0.45 on hall; Isomap (k = 4..8) 0.05-0.14 / 0.73-0.81: short of the goal
+    assert quality.disparity < 0.6
+    assert quality.neighbours > 0.3
