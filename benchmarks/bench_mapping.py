@@ -7,6 +7,7 @@ Run from the repository root::
     python benchmarks/bench_mapping.py --only insert --nodes 10000
     python benchmarks/bench_mapping.py --only fig6
     python benchmarks/bench_mapping.py --only compare
+    python benchmarks/bench_mapping.py --only real --logs data/office.mcap /tmp/hall.mcap
 
 Insertion timings are wall-clock per ``update``; on a shared machine run with
 ``OPENBLAS_NUM_THREADS=1`` (a multi-threaded BLAS matrix-vector product stalls under load).
@@ -262,9 +263,62 @@ def bench_compare(nx: int, ny: int, seeds: int) -> None:
               f"{v[:, 2].mean():>8.3f}")
 
 
+def bench_real(logs: list[str]) -> None:
+    """Per log (real pipeline, ground truth): the map with odometry, appearance only, dead
+    reckoning, and scikit-learn Isomap / metric MDS on the same descriptors (disparity /
+    4-neighbour preservation)."""
+    from appmap.config import load_config
+    from appmap.process import _open, make_fitted_descriptor, run, truth_step, Topics
+    from appmap.pipeline import Preprocessor
+    try:
+        from sklearn.manifold import MDS, Isomap
+    except ImportError:
+        MDS = Isomap = None
+    print("\n== real logs: disparity / 4-neighbour preservation ==")
+    print(f"{'log':<22} {'odometry':>13} {'appearance':>13} {'dead reck.':>13} "
+          f"{'Isomap k=4':>13} {'Isomap k=8':>13} {'MDS':>13}")
+    for log in logs:
+        cells = []
+        truth = None
+        for use_odometry in (True, False):
+            summary = run(log, load_config(None, use_odometry=use_odometry)).summary
+            truth = np.asarray(summary.truth_xy)
+            q = evaluate_map(summary.node_xy, truth, step=truth_step(truth),
+                             allow_reflection=not use_odometry)
+            cells.append((q.disparity, q.neighbours))
+        config = load_config(None)
+        replay = _open(log, config, None, Topics())
+        descriptor = make_fitted_descriptor(config, replay)
+        prepare = Preprocessor(config, replay.camera)
+        desc, odom = [], []
+        for frame in replay:
+            desc.append(descriptor.describe(prepare(frame.image)[1][None]).position[0])
+            odom.append(frame.odom.xy)
+        desc = np.asarray(desc, np.float64)
+        step = truth_step(truth)
+        q = evaluate_map(np.asarray(odom), truth, step=step, allow_reflection=False)
+        cells.append((q.disparity, q.neighbours))
+        if Isomap is not None:
+            for k in (4, 8):
+                emb = Isomap(n_neighbors=k, n_components=2).fit_transform(desc)
+                q = evaluate_map(emb, truth, step=step)
+                cells.append((q.disparity, q.neighbours))
+            dist = np.linalg.norm(desc[:, None, :] - desc[None], axis=2)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                emb = MDS(n_components=2, dissimilarity="precomputed", random_state=0,
+                          n_init=4).fit_transform(dist)
+            q = evaluate_map(emb, truth, step=step)
+            cells.append((q.disparity, q.neighbours))
+        print(f"{Path(log).stem:<22} " + " ".join(f"{d:>6.4f}/{n:.3f}" for d, n in cells))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=["insert", "fig6", "compare"], action="append")
+    parser.add_argument("--only", choices=["insert", "fig6", "compare", "real"],
+                        action="append")
+    parser.add_argument("--logs", nargs="*", default=["data/office.mcap"],
+                        help="logs with ground truth for --only real")
     parser.add_argument("--nodes", type=int, default=10_000)
     parser.add_argument("--trajectory", choices=["serpentine", "walk"], default="serpentine")
     parser.add_argument("--no-odometry", action="store_true")
@@ -280,6 +334,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_fig6([(3, 3), (4, 4), (5, 5), (6, 6), (6, 8), (8, 10)], [0.5, 0.1, 0.01])
     if "compare" in only:
         bench_compare(6, 8, args.seeds)
+    if "real" in only:
+        bench_real(args.logs)
 
 
 if __name__ == "__main__":
