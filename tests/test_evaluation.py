@@ -74,7 +74,7 @@ def test_small_evaluation_writes_json_markdown_and_plots(small_run):
     assert doc == json.loads(json.dumps(summary.document))
     text = (out / "results.md").read_text()
     assert "The papers' figures beside the measured ones" in text
-    assert "python -m appmap.evaluation.report" in text
+    assert "python -m appmap.evaluation.regenerate" in text
     assert "(./recall_fourier-coefficients.png)" in text
 
 

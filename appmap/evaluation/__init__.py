@@ -82,6 +82,20 @@ class Summary:
         return evaluation_series(self.document)
 
 
+def _revision() -> str | None:
+    """The checkout's commit (with ``+dirty`` when it has local changes), if it is one."""
+    import subprocess
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
+                                capture_output=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, text=True, capture_output=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty.strip() else "")
+
+
 def _relative(path: Path) -> str:
     try:
         return os.path.relpath(path)
@@ -171,7 +185,7 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
         "results_md": _relative(Path(results_md)), "wall_s": wall,
         "workers": scheduler or (workers or default_workers()), "cpu_count": os.cpu_count(),
         "tasks": total, "python": sys.version.split()[0], "machine": platform.machine(),
-        "finished": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "revision": _revision(),
     }
     document = results_document(config.to_dict(), descriptor_results, mapping_results, meta)
     write_json(results_json, document)
