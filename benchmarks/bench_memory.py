@@ -106,6 +106,9 @@ def measure(cache: Path = DEFAULT_CACHE, quick: bool = False, out=print) -> list
                     localizing[last]["peak_rss_mb"], "MB",
                     note=f"{loc_growth:+.1f} MB over {first:,} frames: flat"
                     if abs(loc_growth) < 20 else f"{loc_growth:+.1f} MB: grows"),
+        Measurement(SECTION, f"replay start-up (first pass), {last:,}-frame log",
+                    localizing[last]["startup_s"], "s",
+                    note=f"{localizing[first]['startup_s']:.2f} s for {first:,} frames"),
         Measurement(SECTION, f"mapping replay peak RSS, {last:,} frames",
                     mapping[last]["peak_rss_mb"], "MB", note=f"{mapping[last]['map_nodes']:,} "
                     "nodes"),

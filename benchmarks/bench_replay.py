@@ -157,8 +157,8 @@ def _best(runs: list[dict]) -> dict:
 
 
 def reading_rates(log: Path, repeat: int) -> dict[str, float]:
-    """ms per frame: the whole Replay iteration, and CDR decoding of one Image by rosbags
-    and by the fast path."""
+    """The log alone: ms per frame of the Replay iteration, the first pass (s), and the CDR
+    decoding of one Image and of one pose message (rosbags; the fast path for poses)."""
     from appmap import mcaplog
     from appmap.replay import Replay
     from run_all import best_of
@@ -168,14 +168,21 @@ def reading_rates(log: Path, repeat: int) -> dict[str, float]:
     iterate = best_of(lambda: sum(1 for _ in replay), repeat) / n
     opened = best_of(lambda: Replay(log), repeat)
     scanner = mcaplog.LogScanner(log)
-    payloads = [d for c, _, _, d in scanner.messages() if c.msgtype == mcaplog.IMAGE][:500]
-    rosbags = best_of(lambda: [mcaplog.decode(mcaplog.IMAGE, d) for d in payloads], repeat)
-    fast = getattr(mcaplog, "decode_image", None)
-    fast_s = (best_of(lambda: [fast(d) for d in payloads], repeat) if fast is not None
-              else float("nan"))
+    images, poses = [], []
+    for channel, _, _, data in scanner.messages():
+        if channel.msgtype == mcaplog.IMAGE:
+            images.append(data)
+        elif channel.msgtype in (mcaplog.ODOMETRY, mcaplog.POSE_STAMPED):
+            poses.append((channel.msgtype, data))
+    images, poses = images[:500], poses[:1000]
+    rosbags = best_of(lambda: [mcaplog.decode(mcaplog.IMAGE, d) for d in images], repeat)
+    pose_slow = best_of(lambda: [mcaplog.pose_of(t, mcaplog.decode(t, d)) for t, d in poses],
+                        repeat)
+    pose_fast = best_of(lambda: [mcaplog.decode_pose(t, d) for t, d in poses], repeat)
     return {"iterate_ms": 1e3 * iterate, "open_s": opened,
-            "cdr_rosbags_ms": 1e3 * rosbags / len(payloads),
-            "cdr_fast_ms": 1e3 * fast_s / len(payloads)}
+            "cdr_image_ms": 1e3 * rosbags / len(images),
+            "pose_rosbags_us": 1e6 * pose_slow / len(poses),
+            "pose_fast_us": 1e6 * pose_fast / len(poses)}
 
 
 # --------------------------------------------------------------------------- the benchmark
@@ -218,9 +225,10 @@ def measure(cache: Path = DEFAULT_CACHE, repeat: int = 3, log: Path | None = Non
             + f" {r['sink_ms']:>9.3f} {per_frame - known:>9.3f}")
     out("('rest': reading and decoding the log, pose pairing, the run loop)")
     out(f"\nReading the log alone: {reading['iterate_ms']:.3f} ms/frame (Replay iteration), "
-        f"first pass (Replay()) {reading['open_s']:.2f} s; CDR decoding of one Image message: "
-        f"rosbags {reading['cdr_rosbags_ms']:.3f} ms, appmap fast path "
-        f"{reading['cdr_fast_ms']:.3f} ms")
+        f"first pass (Replay()) {reading['open_s']:.3f} s; CDR decoding of one Image message "
+        f"(rosbags) {reading['cdr_image_ms']:.3f} ms; of one pose message: rosbags "
+        f"{reading['pose_rosbags_us']:.1f} us, appmap.mcaplog.decode_pose "
+        f"{reading['pose_fast_us']:.1f} us")
 
     rows = []
     rec, plain = results["mapping, writing .rrd"], results["mapping, no recording"]
@@ -236,10 +244,11 @@ def measure(cache: Path = DEFAULT_CACHE, repeat: int = 3, log: Path | None = Non
                          "frames/s", TARGET_FPS, "against a fixed map, no insertions"))
     rows.append(Measurement(SECTION, "replay start-up (first pass, set-up)", rec["startup_s"],
                             "s"))
-    rows.append(Measurement(SECTION, "CDR decode of an Image, rosbags",
-                            reading["cdr_rosbags_ms"], "ms"))
-    rows.append(Measurement(SECTION, "CDR decode of an Image, fast path",
-                            reading["cdr_fast_ms"], "ms"))
+    rows.append(Measurement(SECTION, "CDR decode of an Image (rosbags)",
+                            reading["cdr_image_ms"], "ms", note="per frame; left as it is"))
+    rows.append(Measurement(SECTION, "pose message decode, rosbags / fast path",
+                            reading["pose_rosbags_us"], "us",
+                            note=f"fast path {reading['pose_fast_us']:.1f} us (first pass)"))
     return rows
 
 

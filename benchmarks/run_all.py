@@ -162,10 +162,11 @@ def machine() -> list[tuple[str, str]]:
     blas = []
     for info in threadpool_info():
         if info.get("user_api") == "blas":
-            lib = Path(info.get("filepath", "")).name
-            blas.append(f"{info.get('internal_api')} {info.get('version')} "
-                        f"({info.get('architecture', '?')}, {info.get('num_threads')} "
-                        f"thread(s), {lib})")
+            path = Path(info.get("filepath", ""))
+            owner = path.parent.name.removesuffix(".libs")  # the wheel that bundles it
+            blas.append(f"{owner}: {info.get('internal_api')} {info.get('version')} "
+                        f"({info.get('architecture', '?')} kernels, {info.get('num_threads')} "
+                        f"thread(s))")
     try:
         import cv2
         cv = cv2.__version__
@@ -200,12 +201,33 @@ def machine() -> list[tuple[str, str]]:
         ("rerun-sdk", rr),
         ("threads", ", ".join(f"{v}={os.environ.get(v)}" for v in THREAD_VARIABLES)
          + ", cv2.setNumThreads(1)"),
+        ("OPENBLAS_CORETYPE", os.environ.get("OPENBLAS_CORETYPE", "unset")),
         ("commit", commit + (" (with uncommitted changes in the tree)" if dirty else "")),
     ]
 
 
 # --------------------------------------------------------------------------- the report
 
+
+NOTES = """## Reading the numbers
+
+* **Replay fps** is the steady state, from the end of the first frame to the end of the
+  last, in a fresh process; start-up (the log's first pass, making the pipeline and the sink)
+  and imports are given apart, and *whole run* counts everything from the call of
+  `appmap.process.run` to the recording being closed. *Mapping* runs insert every frame into
+  the map (the default); *localizing* runs match every frame against a fixed map made from
+  the same log, which shows what the stages other than mapping cost.
+* **Localization** latency is one query at a time, as the pipeline asks. The PCA index is
+  approximate: its agreement with the exact scan is measured on Fourier signatures of
+  simulated panoramas (a 10,000-frame random drive as the map, a second drive as queries).
+  The 100,000-node map is synthetic (no log of that length is rendered).
+* **Memory**: the localizing replays' peak RSS should not grow with the log; a mapping replay
+  keeps every frame as a node, so it grows by the bytes per node and by nothing else.
+* A missed target says what bounds it in the details below: the Fourier signature is one
+  single-precision matrix product (56 x 256 by 256 x 32 per panorama) and the
+  *DFT sgemm alone* row bounds it; insertion cost is the topological map's
+  (`appmap/topomap.py`, `appmap/spring.py`); both slow down with the machine's load.
+"""
 
 SECTIONS = ("descriptors", "localize", "mapping", "pca", "replay", "memory")
 
@@ -249,7 +271,7 @@ def write_report(path: Path, rows: list[Measurement], details: dict[str, str],
     lines += [f"| {k} | {v} |" for k, v in host]
     lines += [f"| load average (1, 5, 15 min) at start | {loads[0]} |",
               f"| load average at end | {loads[1]} |", ""]
-    lines += ["## Results", ""] + _table(rows) + [""]
+    lines += ["## Results", ""] + _table(rows) + ["", NOTES, ""]
     for section in SECTIONS:
         if section in details and details[section].strip():
             lines += [f"## Details: {section}", "", "```", details[section].rstrip(), "```", ""]
@@ -308,6 +330,15 @@ def descriptors_section(repeat: int, quick: bool, out) -> list[Measurement]:
     fourier = FourierSignature(FourierParams(coefficients=16))
     rate("Fourier signature K=16", lambda: fourier.describe(many), len(many), 50_000,
          note=f"batch of {len(many)}")
+    basis = fourier._dft_matrix(256)
+    flat = many.reshape(-1, 256)
+    product = np.empty((flat.shape[0], basis.shape[1]), dtype=np.float32)
+    gemm_s = best_of(lambda: np.matmul(flat, basis, out=product), repeat)
+    gflops = len(many) * 56 * 256 * basis.shape[1] * 2 / gemm_s / 1e9
+    out(f"{'  of which the DFT sgemm alone':<34} {len(many) / gemm_s:>12,.0f} images/s  "
+        f"({gflops:.0f} GFLOP/s single precision)")
+    rows.append(Measurement("descriptors", "Fourier: the DFT sgemm alone", len(many) / gemm_s,
+                            "images/s", note=f"{gflops:.0f} GFLOP/s; bounds the descriptor"))
     rate("Fourier signature K=16, 1 at a time", lambda: [fourier.describe(p[None])
                                                          for p in base[:200]], 200,
          note="as the pipeline calls it")
@@ -363,13 +394,18 @@ def mapping_section(quick: bool, out) -> list[Measurement]:
         return [Measurement("mapping", "insertion into a 10,000-node map", float("nan"), "ms",
                             "<= 5", False, "bench_mapping.py failed")]
     text = done.stdout
-    median = re.search(r"last (\d+) insertions without a global pass: median ([\d.]+) ms", text)
+    median = re.search(r"last (\d+) insertions without a global pass: median ([\d.]+) ms"
+                       r"(?: wall, ([\d.]+) ms cpu)?", text)
     total = re.search(r"nodes, total ([\d.]+) s", text)
     rows = []
     if median:
         rows.append(at_most("mapping", f"insertion into a {nodes:,}-node map (median)",
                             float(median.group(2)), "ms", 5.0,
-                            f"last {median.group(1)} insertions without a global pass"))
+                            f"wall; last {median.group(1)} insertions without a global pass"))
+        if median.group(3):
+            rows.append(Measurement("mapping", "the same, CPU time of the process",
+                                    float(median.group(3)), "ms",
+                                    note="wall minus time lost to other jobs"))
     header = next((line for line in text.splitlines() if line.strip().startswith("map size")),
                   None)
     last_bin = [line.split() for line in text.splitlines()
