@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 
 from appmap.descriptors.registry import make_descriptor
-from appmap.errors import ConfigError
+from appmap.errors import AppmapError, ConfigError
 from appmap.evaluation import evaluate
 from appmap.evaluation.config import load_evaluation_config, parse_evaluation_config
 from appmap.evaluation.datasets import LogSpec, log_path
@@ -54,7 +56,10 @@ def small_run(tmp_path_factory):
     cache = tmp / "cache"
     config = _config_file(tmp, cache)
     calls = []
-    summary = evaluate(config, tmp / "out", workers=2, progress=lambda d, t: calls.append((d, t)))
+    import appmap.viz_rerun as bridge
+    rrd = tmp / "evaluation.rrd" if hasattr(bridge, "send_evaluation") else None
+    summary = evaluate(config, tmp / "out", workers=2, rrd=rrd,
+                       progress=lambda d, t: calls.append((d, t)))
     return summary, config, cache, calls
 
 
@@ -76,6 +81,9 @@ def test_small_evaluation_writes_json_markdown_and_plots(small_run):
     assert "The papers' figures beside the measured ones" in text
     assert "python -m appmap.evaluation.regenerate" in text
     assert "(./recall_fourier-coefficients.png)" in text
+    rrd = [f for f in summary.files if f.suffix == ".rrd"]
+    if rrd:
+        assert rrd[0].is_file() and rrd[0].stat().st_size > 0
 
 
 def test_small_evaluation_numbers_are_sane(small_run):
@@ -148,6 +156,22 @@ def test_local_and_dask_runs_agree(small_run):
     assert deterministic(_plain(local)) == deterministic(_plain(remote))
     one = run_tasks(chosen, run_task, workers=1)
     assert deterministic(_plain(one)) == deterministic(_plain(local))
+
+
+def test_rrd_without_the_bridge_function_is_refused_before_running(tmp_path):
+    import appmap.viz_rerun as bridge
+    if hasattr(bridge, "send_evaluation"):
+        pytest.skip("the Rerun bridge has send_evaluation")
+    with pytest.raises(AppmapError, match="send_evaluation"):
+        evaluate(SMALL, tmp_path / "out", rrd=tmp_path / "x.rrd")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_package_imports_no_viewer_cli_or_plotting_library():
+    code = ("import sys, appmap.evaluation, appmap.evaluation.regenerate; "
+            "bad = [m for m in ('rerun', 'click', 'matplotlib', 'distributed') "
+            "if m in sys.modules]; assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
 # -- pieces ----------------------------------------------------------------------------------

@@ -875,7 +875,9 @@ def markdown_report(document: dict, plots: str = "results") -> str:
                    f"{meta.get('config_arg', 'CONFIG')} -o {meta.get('out_arg', 'OUT')}`), "
                    f"wall time {meta.get('wall_s', 0) / 60:.1f} min with "
                    f"{meta.get('workers', '?')} worker(s) on a {meta.get('cpu_count', '?')}-CPU "
-                   f"machine ({meta.get('tasks', '?')} tasks).\n")
+                   f"machine ({meta.get('tasks', '?')} tasks"
+                   + (f", code at revision `{meta['revision']}`" if meta.get("revision") else "")
+                   + f", finished {meta.get('finished', '?')}).\n")
     out.append(_notes_header(document))
     out.append("## The papers' figures beside the measured ones\n")
     rows = [[what, paper, measured] for what, paper, measured in claims(document)]
