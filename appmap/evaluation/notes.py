@@ -143,7 +143,11 @@ def _descriptor_notes(doc: dict) -> list[str]:
         "seconds, not the seed's \"unfeasible\" 8+ rotations on grid A), and Gist-Gabor is "
         "the most compact map. Unlike the seed, the Fourier map is the largest here: it "
         "stores every coefficient as complex64 (8 bytes) plus its modulus (4 bytes) for each "
-        "of 41 rows, while the PCA map stores 100 projections per node and one basis.")
+        "of 41 rows, while the PCA map stores 100 projections per node and one basis. PCA's "
+        "build time and memory also *fall* with the number of rotations here, where the seed's "
+        "grow: every eigen-image lives in one rotation class, rows × cols/N values, so more "
+        "rotations mean more, smaller eigenproblems and a smaller basis, and the map keeps the "
+        "projections of one orientation per node (eq. 12) whatever N is.")
     return out
 
 
