@@ -202,7 +202,8 @@ def machine() -> list[tuple[str, str]]:
         ("threads", ", ".join(f"{v}={os.environ.get(v)}" for v in THREAD_VARIABLES)
          + ", cv2.setNumThreads(1)"),
         ("OPENBLAS_CORETYPE", os.environ.get("OPENBLAS_CORETYPE", "unset")),
-        ("commit", commit + (" (with uncommitted changes in the tree)" if dirty else "")),
+        ("commit", commit + (" with uncommitted changes to " + ", ".join(
+            line[3:] for line in dirty.splitlines()[:6]) if dirty else "")),
     ]
 
 
