@@ -187,7 +187,7 @@ def machine() -> list[tuple[str, str]]:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                           capture_output=True, text=True).stdout.strip()
+                           capture_output=True, text=True).stdout.rstrip()
     return [
         ("CPU", _cpu_model()),
         ("cores", f"{os.cpu_count()} logical"),
