@@ -10,6 +10,13 @@ neighbourhood of the new node (a few graph hops, a capped number of nodes), and 
 relaxes in a *global pass* only every so often, so the cost of an insertion does not grow with
 the map.
 
+Without odometry a new node gets only ``short_k`` such springs, to its closest looking nodes,
+plus *geodesic springs* to nodes a few hops away along them, whose rest length is the
+graph-geodesic distance (the sum of the short descriptor distances along the shortest path):
+real descriptor distances are only locally linear in metric distance and saturate beyond a
+step or two, so, as in Isomap, longer distances are measured along chains of short ones, and
+the stiffness falls with the rest length (the seed's distance-dependent elastic constants).
+
 Scales, so that descriptors of any magnitude work:
 
 - the appearance threshold is relative: ``threshold`` times the median distance from each new
@@ -38,6 +45,7 @@ missing.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass, field, fields
 from enum import Enum
@@ -69,7 +77,7 @@ __all__ = [
     "refine",
 ]
 
-_APPEARANCE, _ODOMETRY = 0, 1
+_APPEARANCE, _ODOMETRY, _GEODESIC = 0, 1, 2
 
 
 class ThresholdMode(Enum):
@@ -159,6 +167,25 @@ class MapParams:
         Rotate each odometry step by the local odometry-to-map rotation estimated from the
         layout (lets strong appearance springs bend the odometry path); False keeps the steps
         in the (bias-corrected) odometry frame.
+    geodesic_hops : int
+        Appearance only: besides its ``k`` short springs, a new node gets springs to nodes up
+        to this many hops away along the short springs, with rest length the graph-geodesic
+        distance (the sum of the short descriptor distances along the shortest path, a
+        Dijkstra bounded to ``geodesic_nodes`` nodes). Descriptor distances are only locally
+        linear in metric distance (they saturate beyond a step or two), so, as in Isomap,
+        long distances are measured along chains of short ones (0: no geodesic springs).
+    short_k : int
+        Appearance only with geodesic springs: short springs per new node (its ``short_k``
+        nearest under the threshold; at most ``k``). Only the closest looking nodes say how
+        far apart they are; the geodesic springs carry the longer distances.
+    geodesic_k : int
+        Geodesic springs per new node, spread evenly over the geodesic distances reached.
+    geodesic_nodes : int
+        Nodes the bounded Dijkstra settles at most.
+    k_geodesic, geodesic_power : float
+        Stiffness of a geodesic spring of rest length ``L``: ``k_geodesic * (s / L) **
+        geodesic_power`` with ``s`` the running nearest-neighbour distance (the weights of
+        stress majorization for power 2: relative, not absolute, errors count).
     hops, max_active : int
         After an insertion the nodes within ``hops`` graph hops of the new node, at most
         ``max_active`` of them, relax; the nodes they are tied to stay fixed.
@@ -199,6 +226,12 @@ class MapParams:
     linear_range: float = 1.5
     bias_range: float = 0.1
     local_turns: bool = False
+    geodesic_hops: int = 8
+    short_k: int = 3
+    geodesic_k: int = 8
+    geodesic_nodes: int = 128
+    k_geodesic: float = 1.0
+    geodesic_power: float = 2.0
     hops: int = 2
     max_active: int = 32
     global_period: int = 16
@@ -227,9 +260,15 @@ class MapParams:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"map parameter {name} must be > 0, got {getattr(self, name)}")
         for name in ("min_scale_samples", "scale_window", "heading_window", "max_active",
-                     "global_rounds", "calibration_span"):
+                     "global_rounds", "calibration_span", "geodesic_nodes"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"map parameter {name} must be >= 1, got {getattr(self, name)}")
+        if self.short_k < 1:
+            raise ConfigError(f"map parameter short_k must be >= 1, got {self.short_k}")
+        if self.geodesic_hops < 0 or self.geodesic_k < 0 or not self.k_geodesic > 0:
+            raise ConfigError("map parameters geodesic_hops, geodesic_k must be >= 0 and "
+                              f"k_geodesic > 0, got {self.geodesic_hops}, {self.geodesic_k}, "
+                              f"{self.k_geodesic}")
         if self.loop_k < 0 or self.loop_exclude < 0:
             raise ConfigError(f"map parameters loop_k and loop_exclude must be >= 0, got "
                               f"{self.loop_k}, {self.loop_exclude}")
@@ -432,6 +471,7 @@ class TopologicalMap:
         self._step = np.zeros(0, np.complex128)  # odometry displacement (odometry springs)
         self._turn = np.zeros(0, np.complex128)  # odometry-to-map rotation (odometry springs)
         self._adj: list[list[int]] = []
+        self._short: list[list[tuple[int, float]]] = []  # appearance springs: (node, distance)
         self._inc: list[list[int]] = []
         self._nn = _Ring(params.scale_window)
         self._nn_cached: tuple[int, float | None] = (-1, None)
@@ -523,7 +563,7 @@ class TopologicalMap:
     # -- springs
     def _springs(self, ids: np.ndarray) -> Springs:
         kind = self._kind[ids]
-        app = kind == _APPEARANCE
+        app = kind != _ODOMETRY
         rest = np.where(app, self._rest(self._dist[ids]), 0.0)
         offset = np.where(app, 0.0, self._step[ids] * self._turn[ids])
         return Springs._trusted(self._si[ids], self._sj[ids], rest, self._k[ids],
@@ -544,9 +584,13 @@ class TopologicalMap:
         self._turn[lo:hi] = turns
         self._adj.append(list(js))
         self._inc.append(list(range(lo, hi)))
-        for s, j in zip(range(lo, hi), js):
+        self._short.append([])
+        for s, j, kind, d in zip(range(lo, hi), js, kinds, dists):
             self._adj[j].append(i)
             self._inc[j].append(s)
+            if kind == _APPEARANCE:
+                self._short[i].append((j, d))
+                self._short[j].append((i, d))
         self._m = hi
         return np.arange(lo, hi)
 
@@ -638,7 +682,8 @@ class TopologicalMap:
             count = p.loop_k
         else:
             keep = near_d < threshold
-            count = p.k
+            count = (min(p.k, p.short_k) if odom is None and p.geodesic_hops > 0
+                     else p.k)
         js = [int(j) for j in near[keep][:count]]
         ds = [float(d) for d in near_d[keep][:count]]
         if not js and not linked and near.size:
@@ -652,6 +697,14 @@ class TopologicalMap:
         k0 = p.k_loop if linked else p.k_appearance
         ks = list(stiffness(np.asarray(ds), p.law, k0, law_scale)) if ds else []
 
+        kinds = [_APPEARANCE] * len(js)
+        if not linked and odom is None and p.geodesic_hops > 0 and p.geodesic_k > 0 and js:
+            gj, gd = self._geodesic(js, ds)
+            if gj:
+                js, ds = js + gj, ds + gd
+                ks += list(p.k_geodesic * (law_scale / np.asarray(gd)) ** p.geodesic_power)
+                kinds += [_GEODESIC] * len(gj)
+
         # placement
         if linked:
             turn = self._trailing_turn(t) if p.local_turns else 1.0 + 0.0j
@@ -664,6 +717,7 @@ class TopologicalMap:
                 js = [j for j, good in zip(js, ok) if good]
                 ks = [k for k, good in zip(ks, ok) if good]
                 ds = [d for d, good in zip(ds, ok) if good]
+                kinds = [c for c, good in zip(kinds, ok) if good]
         else:
             turn = 1.0 + 0.0j
             if t == 0:
@@ -675,7 +729,6 @@ class TopologicalMap:
         self._pos[t] = z0
         self._n = t + 1
 
-        kinds = [_APPEARANCE] * len(js)
         steps_ = [0j] * len(js)
         turns = [1.0 + 0.0j] * len(js)
         if linked:
@@ -732,6 +785,38 @@ class TopologicalMap:
         exact = np.linalg.norm(self._desc[cand].astype(np.float64) - q64, axis=1)
         order = np.argsort(exact, kind="stable")
         return cand[order].astype(np.int64), exact[order]
+
+    def _geodesic(self, js: list[int], ds: list[float]) -> tuple[list[int], list[float]]:
+        """Nodes 2 to ``geodesic_hops`` hops from a new node tied to ``js`` at descriptor
+        distances ``ds``, and their graph-geodesic distances along the appearance springs (a
+        Dijkstra that settles at most ``geodesic_nodes`` nodes); ``geodesic_k`` of them,
+        spread evenly over the distances reached."""
+        p = self.params
+        best: dict[int, float] = {}
+        hops: dict[int, int] = {}
+        heap = [(d, 1, j) for j, d in zip(js, ds)]
+        heapq.heapify(heap)
+        done: dict[int, float] = {}
+        while heap and len(done) < p.geodesic_nodes:
+            d, h, u = heapq.heappop(heap)
+            if u in done:
+                continue
+            done[u] = d
+            hops[u] = h
+            if h >= p.geodesic_hops:
+                continue
+            for v, w in self._short[u]:
+                nd = d + w
+                if v not in done and nd < best.get(v, math.inf):
+                    best[v] = nd
+                    heapq.heappush(heap, (nd, h + 1, v))
+        direct = set(js)
+        far = sorted((d, u) for u, d in done.items() if u not in direct and hops[u] >= 2)
+        if not far:
+            return [], []
+        count = min(p.geodesic_k, len(far))
+        picks = np.unique(np.round(np.linspace(len(far) - 1, 0, count)).astype(int))
+        return [far[i][1] for i in picks], [float(far[i][0]) for i in picks]
 
     def _trailing_turn(self, t: int) -> complex:
         """Rotation from the odometry frame to the map over the last nodes of t's chain."""

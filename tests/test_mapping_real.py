@@ -3,8 +3,8 @@ homomorphic-filtered panoramas, drifting wheel odometry, ground truth.
 
 Goals (issue): with odometry, Procrustes disparity <= 0.005 and 4-neighbour preservation
 >= 0.95 on simulator grids, better than dead reckoning; appearance only, at least as good as
-Isomap on the same descriptor distances. The first is reached on these logs; the second is
-not (docs/mapping.md), so the appearance-only test holds only what is reached.
+Isomap on the same descriptor distances. The first is reached on these logs; the second only
+in part (docs/mapping.md), so the appearance-only test holds what is reached.
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
 def test_appearance_only_map_is_finite_and_connected(hall_log):
     quality, _, _, summary = _quality(hall_log, False)
     assert np.all(np.isfinite(summary.node_xy))
-    # measured 0.37 / 0.45 on hall; Isomap (k = 4..8) 0.05-0.14 / 0.73-0.81: short of the goal
-    assert quality.disparity < 0.6
-    assert quality.neighbours > 0.3
+    # measured 0.10 / 0.83 on hall with geodesic springs (0.36 / 0.45 before); Isomap k = 4
+    # 0.05 / 0.81, k = 8 0.14 / 0.75: neighbours reached, disparity still twice Isomap k = 4
+    assert quality.disparity < 0.15
+    assert quality.neighbours > 0.75

@@ -97,10 +97,13 @@ def test_appearance_only_map_is_roughly_right(seed):
     desc = fourier_features(xy, seed=seed)
     tmap = build(desc, None, MapParams(use_odometry=False, global_period=16))
     quality = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M)
-    # measured: disparity 0.0007-0.0019 and neighbours 1.0 over seeds 0-7 (d = 896);
-    # with d = 64 features (more anisotropic) up to 0.010 and 0.95
-    assert quality.disparity <= 0.01
-    assert quality.neighbours >= 0.95
+    # measured: disparity 0.008-0.016 and neighbours 0.94-0.97 over seeds 0-7 (d = 896).
+    # On these locally linear features k = 8 direct springs (geodesic_hops = 0) gave
+    # 0.0007-0.0019 / 1.0: geodesic rest lengths along a 3-nearest-neighbour graph zigzag,
+    # so they overestimate straight-line distances a little; on real logs, whose descriptor
+    # distances saturate, the geodesic springs are much better (docs/mapping.md)
+    assert quality.disparity <= 0.025
+    assert quality.neighbours >= 0.9
     assert np.all(np.isfinite(tmap.positions))
 
 
@@ -117,7 +120,8 @@ def test_descriptor_scale_does_not_matter():
 def test_incremental_and_batch_agree_on_exact_distances():
     xy = serpentine(4, 5)
     desc = linear_descriptors(xy)
-    params = MapParams(use_odometry=False, global_period=10)
+    # exact distances need no geodesic springs (their rest lengths zigzag along the graph)
+    params = MapParams(use_odometry=False, global_period=10, geodesic_hops=0)
     incremental = build(desc, None, params).positions
     batch = build_batch(desc, params, init=InitLayout.PCA)
     assert procrustes(xy, incremental)[2] < 1e-8
