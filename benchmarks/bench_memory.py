@@ -104,8 +104,8 @@ def measure(cache: Path = DEFAULT_CACHE, quick: bool = False, out=print) -> list
                     localizing[first]["peak_rss_mb"], "MB", note="1,000-node map"),
         Measurement(SECTION, f"localizing replay peak RSS, {last:,} frames",
                     localizing[last]["peak_rss_mb"], "MB",
-                    note=f"{loc_growth:+.1f} MB over {first:,} frames: flat"
-                    if abs(loc_growth) < 20 else f"{loc_growth:+.1f} MB: grows"),
+                    note=f"{loc_growth:+.1f} MB from {first:,} frames"
+                    + (": flat" if abs(loc_growth) < 20 else ": grows")),
         Measurement(SECTION, f"replay start-up (first pass), {last:,}-frame log",
                     localizing[last]["startup_s"], "s",
                     note=f"{localizing[first]['startup_s']:.2f} s for {first:,} frames"),
