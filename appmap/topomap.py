@@ -178,6 +178,9 @@ class MapParams:
         Appearance only with geodesic springs: short springs per new node (its ``short_k``
         nearest under the threshold; at most ``k``). Only the closest looking nodes say how
         far apart they are; the geodesic springs carry the longer distances.
+    geodesic_active : int
+        ``max_active`` for a node with geodesic springs (at most ``max_active``): its ball
+        fills within fewer hops, and a smaller one measured as good and cheaper.
     geodesic_k : int
         Geodesic springs per new node, spread evenly over the geodesic distances reached.
     geodesic_nodes : int
@@ -227,6 +230,7 @@ class MapParams:
     bias_range: float = 0.1
     local_turns: bool = False
     geodesic_hops: int = 8
+    geodesic_active: int = 16
     short_k: int = 3
     geodesic_k: int = 8
     geodesic_nodes: int = 128
@@ -260,7 +264,7 @@ class MapParams:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"map parameter {name} must be > 0, got {getattr(self, name)}")
         for name in ("min_scale_samples", "scale_window", "heading_window", "max_active",
-                     "global_rounds", "calibration_span", "geodesic_nodes"):
+                     "global_rounds", "calibration_span", "geodesic_nodes", "geodesic_active"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"map parameter {name} must be >= 1, got {getattr(self, name)}")
         if self.short_k < 1:
@@ -748,7 +752,9 @@ class TopologicalMap:
             total_steps += result.steps
             diverged |= result.diverged
             # then its neighbourhood
-            result = self._relax_nodes(self._ball(t), p.local)
+            cap = (min(p.max_active, p.geodesic_active) if _GEODESIC in kinds
+                   else p.max_active)
+            result = self._relax_nodes(self._ball(t, cap), p.local)
             total_steps += result.steps
             diverged |= result.diverged
             trace = result.energy
@@ -843,9 +849,8 @@ class TopologicalMap:
                 axis=1) * radius
         return complex(ring[int(np.argmin(stress))])
 
-    def _ball(self, t: int) -> list[int]:
-        """Nodes within ``hops`` graph hops of ``t``, breadth first, at most ``max_active``."""
-        cap = self.params.max_active
+    def _ball(self, t: int, cap: int) -> list[int]:
+        """Nodes within ``hops`` graph hops of ``t``, breadth first, at most ``cap``."""
         seen = {t}
         order = [t]
         frontier = [t]
