@@ -44,7 +44,8 @@ def check_panoramas(panoramas: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     panoramas : (n, rows, cols) or (rows, cols) array_like
-        Grey panoramas in [0, 1]; a single 2-D panorama becomes a batch of one.
+        Grey panoramas, floating point (intensities in [0, 1] or the homomorphic filter's
+        standardised log image); a single 2-D panorama becomes a batch of one.
 
     Returns
     -------
@@ -56,7 +57,7 @@ def check_panoramas(panoramas: np.ndarray) -> np.ndarray:
     if array.ndim != 3 or 0 in array.shape:
         raise ValueError(f"panoramas must be (n, rows, cols), got shape {array.shape}")
     if not np.issubdtype(array.dtype, np.floating):
-        raise ValueError(f"panoramas must be floating point in [0, 1], got dtype {array.dtype}")
+        raise ValueError(f"panoramas must be floating point, got dtype {array.dtype}")
     return np.ascontiguousarray(array, dtype=np.float32)
 
 
@@ -222,7 +223,8 @@ class FourierSignature:
         Parameters
         ----------
         panoramas : (n, rows, cols) float32
-            Grey panoramas in [0, 1], CONVENTIONS orientation.
+            Grey panoramas (intensities, or the homomorphic filter's standardised log
+            image), CONVENTIONS orientation.
 
         Returns
         -------

@@ -287,7 +287,8 @@ class GistGabor:
         Parameters
         ----------
         panoramas : (n, rows, cols) float32
-            Grey panoramas in [0, 1], CONVENTIONS orientation.
+            Grey panoramas (intensities, or the homomorphic filter's standardised log
+            image), CONVENTIONS orientation.
 
         Returns
         -------
