@@ -25,9 +25,9 @@ from typing import Any, BinaryIO
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
+from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
 from mcap.records import (
-    Channel, Chunk, DataEnd, Footer, Message, MessageIndex, Metadata, Schema, Statistics,
+    Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema, Statistics,
 )
 from mcap.opcode import Opcode
 from mcap.stream_reader import StreamReader

@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from run_all import DEFAULT_CACHE, Measurement, at_least, at_most, sim_log  # noqa: E402
+from run_all import DEFAULT_CACHE, Measurement, at_most, sim_log  # noqa: E402
 
 SECTION = "localize"
 K = 3
