@@ -16,7 +16,7 @@ tree that mirrors the stages::
 
 Per-frame rows and time series are collected for a few frames and sent as columns
 (``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
-logged less often as it grows. Timelines: ``frame`` (sequence) and ``log_time``
+logged less often as it grows. Timelines: ``frame`` (sequence) and ``message_log_time``
 (timestamp, so the log's raw topics line up when embedded with ``--embed-log``).
 """
 
@@ -35,12 +35,17 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import McapReader
 from rerun.components import LineStrip2DBatch
 
 from appmap.errors import AppmapError
 from appmap.sinks import FrameResult, Summary
 
 __all__ = ["RerunSink", "blueprint"]
+
+#: The timestamp timeline: the name Rerun's MCAP reader gives the messages' log time, so that
+#: the stages and the log's raw topics (``--embed-log``) share one time axis.
+LOG_TIME = "message_log_time"
 
 _GREY = (150, 150, 150)
 _NODE = (70, 130, 230)
@@ -148,7 +153,7 @@ class _Rows:
 
     def indexes(self, sel: slice = slice(None)) -> list[rr.TimeColumn]:
         return [rr.TimeColumn("frame", sequence=np.asarray(self.frames[sel], dtype=np.int64)),
-                rr.TimeColumn("log_time", timestamp=np.asarray(self.stamps[sel],
+                rr.TimeColumn(LOG_TIME, timestamp=np.asarray(self.stamps[sel],
                                                                dtype="datetime64[ns]"))]
 
 
@@ -221,7 +226,9 @@ class RerunSink:
         self._last_frame = -1
         self._last_stamp = 0
         if embed_log:
-            rr.log_file_from_path(embed_log, entity_path_prefix="log_topics", recording=self.rec)
+            # Rerun's own MCAP reader, synchronously: the raw topics keep their topic names as
+            # entity paths and land on the same message_log_time timeline as the stages.
+            rr.send_chunks(McapReader(embed_log, recover=True).stream(), recording=self.rec)
 
     # -- the Sink protocol
     def camera(self, frame_shape: tuple[int, ...]) -> None:
@@ -234,7 +241,7 @@ class RerunSink:
 
     def _time(self, index: int, stamp_ns: int) -> None:
         self.rec.set_time("frame", sequence=index)
-        self.rec.set_time("log_time", timestamp=np.datetime64(int(stamp_ns), "ns"))
+        self.rec.set_time(LOG_TIME, timestamp=np.datetime64(int(stamp_ns), "ns"))
 
     def frame(self, result: FrameResult) -> None:
         frame = result.frame

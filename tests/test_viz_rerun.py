@@ -80,3 +80,19 @@ def test_every_stage_is_in_the_recording(recording: Path) -> None:
 
 def test_blueprint_is_embedded(recording: Path) -> None:
     assert RrdReader(recording).blueprints(), "no default blueprint in the recording"
+
+
+def test_embedded_log_shares_the_time_axis(tmp_path) -> None:
+    path = tmp_path / "embed.rrd"
+    sink = RerunSink("office", rrd=str(path), embed_log=str(OFFICE))
+    run(OFFICE, load_config(), sink=sink)
+    sink.close()
+    timelines: dict[str, set[str]] = defaultdict(set)
+    rows: Counter = Counter()
+    for chunk in RrdReader(path).store().stream():
+        timelines[str(chunk.entity_path)] |= set(chunk.timeline_names)
+        if not chunk.is_static:
+            rows[str(chunk.entity_path)] += chunk.num_rows
+    assert rows["/camera/omni/image_raw"] == FRAMES  # the raw topic, as recorded
+    assert "message_log_time" in timelines["/camera/omni/image_raw"]
+    assert "message_log_time" in timelines["/camera/panorama"]
