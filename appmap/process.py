@@ -130,13 +130,20 @@ def check_compatible(saved: dict, wanted: dict, path: str | Path) -> None:
                            f"({'; '.join(diffs)}); rebuild the map or use the same settings")
 
 
-def localization_stats(results: list[tuple[float, float | None]]) -> list[str]:
-    """Summary lines from (position error m, heading error deg) pairs of rank-1 matches."""
+def localization_stats(results: list[tuple[float, float | None]],
+                       against_map: bool = True) -> list[str]:
+    """Summary lines from (position error m, heading error deg) pairs of rank-1 matches.
+
+    ``against_map`` False: the frames were matched against the nodes built before them (a
+    map being built), whose nearest is usually a step away: the position error is then that
+    distance, and the heading error includes the parallax of the step."""
     if not results:
         return []
     pos = np.array([r[0] for r in results])
     head = np.array([abs(r[1]) for r in results if r[1] is not None])
-    lines = [f"localization vs ground truth: rank-1 position error median {np.median(pos):.3f} m,"
+    what = ("localization vs ground truth" if against_map else
+            "matching each frame against the earlier nodes (true distance to the best)")
+    lines = [f"{what}: rank-1 position error median {np.median(pos):.3f} m,"
              f" 90th percentile {np.percentile(pos, 90):.3f} m over {len(pos)} frames"]
     if head.size:
         lines.append(f"heading error of rank-1 matches: median {np.median(head):.2f} deg, "
@@ -248,7 +255,7 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
         if recall:
             lines.append("recall of the truly nearest node: " + ", ".join(
                 f"@{k} {v:.3f}" for k, v in recall.items()))
-    lines += localization_stats(errors)
+    lines += localization_stats(errors, against_map=reference is not None)
     if reference is None and len(xy) >= 3 and not np.isnan(truth[:, 0]).any():
         metric = (config.use_odometry and replay.odometry is not None
                   and len(replay.odometry) > 0)
