@@ -230,12 +230,20 @@ def _mapping_notes(doc: dict) -> list[str]:
         "**Incremental maps** are the ones that resemble the grid (lower disparity than the "
         "batch map in most sets and seeds"
         + (f"; hall, 10 cm step: disparity {min(hall):.2f}-{max(hall):.2f}" if hall else "")
-        + "), but they are not always correct as in the seed: `detect_folds` flags "
-        f"{_pct(incr_fold)} of them. On the 50 cm sets (lab2, office) appearance changes "
-        "completely between neighbours, so descriptor distance says little about metric "
-        "distance, and the long corridors are repetitive. The seed judged its maps by eye on "
-        "the office set; here the verdict is automatic and strict (more than 10% of the "
-        "particles have spring neighbours that are not their layout neighbours).",
+        + ("), and `detect_folds` flags none of them, as the seed finds (\"a correct "
+           "topological map was always obtained\"). That verdict is about folds, not "
+           "accuracy: on the 50 cm sets (lab2, office) appearance changes completely between "
+           "neighbours, so descriptor distance says little about metric distance and the maps "
+           "are far from the grid's shape (disparity about 0.6), and the long corridors are "
+           "repetitive. The seed judged its maps by eye on the office set; here the fold "
+           "verdict is automatic (more than 10% of the particles whose layout neighbours are "
+           "not within three spring hops)." if incr_fold == 0 else
+           "), but they are not always correct as in the seed: `detect_folds` flags "
+           f"{_pct(incr_fold)} of them. On the 50 cm sets (lab2, office) appearance changes "
+           "completely between neighbours, so descriptor distance says little about metric "
+           "distance, and the long corridors are repetitive. The seed judged its maps by eye "
+           "on the office set; here the verdict is automatic and strict (more than 10% of "
+           "the particles whose layout neighbours are not within three spring hops)."),
     ]
 
 
