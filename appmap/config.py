@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -121,8 +121,7 @@ def _map_params(values: dict[str, Any], base: MapParams) -> MapParams:
     known = {f.name for f in fields(MapParams)}
     _check_keys("map", values, known)
     try:
-        return MapParams.from_dict({**_plain(base), **values}) if hasattr(
-            MapParams, "from_dict") else replace(base, **values)
+        return MapParams.from_dict({**_plain(base), **values})
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"config [map]: {exc}") from None
 

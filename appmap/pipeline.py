@@ -176,16 +176,10 @@ class Pipeline:
             update = self.map.update(position, odom_xy, frame.stamp_ns)
             self.store.add(position, orientation, frame.stamp_ns)
             self.truths.add(frame.truth)
-            springs = getattr(update, "springs", None)
-            if springs is not None:
-                self._edges.add(springs.i, springs.j)
-                edges = self._edges.pairs
-            else:
-                edges = self.map.edges
-            snapshot = MapSnapshot(positions=self.map.positions, edges=edges,
-                                   energy=np.asarray(getattr(update, "energy", ())),
-                                   new_node=int(getattr(update, "node", self.store.size - 1)),
-                                   folded=bool(getattr(update, "folded", False)))
+            self._edges.add(update.springs.i, update.springs.j)
+            snapshot = MapSnapshot(positions=self.map.positions, edges=self._edges.pairs,
+                                   energy=np.asarray(update.energy), new_node=update.node,
+                                   folded=update.folded)
             timings["map"] = time.perf_counter() - t4
 
         result = FrameResult(frame=frame, panorama=panorama, filtered=filtered,
