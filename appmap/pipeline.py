@@ -68,9 +68,9 @@ class _Truths:
 
 class _EdgeSet:
     """The distinct node pairs joined by springs (``i < j``, sorted), kept up to date from
-    the springs each map update reports, so that a per-frame snapshot costs a sorted insert
-    instead of re-sorting every spring of the map (``TopologicalMap.edges``). Springs are
-    only ever added to a map; the final map is still read from ``TopologicalMap.edges``."""
+    the springs each map update adds and removes, so that a per-frame snapshot costs a sorted
+    insert instead of re-sorting every spring of the map (``TopologicalMap.edges``); the final
+    map is still read from ``TopologicalMap.edges``."""
 
     def __init__(self) -> None:
         self._codes = np.zeros(0, dtype=np.int64)  # i << 32 | j, sorted
@@ -88,6 +88,17 @@ class _EdgeSet:
         present[inside] = self._codes[at[inside]] == codes[inside]
         if not present.all():
             self._codes = np.insert(self._codes, at[~present], codes[~present])
+            self._pairs = None
+
+    def remove(self, pairs: np.ndarray) -> None:
+        """Forget node pairs ``(i, j)``, ``i < j``, no longer joined."""
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        if pairs.shape[0] == 0:
+            return
+        codes = (pairs[:, 0] << 32) | pairs[:, 1]
+        keep = ~np.isin(self._codes, codes)
+        if not keep.all():
+            self._codes = self._codes[keep]
             self._pairs = None
 
     @property
@@ -176,6 +187,7 @@ class Pipeline:
             update = self.map.update(position, odom_xy, frame.stamp_ns)
             self.store.add(position, orientation, frame.stamp_ns)
             self.truths.add(frame.truth)
+            self._edges.remove(update.removed)
             self._edges.add(update.springs.i, update.springs.j)
             snapshot = MapSnapshot(positions=self.map.positions, edges=self._edges.pairs,
                                    energy=np.asarray(update.energy), new_node=update.node,
@@ -189,6 +201,11 @@ class Pipeline:
                              heading_error_deg=head_err)
         self.sink.frame(result)
         return result
+
+    def finish(self) -> None:
+        """End of the log: let the map run its last global pass (``TopologicalMap.finish``)."""
+        if self.map is not None:
+            self.map.finish()
 
     # -- the map as it stands
     def node_xy(self) -> np.ndarray:

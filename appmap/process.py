@@ -235,6 +235,7 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
                 ranked.append([c.node for c in loc.candidates])
         if progress is not None:
             progress(done, total)
+    pipeline.finish()
     report = replay.report
     for reason, count in report.skipped.items():
         sink.warning(None, f"skipped {count} frame(s): {reason}")

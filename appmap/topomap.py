@@ -45,6 +45,7 @@ missing.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import math
 from dataclasses import dataclass, field, fields
@@ -56,12 +57,14 @@ from scipy import sparse
 from scipy.optimize import least_squares
 
 from appmap.errors import ConfigError
+from appmap.landmarks import farthest_landmarks, landmark_mds
 from appmap.records import readonly
 from appmap.spring import (
     SpringParams,
     Springs,
     StiffnessLaw,
     detect_folds,
+    energy,
     relax,
     stiffness,
 )
@@ -178,6 +181,24 @@ class MapParams:
         Appearance only with geodesic springs: short springs per new node (its ``short_k``
         nearest under the threshold; at most ``k``). Only the closest looking nodes say how
         far apart they are; the geodesic springs carry the longer distances.
+    knn_graph : bool
+        Appearance only: keep the short springs the symmetric ``short_k``-nearest-neighbour
+        graph of all the nodes so far, as Isomap's graph of the whole set would be: a new node
+        that becomes one of an earlier node's ``short_k`` nearest gets a spring to it, and the
+        earlier node's spring to the neighbour it no longer counts is removed (unless that
+        neighbour counts it, or it is the spring that first tied a node to the map, which keeps
+        the graph connected). Without it a node keeps the springs to the nearest nodes that
+        existed when it was inserted: for the first nodes of a drive these are nodes several
+        steps away along it, whose saturated descriptor distances are too short (shortcuts).
+    landmarks : int
+        Appearance only: at each global pass the map is laid out again from the
+        graph-geodesic distances along the short springs to this many landmarks (landmark
+        MDS, :mod:`appmap.landmarks`), and every node gets springs to the landmarks with those
+        distances as rest lengths and stiffness ``k_landmark * (s / L) ** 2`` (as the geodesic
+        springs); the relaxation then starts from whichever of the current layout and the
+        landmark layout has the lower spring energy (0: no landmarks).
+    k_landmark : float
+        See ``landmarks``.
     geodesic_active : int
         ``max_active`` for a node with geodesic springs (at most ``max_active``): its ball
         fills within fewer hops, and a smaller one measured as good and cheaper.
@@ -229,9 +250,12 @@ class MapParams:
     linear_range: float = 1.5
     bias_range: float = 0.1
     local_turns: bool = False
-    geodesic_hops: int = 8
+    geodesic_hops: int = 0
     geodesic_active: int = 16
-    short_k: int = 3
+    short_k: int = 4
+    knn_graph: bool = True
+    landmarks: int = 32
+    k_landmark: float = 1.0
     geodesic_k: int = 8
     geodesic_nodes: int = 128
     k_geodesic: float = 1.0
@@ -260,7 +284,7 @@ class MapParams:
         if self.k < 1:
             raise ConfigError(f"map parameter k must be >= 1, got {self.k}")
         for name in ("threshold", "k_appearance", "k_odometry", "gate", "bias_range", "k_loop",
-                     "linear_range"):
+                     "linear_range", "k_landmark"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"map parameter {name} must be > 0, got {getattr(self, name)}")
         for name in ("min_scale_samples", "scale_window", "heading_window", "max_active",
@@ -273,6 +297,8 @@ class MapParams:
             raise ConfigError("map parameters geodesic_hops, geodesic_k must be >= 0 and "
                               f"k_geodesic > 0, got {self.geodesic_hops}, {self.geodesic_k}, "
                               f"{self.k_geodesic}")
+        if self.landmarks < 0 or self.landmarks in (1, 2):
+            raise ConfigError(f"map parameter landmarks must be 0 or >= 3, got {self.landmarks}")
         if self.loop_k < 0 or self.loop_exclude < 0:
             raise ConfigError(f"map parameters loop_k and loop_exclude must be >= 0, got "
                               f"{self.loop_k}, {self.loop_exclude}")
@@ -316,6 +342,8 @@ class MapUpdate:
         Verdict of the latest fold check (after the latest global pass).
     diverged : bool
         Some stage had to recover from divergence.
+    removed : (r, 2) int64
+        Node pairs whose spring this update removed (``i < j``; see ``MapParams.knn_graph``).
     """
 
     node: int
@@ -325,9 +353,12 @@ class MapUpdate:
     global_pass: bool
     folded: bool
     diverged: bool
+    removed: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64), repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "energy", readonly(np.asarray(self.energy, dtype=np.float64)))
+        object.__setattr__(self, "removed", readonly(
+            np.asarray(self.removed, dtype=np.int64).reshape(-1, 2)))
 
 
 class _Ring:
@@ -413,6 +444,23 @@ class _Calibration:
         return out
 
 
+def _align_rigid(layout: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``layout`` rotated (or reflected) and shifted onto ``target`` by least squares, not
+    scaled (both are in the same units)."""
+    a = layout - layout.mean(axis=0)
+    b = target - target.mean(axis=0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    return a @ (u @ vt) + target.mean(axis=0)
+
+
+def _join(a: Springs, b: Springs) -> Springs:
+    """Both spring sets as one."""
+    return Springs._trusted(np.concatenate([a.i, b.i]), np.concatenate([a.j, b.j]),
+                            np.concatenate([a.rest, b.rest]),
+                            np.concatenate([a.stiffness, b.stiffness]),
+                            np.concatenate([a.offset, b.offset]))
+
+
 def _grow(array: np.ndarray, size: int) -> np.ndarray:
     if size <= array.shape[0]:
         return array
@@ -477,6 +525,14 @@ class TopologicalMap:
         self._adj: list[list[int]] = []
         self._short: list[list[tuple[int, float]]] = []  # appearance springs: (node, distance)
         self._inc: list[list[int]] = []
+        self._alive = np.zeros(0, bool)  # springs not removed (see MapParams.knn_graph)
+        self._knn: list[list[tuple[float, int]]] = []  # knn_graph: (distance, node), nearest first
+        self._kth = np.zeros(0)  # knn_graph: distance to a node's short_k-th nearest (inf: fewer)
+        self._pair: dict[int, int] = {}  # knn_graph: i << 32 | j (i < j) -> its short spring
+        self._anchor: set[int] = set()  # knn_graph: springs that first tied a node to the map
+        self._lm_nodes = np.zeros(0, np.int64)  # landmarks of the latest global pass
+        self._lm_rest = np.zeros((0, 0))  # (nodes then, landmarks) rest lengths
+        self._lm_k = np.zeros((0, 0))  # and stiffnesses (0: none)
         self._nn = _Ring(params.scale_window)
         self._nn_cached: tuple[int, float | None] = (-1, None)
         self._calib = _Calibration(params.scale_window * params.calibration_span)
@@ -499,9 +555,10 @@ class TopologicalMap:
     @property
     def edges(self) -> np.ndarray:
         """(m, 2) int64 distinct node pairs joined by a spring, ``i < j``, sorted."""
-        if self._m == 0:
+        alive = np.flatnonzero(self._alive[: self._m])
+        if alive.size == 0:
             return readonly(np.zeros((0, 2), np.int64))
-        a, b = self._si[: self._m], self._sj[: self._m]
+        a, b = self._si[alive], self._sj[alive]
         pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0)
         return readonly(pairs)
 
@@ -517,8 +574,14 @@ class TopologicalMap:
 
     @property
     def springs(self) -> Springs:
-        """Every spring of the map with its current rest length and offset."""
-        return self._springs(np.arange(self._m))
+        """Every spring of the map with its current rest length and offset (not the landmark
+        springs of the latest global pass: :attr:`landmark_springs`)."""
+        return self._springs(np.flatnonzero(self._alive[: self._m]))
+
+    @property
+    def landmark_springs(self) -> Springs:
+        """The springs to the landmarks of the latest global pass (``MapParams.landmarks``)."""
+        return self._landmark_springs(np.arange(self._lm_rest.shape[0]))
 
     @property
     def folded(self) -> bool:
@@ -577,8 +640,9 @@ class TopologicalMap:
                      dists: list[float], steps: list[complex], turns: list[complex]) -> np.ndarray:
         count = len(js)
         lo, hi = self._m, self._m + count
-        for name in ("_si", "_sj", "_kind", "_k", "_dist", "_step", "_turn"):
+        for name in ("_si", "_sj", "_kind", "_k", "_dist", "_step", "_turn", "_alive"):
             setattr(self, name, _grow(getattr(self, name), hi))
+        self._alive[lo:hi] = True
         self._si[lo:hi] = i
         self._sj[lo:hi] = js
         self._kind[lo:hi] = kinds
@@ -597,6 +661,28 @@ class TopologicalMap:
                 self._short[j].append((i, d))
         self._m = hi
         return np.arange(lo, hi)
+
+    def _remove_spring(self, s: int) -> None:
+        """Take spring ``s`` out of the map (its slot stays, dead)."""
+        i, j = int(self._si[s]), int(self._sj[s])
+        self._alive[s] = False
+        self._k[s] = 0.0
+        for a, b in ((i, j), (j, i)):
+            self._inc[a].remove(s)
+            self._adj[a].remove(b)
+            self._short[a] = [(v, d) for v, d in self._short[a] if v != b]
+        self._pair.pop((min(i, j) << 32) | max(i, j), None)
+
+    def _landmark_springs(self, nodes: np.ndarray) -> Springs:
+        """The landmark springs of ``nodes`` (those that existed at the latest global pass)."""
+        nodes = np.asarray(nodes, dtype=np.int64)
+        nodes = nodes[nodes < self._lm_rest.shape[0]]
+        k = self._lm_k[nodes].reshape(nodes.shape[0], self._lm_nodes.shape[0])
+        keep = k > 0
+        i = np.broadcast_to(nodes[:, None], k.shape)[keep]
+        j = np.broadcast_to(self._lm_nodes[None, :], k.shape)[keep]
+        return Springs._trusted(i, j, self._lm_rest[nodes][keep], k[keep],
+                                np.zeros((i.shape[0], 2)))
 
     # -- the verb
     def update(self, descriptor: np.ndarray, odom_xy: np.ndarray | None = None,
@@ -643,7 +729,8 @@ class TopologicalMap:
         self._odom[t] = complex(math.nan, math.nan) if odom is None else odom
 
         # nearest nodes in descriptor space
-        near, near_d = self._nearest(t, q, q64)
+        knn = not p.use_odometry and p.knn_graph
+        near, near_d, approx = self._nearest(t, q, q64)
         threshold = self._threshold()
         linked = odom is not None and t > 0 and not math.isnan(self._odom[t - 1].real)
         step = 0j
@@ -686,10 +773,16 @@ class TopologicalMap:
             count = p.loop_k
         else:
             keep = near_d < threshold
-            count = (min(p.k, p.short_k) if odom is None and p.geodesic_hops > 0
-                     else p.k)
+            count = (min(p.k, p.short_k)
+                     if odom is None and (p.geodesic_hops > 0 or knn) else p.k)
         js = [int(j) for j in near[keep][:count]]
         ds = [float(d) for d in near_d[keep][:count]]
+        if knn:  # and the earlier nodes that now count the new one among their nearest
+            rev, rev_d = self._counted_by(t, q64, approx)
+            for j, d in zip(rev, rev_d):
+                if d < threshold and j not in js:
+                    js.append(int(j))
+                    ds.append(float(d))
         if not js and not linked and near.size:
             js, ds = [int(near[0])], [float(near_d[0])]  # keep the graph connected
         if linked and (t - 1) in js:  # the odometry spring stands for this pair
@@ -744,6 +837,9 @@ class TopologicalMap:
             turns.append(turn)
         added = self._add_springs(t, js, kinds, ks, ds, steps_, turns)
         self._odo_spring[t] = added[-1] if linked else -1
+        removed: list[tuple[int, int]] = []
+        if knn:
+            removed = self._update_knn(t, near[:count], near_d[:count], rev, rev_d, added)
 
         total_steps, diverged, trace = 0, False, np.zeros(0)
         if js:
@@ -770,27 +866,73 @@ class TopologicalMap:
             diverged |= div_g
 
         return MapUpdate(node=t, springs=self._springs(added), steps=total_steps, energy=trace,
-                         global_pass=global_pass, folded=self._folded, diverged=diverged)
+                         global_pass=global_pass, folded=self._folded, diverged=diverged,
+                         removed=np.asarray(removed, np.int64).reshape(-1, 2))
 
     # -- pieces of an update
     def _grow_nodes(self, size: int) -> None:
         if size <= self._pos.shape[0]:
             return
         for name in ("_desc", "_sq", "_pos", "_odom", "_codom", "_travel", "_stamps", "_link",
-                     "_chain", "_local", "_odo_spring"):
+                     "_chain", "_local", "_odo_spring", "_kth"):
             setattr(self, name, _grow(getattr(self, name), size))
 
-    def _nearest(self, t: int, q: np.ndarray, q64: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The nearest existing nodes to ``q`` by exact distance, nearest first."""
+    def _nearest(self, t: int, q: np.ndarray, q64: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The nearest existing nodes to ``q`` by exact distance, nearest first, and the
+        float32 squared distances to all of them less ``|q|^2``."""
         if t == 0:
-            return np.zeros(0, np.int64), np.zeros(0)
+            return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.float32)
         approx = self._sq[:t] - 2.0 * (self._desc[:t] @ q)
         count = min(t, self.params.k + 8)
         cand = (np.argpartition(approx, count - 1)[:count] if count < t
                 else np.arange(t))
         exact = np.linalg.norm(self._desc[cand].astype(np.float64) - q64, axis=1)
         order = np.argsort(exact, kind="stable")
-        return cand[order].astype(np.int64), exact[order]
+        return cand[order].astype(np.int64), exact[order], approx
+
+    def _counted_by(self, t: int, q64: np.ndarray, approx: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The earlier nodes that have the new node ``t`` closer than their ``short_k``-th
+        nearest (any node with fewer), and their exact distances to it."""
+        if t == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        kth = self._kth[:t]
+        # float32 squared distances are off by far less than 10 %
+        cand = np.flatnonzero(approx + float(q64 @ q64) <= 1.1 * kth * kth)
+        exact = np.linalg.norm(self._desc[cand].astype(np.float64) - q64, axis=1)
+        ok = exact < kth[cand]
+        return cand[ok].astype(np.int64), exact[ok]
+
+    def _update_knn(self, t: int, near: np.ndarray, near_d: np.ndarray, rev: np.ndarray,
+                    rev_d: np.ndarray, added: np.ndarray) -> list[tuple[int, int]]:
+        """Record node ``t``'s nearest nodes and its springs, insert ``t`` among the nearest
+        of the nodes ``rev``, and remove the springs to the nodes they no longer count (see
+        ``MapParams.knn_graph``); returns the removed pairs."""
+        count = min(self.params.k, self.params.short_k)
+        for s in added:
+            if self._kind[s] == _APPEARANCE:
+                i, j = int(self._si[s]), int(self._sj[s])
+                self._pair[(min(i, j) << 32) | max(i, j)] = int(s)
+                if near.size and j == near[0]:
+                    self._anchor.add(int(s))
+        self._knn.append([(float(d), int(u)) for d, u in zip(near_d, near)])
+        self._kth[t] = near_d[count - 1] if near_d.shape[0] >= count else math.inf
+        removed = []
+        for j, d in zip(rev.tolist(), rev_d.tolist()):
+            mine = self._knn[j]
+            bisect.insort(mine, (d, t))
+            if len(mine) > count:
+                _, u = mine.pop()
+                code = (min(j, u) << 32) | max(j, u)
+                s = self._pair.get(code)
+                if (s is not None and s not in self._anchor
+                        and all(v != j for _, v in self._knn[u])):
+                    self._remove_spring(s)
+                    removed.append((min(j, u), max(j, u)))
+            if len(mine) >= count:
+                self._kth[j] = mine[count - 1][0]
+        return removed
 
     def _geodesic(self, js: list[int], ds: list[float]) -> tuple[list[int], list[float]]:
         """Nodes 2 to ``geodesic_hops`` hops from a new node tied to ``js`` at descriptor
@@ -870,8 +1012,11 @@ class TopologicalMap:
     def _relax_nodes(self, active: list[int], params: SpringParams):
         """Relax the ``active`` nodes with every node they are tied to held fixed."""
         ids = np.unique(np.fromiter((s for u in active for s in self._inc[u]), np.int64))
-        si, sj = self._si[ids], self._sj[ids]
         act = np.asarray(active, dtype=np.int64)
+        springs = self._springs(ids)
+        if self._lm_nodes.size:
+            springs = _join(springs, self._landmark_springs(act))
+        si, sj = springs.i, springs.j
         # local numbering: the active nodes first, then the fixed ones they are tied to
         local = self._local
         local[np.concatenate([si, sj])] = -1
@@ -879,7 +1024,6 @@ class TopologicalMap:
         others = np.unique(np.concatenate([si[local[si] < 0], sj[local[sj] < 0]]))
         local[others] = np.arange(act.shape[0], act.shape[0] + others.shape[0])
         nodes = np.concatenate([act, others])
-        springs = self._springs(ids)
         springs = Springs._trusted(local[si], local[sj], springs.rest, springs.stiffness,
                                    springs.offset)
         fixed = np.zeros(nodes.shape[0], dtype=bool)
@@ -984,24 +1128,70 @@ class TopologicalMap:
             shift = self._pos[chain] - self._codom[chain]
             self._pos[:n] = np.where(known, self._codom[:n] + shift, self._pos[:n])
 
+    def _landmark_layout(self) -> None:
+        """Renew the landmark springs from the graph-geodesic distances along the short
+        springs, and restart the layout from their landmark MDS layout when that has the
+        lower spring energy (see ``MapParams.landmarks``)."""
+        n = self._n
+        if n < 4:
+            return
+        m = self._m
+        short = np.flatnonzero((self._kind[:m] == _APPEARANCE) & self._alive[:m])
+        if short.size == 0:
+            return
+        length = self._rest(self._dist[short])
+        floor = 1e-9 * max(float(length.max()), 1e-300)  # a zero would drop the edge
+        graph = sparse.csr_matrix((np.maximum(length, floor), (self._si[short],
+                                                               self._sj[short])), shape=(n, n))
+        marks = farthest_landmarks(graph, self.params.landmarks)
+        rest = marks.distances.T  # (n, L)
+        scale = self._nn_scale() or float(np.median(length))
+        usable = np.isfinite(rest) & (rest > 0)
+        safe = np.where(usable, rest, 1.0)
+        self._lm_nodes = marks.nodes
+        self._lm_rest = np.where(usable, rest, 0.0)
+        self._lm_k = np.where(usable, self.params.k_landmark * (scale / safe) ** 2, 0.0)
+        layout = landmark_mds(marks)
+        if layout is None:
+            return
+        current = self._pos[:n].view(np.float64).reshape(-1, 2)
+        layout = _align_rigid(layout, current)
+        springs = _join(self.springs, self.landmark_springs)
+        if energy(layout, None, springs) < energy(current, None, springs):
+            self._pos[:n] = np.ascontiguousarray(layout).view(np.complex128)[:, 0]
+
+    def finish(self) -> MapUpdate | None:
+        """Run a global pass when nodes were inserted since the last one (at the end of a
+        log: the map then reflects every node as a global pass would). Returns None when
+        there was nothing to do."""
+        if self._n < 2 or self._since_global == 0 or not self.params.global_period:
+            return None
+        steps, diverged = self._global_pass()
+        return MapUpdate(node=self._n - 1, springs=self._springs(np.zeros(0, np.int64)),
+                         steps=steps, energy=np.zeros(0), global_pass=True,
+                         folded=self._folded, diverged=diverged)
+
     def _global_pass(self) -> tuple[int, bool]:
         self._since_global = 0
         steps, diverged = 0, False
         if self.params.heading_bias and self._link[: self._n].any():
             self._estimate_bias()
+        if not self.params.use_odometry and self.params.landmarks:
+            self._landmark_layout()
         for _ in range(self.params.global_rounds):
             if self.params.local_turns:
                 self._reestimate_turns()
             springs = self.springs
+            every = _join(springs, self.landmark_springs)
             start = self._pos[: self._n].view(np.float64).reshape(-1, 2)
-            result = relax(start, springs, self.params.whole)
+            result = relax(start, every, self.params.whole)
             steps += result.steps
             diverged |= result.diverged
             self._pos[: self._n] = np.ascontiguousarray(result.positions).view(
                 np.complex128)[:, 0]
         positions = result.positions
         if self.params.refine:
-            positions = refine(positions, springs)
+            positions = refine(positions, every)
         self._pos[: self._n] = np.ascontiguousarray(positions).view(np.complex128)[:, 0]
         if self.params.fold_check:
             # with odometry the graph is a chain plus loop_k loop closures per node: sparse

@@ -126,6 +126,9 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
         times[t] = time.perf_counter() - t0
         cpu[t] = time.process_time() - c0
         global_at[t] = update.global_pass
+    t0 = time.perf_counter()
+    tmap.finish()
+    final_s = time.perf_counter() - t0
     total = time.perf_counter() - start
     drift = (f"odometry: 2% length noise, {heading_noise_deg} deg/step heading noise, "
              f"{bias_deg_per_m} deg/m heading bias" if use_odometry else "no odometry")
@@ -150,7 +153,8 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
     half = times[n_nodes // 2:]
     print(f"last {last.size} insertions without a global pass: median {np.median(last)*1e3:.2f} "
           f"ms wall, {np.median(last_cpu)*1e3:.2f} ms cpu (target <= 5 ms); mean over the "
-          f"second half with global passes amortised: {half.mean()*1e3:.2f} ms")
+          f"second half with global passes amortised: {half.mean()*1e3:.2f} ms; final "
+          f"global pass (finish) {final_s:.2f} s")
     print(f"(OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; on a "
           "loaded machine a multi-threaded matrix-vector product stalls: set it to 1)")
     q = evaluate_map(tmap.positions, xy, tmap.edges, 0.5 if trajectory == "serpentine" else None)
@@ -196,6 +200,7 @@ def bench_fig6(sizes: list[tuple[int, int]], xis: list[float]) -> None:
             tmap = TopologicalMap(incr)
             for t in range(len(xy)):
                 tmap.update(desc[t], None, t)
+            tmap.finish()
             t_incr = time.perf_counter() - t0
             qb = evaluate_map(result.positions, xy, step=0.5)
             qi = evaluate_map(tmap.positions, xy, step=0.5)
@@ -232,6 +237,7 @@ def bench_compare(nx: int, ny: int, seeds: int) -> None:
             tmap = TopologicalMap(MapParams(use_odometry=use_odom, global_period=16, **extra))
             for t in range(len(xy)):
                 tmap.update(desc[t], odom[t], t)
+            tmap.finish()
             add(name, tmap.positions, xy, time.perf_counter() - t0)
         t0 = time.perf_counter()
         pos = build_batch(desc, MapParams(), init=InitLayout.RANDOM, seed=seed)

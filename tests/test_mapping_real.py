@@ -65,7 +65,8 @@ def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
 def test_appearance_only_map_is_finite_and_connected(hall_log):
     quality, _, _, summary = _quality(hall_log, False)
     assert np.all(np.isfinite(summary.node_xy))
-    # measured 0.099 / 0.833 on hall with geodesic springs (0.36 / 0.45 before); Isomap k = 4
-    # 0.05 / 0.81, k = 8 0.14 / 0.75: neighbours reached, disparity still twice Isomap k = 4
-    assert quality.disparity < 0.15
-    assert quality.neighbours > 0.75
+    # measured 0.042 / 0.902 on hall with the nearest-neighbour graph and landmark springs
+    # (0.099 / 0.833 with geodesic springs at insertion, 0.36 / 0.45 with the seed's springs);
+    # scikit-learn's Isomap k = 4 gives 0.050 / 0.811 on the same descriptors
+    assert quality.disparity < 0.05
+    assert quality.neighbours > 0.85

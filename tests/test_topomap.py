@@ -96,14 +96,15 @@ def test_appearance_only_map_is_roughly_right(seed):
     xy = serpentine(6, 8)
     desc = fourier_features(xy, seed=seed)
     tmap = build(desc, None, MapParams(use_odometry=False, global_period=16))
+    # measured (after finish): disparity 0.003-0.007 and neighbours 0.97-1.00 over seeds 0-7
+    # (d = 896); without landmarks 0.017-0.032 / 0.92-0.98; with geodesic springs at
+    # insertion (the former map) 0.008-0.016 / 0.94-0.97. The seed's k = 8 direct springs give
+    # 0.0007-0.0019 here, where distances are locally linear, but fail on real logs, whose
+    # descriptor distances saturate (docs/mapping.md)
+    tmap.finish()  # a no-op here: the 48th insertion ran a global pass
     quality = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M)
-    # measured: disparity 0.008-0.016 and neighbours 0.94-0.97 over seeds 0-7 (d = 896).
-    # On these locally linear features k = 8 direct springs (geodesic_hops = 0) gave
-    # 0.0007-0.0019 / 1.0: geodesic rest lengths along a 3-nearest-neighbour graph zigzag,
-    # so they overestimate straight-line distances a little; on real logs, whose descriptor
-    # distances saturate, the geodesic springs are much better (docs/mapping.md)
-    assert quality.disparity <= 0.025
-    assert quality.neighbours >= 0.9
+    assert quality.disparity <= 0.012
+    assert quality.neighbours >= 0.95
     assert np.all(np.isfinite(tmap.positions))
 
 
@@ -120,8 +121,10 @@ def test_descriptor_scale_does_not_matter():
 def test_incremental_and_batch_agree_on_exact_distances():
     xy = serpentine(4, 5)
     desc = linear_descriptors(xy)
-    # exact distances need no geodesic springs (their rest lengths zigzag along the graph)
-    params = MapParams(use_odometry=False, global_period=10, geodesic_hops=0)
+    # the seed's springs (k = 8 nearest at insertion, rest length the descriptor distance):
+    # exact distances need no geodesic or landmark springs, whose rest lengths zigzag along
+    # the graph and so overestimate straight-line distances a little
+    params = MapParams(use_odometry=False, global_period=10, knn_graph=False, landmarks=0)
     incremental = build(desc, None, params).positions
     batch = build_batch(desc, params, init=InitLayout.PCA)
     assert procrustes(xy, incremental)[2] < 1e-8
@@ -233,3 +236,59 @@ def test_params_from_plain_values():
         MapParams(k=0)
     with pytest.raises(ConfigError):
         MapParams.from_dict({"whole": {"bogus": 1}})
+
+
+def test_knn_graph_is_the_symmetric_nearest_neighbour_graph_of_all_nodes():
+    from appmap.pipeline import _EdgeSet
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(0.0, 3.0, (80, 2))
+    desc = fourier_features(xy, seed=4)
+    params = MapParams(use_odometry=False, threshold=math.inf,
+                       threshold_mode="absolute", short_k=4)
+    tmap = TopologicalMap(params)
+    tracked = _EdgeSet()  # what the pipeline keeps for the viewer
+    removed = 0
+    for t, d in enumerate(desc):
+        update = tmap.update(d, None, t)
+        tracked.remove(update.removed)
+        tracked.add(update.springs.i, update.springs.j)
+        removed += update.removed.shape[0]
+    d64 = desc.astype(np.float64)
+    dist = np.linalg.norm(d64[:, None] - d64[None], axis=2)
+    nearest = np.argsort(dist + np.diag(np.full(len(xy), np.inf)), axis=1)[:, :4]
+    expected = {(min(i, int(j)), max(i, int(j))) for i, row in enumerate(nearest) for j in row}
+    # the springs that first tied each node to the map stay (they keep the graph connected)
+    anchors = {(int(np.argmin(dist[t, :t])), t) for t in range(1, len(xy))}
+    got = {tuple(map(int, e)) for e in tmap.edges}
+    assert expected <= got <= expected | anchors
+    assert removed > 0  # nodes inserted early lost springs to what later became farther
+    assert got == {tuple(map(int, e)) for e in tracked.pairs}
+    assert got == {(min(i, j), max(i, j)) for i, j in zip(tmap.springs.i.tolist(),
+                                                            tmap.springs.j.tolist())}
+
+
+def test_landmark_layout_escapes_what_local_relaxation_keeps():
+    xy = serpentine(6, 8)
+    desc = fourier_features(xy, seed=1)
+    scores = {}
+    for landmarks in (0, 32):
+        tmap = build(desc, None, MapParams(use_odometry=False, landmarks=landmarks))
+        tmap.finish()
+        scores[landmarks] = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M).disparity
+        springs = tmap.landmark_springs
+        if landmarks:
+            assert springs.i.shape[0] > 0 and np.all(np.isfinite(springs.rest))
+            assert set(springs.j.tolist()) <= set(range(len(xy)))
+        else:
+            assert springs.i.shape[0] == 0
+    # measured 0.0049 against 0.0218
+    assert scores[32] < 0.5 * scores[0]
+
+
+def test_finish_runs_one_last_global_pass():
+    xy = serpentine(4, 5)
+    tmap = build(fourier_features(xy), None, MapParams(use_odometry=False, global_period=16))
+    update = tmap.finish()
+    assert update is not None and update.global_pass and update.node == len(xy) - 1
+    assert tmap.finish() is None  # nothing inserted since
+    assert TopologicalMap().finish() is None

@@ -213,6 +213,8 @@ def run_mapping_task(task: MappingTask) -> MappingResult:
     for i in range(n):
         t0 = time.perf_counter()
         tmap.update(desc[i], None, int(data.stamps_ns[i]))
+        if i + 1 == n:
+            tmap.finish()
         elapsed += time.perf_counter() - t0
         if i + 1 in wanted:
             incr_s.append(elapsed)
