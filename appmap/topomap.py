@@ -163,6 +163,18 @@ class MapParams:
     bias_range : float
         Half-width (rad per metre) of the search of the odometry heading bias (see
         ``TopologicalMap._estimate_bias``).
+    loop_floor : int
+        With odometry, candidate descriptor-distance floors of loop closures that look closer
+        than one typical odometry step, fitted with the heading bias at each global pass
+        (0: none, the calibrated curve alone). The calibration learns from frame pairs one to
+        ``calibration_span`` steps apart, so below one step its curve is a guess: a robot
+        that revisits places off its grid (a random walk) closes loops at a fraction of a
+        step, where descriptor distances keep a floor (noise, lighting) and the guess is too
+        long. Candidate ``f`` (``0, 1 / loop_floor, ..., (loop_floor - 1) / loop_floor``)
+        makes the rest length of a closure of descriptor distance ``D`` below the typical
+        step distance ``D1`` at most ``step * (D - f D1) / (D1 - f D1)`` (0 below the floor);
+        the fit keeps the calibrated curve unless a floor lets the corrected odometry keep
+        the closures at their rest lengths better (see ``TopologicalMap._estimate_bias``).
     local_turns : bool
         Rotate each odometry step by the local odometry-to-map rotation estimated from the
         layout (lets strong appearance springs bend the odometry path); False keeps the steps
@@ -228,6 +240,7 @@ class MapParams:
     loop_exclude: int = 3
     linear_range: float = 1.5
     bias_range: float = 0.1
+    loop_floor: int = 10
     local_turns: bool = False
     geodesic_hops: int = 8
     geodesic_active: int = 16
@@ -273,9 +286,9 @@ class MapParams:
             raise ConfigError("map parameters geodesic_hops, geodesic_k must be >= 0 and "
                               f"k_geodesic > 0, got {self.geodesic_hops}, {self.geodesic_k}, "
                               f"{self.k_geodesic}")
-        if self.loop_k < 0 or self.loop_exclude < 0:
-            raise ConfigError(f"map parameters loop_k and loop_exclude must be >= 0, got "
-                              f"{self.loop_k}, {self.loop_exclude}")
+        if self.loop_k < 0 or self.loop_exclude < 0 or self.loop_floor < 0:
+            raise ConfigError(f"map parameters loop_k, loop_exclude and loop_floor must be >= 0, "
+                              f"got {self.loop_k}, {self.loop_exclude}, {self.loop_floor}")
         if self.hops < 0 or self.global_period < 0 or self.global_growth < 0 or self.min_move < 0:
             raise ConfigError("map parameters hops, global_period, global_growth and min_move "
                               f"must be >= 0, got {self.hops}, {self.global_period}, "
@@ -461,6 +474,7 @@ class TopologicalMap:
         self._codom = np.zeros(0, np.complex128)  # odometry with the heading bias removed
         self._travel = np.zeros(0)  # odometry path length from the start of t's chain
         self._bias = 0.0  # estimated odometry heading bias, rad per metre
+        self._floor = -1.0  # fitted loop-closure floor, fraction of a step's distance (<0: none)
         self._stamps = np.zeros(0, np.int64)
         self._link = np.zeros(0, bool)  # node t has an odometry spring to t - 1
         self._chain = np.zeros(0, np.int64)  # first node of t's odometry chain
@@ -548,14 +562,28 @@ class TopologicalMap:
         d, m = self._d_step.median(), self._m_step.median()
         return (d, m) if d > 0 and m > 0 else None
 
-    def _rest(self, distance) -> np.ndarray:
+    def _rest(self, distance, floor: float | None = None) -> np.ndarray:
         """Rest length of appearance springs: the calibrated metres, capped at one typical
-        step when ``linear_range`` gates them (the curve is only trusted that far)."""
+        step when ``linear_range`` gates them (the curve is only trusted that far), and below
+        one step at most the line from the loop-closure floor (``floor``, a fraction of the
+        typical step's descriptor distance; the fitted one when None, negative: none) to the
+        typical step."""
         out = self._metres(distance)
         scale = self._step_scale()
         if scale is not None and math.isfinite(self.params.linear_range):
             out = np.minimum(out, scale[1])
+            floor = self._floor if floor is None else floor
+            if floor >= 0:
+                out = np.minimum(out, self._floor_line(distance, floor, scale))
         return out
+
+    @staticmethod
+    def _floor_line(distance, floor: float, scale: tuple[float, float]) -> np.ndarray:
+        """Metres on the line from descriptor distance ``floor * d1`` (0 m) to the typical
+        step ``scale = (d1, m1)``, clipped to ``[0, m1]``."""
+        d1, m1 = scale
+        d0 = floor * d1
+        return m1 * np.clip((np.asarray(distance, dtype=np.float64) - d0) / (d1 - d0), 0.0, 1.0)
 
     def _threshold(self) -> float:
         p = self.params
@@ -933,9 +961,19 @@ class TopologicalMap:
         in the corrected odometry: a robust (Cauchy) fit over a grid of biases in
         ``[-bias_range, bias_range]``, then a finer grid around the best. A wrong rest length
         moves every pair of two passes by about the same amount, which the bias cannot
-        explain, so the fit follows how the pair lengths change along the passes. With fewer
-        than ten loop closures the bias is left as it is. Then the corrected odometry and the
-        odometry springs' steps are recomputed.
+        explain, so the fit follows how the pair lengths change along the passes.
+
+        With ``loop_floor`` the same fit also chooses the rest lengths of the closures that
+        look closer than one typical step (see :attr:`MapParams.loop_floor`): the calibrated
+        curve, or the line from one of the candidate floors, whichever (jointly with the
+        bias) costs least; ties keep the calibrated curve. On a grid every closure is a step
+        long and the calibrated curve wins; on a random walk the closures are revisits at a
+        fraction of a step, and rest lengths that are too long would make the fit prefer a
+        bias that spreads revisits apart.
+
+        With fewer than ten loop closures the bias and floor are left as they are. Then the
+        corrected odometry and the odometry springs' steps are recomputed (without
+        ``heading_bias`` only the floor is fitted, and nothing else changes).
         """
         n, p = self._n, self.params
         link = self._link[:n]
@@ -947,7 +985,9 @@ class TopologicalMap:
         i, j = i[same], j[same]
         scale = self._step_scale()
         if i.size >= 10 and scale is not None:
-            rest = self._rest(self._dist[app[same]])
+            dist = self._dist[app[same]]
+            floors = np.concatenate([[-1.0], np.arange(p.loop_floor) / max(p.loop_floor, 1)])
+            rests = np.stack([self._rest(dist, floor=float(f)) for f in floors])
             sigma = 0.5 * scale[1]
             lo = int(min(i.min(), j.min()))
             travel = self._travel[lo:n]
@@ -956,17 +996,29 @@ class TopologicalMap:
             ii, jj = i - lo, j - lo
 
             def cost(biases: np.ndarray) -> np.ndarray:
+                """(floors, biases) robust cost."""
                 path = np.cumsum(steps[None, :] * np.exp(-1j * biases[:, None] * travel[None, :]),
                                  axis=1)
-                r = (np.abs(path[:, ii] - path[:, jj]) - rest[None, :]) / sigma
-                return np.log1p(r * r).sum(axis=1)
+                length = np.abs(path[:, ii] - path[:, jj])
+                r = (length[None, :, :] - rests[:, None, :]) / sigma
+                return np.log1p(r * r).sum(axis=2)
 
-            grid = np.linspace(-p.bias_range, p.bias_range, 41)
-            grid = np.append(grid, self._bias)
-            best = float(grid[int(np.argmin(cost(grid)))])
-            fine = best + np.linspace(-1.0, 1.0, 21) * (2.0 * p.bias_range / 40)
-            fine = np.append(fine, best)
-            self._bias = float(fine[int(np.argmin(cost(fine)))])
+            def best(biases: np.ndarray) -> tuple[float, float]:
+                c = cost(biases)  # floor-major: on a tie the calibrated curve and then the
+                at = np.unravel_index(int(np.argmin(c)), c.shape)  # lower floor win
+                return float(floors[at[0]]), float(biases[at[1]])
+
+            if p.heading_bias:
+                grid = np.linspace(-p.bias_range, p.bias_range, 41)
+                grid = np.append(grid, self._bias)
+                _, bias = best(grid)
+                fine = bias + np.linspace(-1.0, 1.0, 21) * (2.0 * p.bias_range / 40)
+                grid = np.append(fine, bias)
+            else:
+                grid = np.array([self._bias])
+            self._floor, self._bias = best(grid)
+        if not p.heading_bias:
+            return
         # corrected odometry: each chain restarts at its first odometry position
         inc = np.where(link, raw * np.exp(-1j * self._bias * self._travel[:n]),
                        np.where(np.isnan(self._odom[:n].real), 0j, self._odom[:n]))
@@ -987,7 +1039,8 @@ class TopologicalMap:
     def _global_pass(self) -> tuple[int, bool]:
         self._since_global = 0
         steps, diverged = 0, False
-        if self.params.heading_bias and self._link[: self._n].any():
+        if ((self.params.heading_bias or self.params.loop_floor)
+                and self._link[: self._n].any()):
             self._estimate_bias()
         for _ in range(self.params.global_rounds):
             if self.params.local_turns:
