@@ -62,6 +62,25 @@ def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
         assert mapped.disparity < dead.disparity
 
 
+def test_map_with_odometry_beats_dead_reckoning_on_a_random_walk(tmp_path):
+    """Revisits off the grid: loop closures a fraction of a step long, below anything the
+    distance-to-metres calibration learnt (docs/mapping.md). Before the loop-closure floor
+    was fitted with the heading bias their rest lengths were too long and the map ended
+    worse than its own odometry (0.0025 / 0.803 against 0.0009 / 0.969)."""
+    from appmap.replay import Replay
+    log = tmp_path / "hall_random.mcap"
+    record_sim(SimOptions(set_name="hall", trajectory="random", frames=400), log)
+    replay = Replay(log)
+    odom = np.array([f.odom.xy for f in replay])
+    truth = np.array([(f.truth.x, f.truth.y) for f in replay])
+    dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
+    quality, _, _, _ = _quality(log, True)
+    # measured: map 0.0003 / 0.993, dead reckoning 0.0009 / 0.969
+    assert quality.disparity <= 0.005 and quality.neighbours >= 0.95
+    assert quality.disparity < dead.disparity
+    assert quality.neighbours > dead.neighbours
+
+
 def test_appearance_only_map_is_finite_and_connected(hall_log):
     quality, _, _, summary = _quality(hall_log, False)
     assert np.all(np.isfinite(summary.node_xy))

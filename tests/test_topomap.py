@@ -233,3 +233,5 @@ def test_params_from_plain_values():
         MapParams(k=0)
     with pytest.raises(ConfigError):
         MapParams.from_dict({"whole": {"bogus": 1}})
+    with pytest.raises(ConfigError):
+        MapParams(loop_floor=-1)
