@@ -236,6 +236,10 @@ def test_params_from_plain_values():
         MapParams(k=0)
     with pytest.raises(ConfigError):
         MapParams.from_dict({"whole": {"bogus": 1}})
+    with pytest.raises(ConfigError):
+        MapParams(loop_floor=-1)
+    with pytest.raises(ConfigError):
+        MapParams(landmarks=2)
 
 
 def test_knn_graph_is_the_symmetric_nearest_neighbour_graph_of_all_nodes():
