@@ -6,13 +6,25 @@ tree that mirrors the stages::
     camera/raw, camera/panorama, camera/filtered       images
     descriptor/magnitude, descriptor/phase             the descriptor as images
     descriptor/distance/best, .../second               distance to the best two nodes
+    map                                                the map frame (RIGHT_HAND_Z_UP, metres)
     map/nodes, map/springs, map/current, map/heading   the spring graph in the map frame
     map/candidates                                     the top-k nodes of the frame
     map/truth, map/truth_links                         ground truth after similarity alignment
+    map/eye                                            the Map view's top-down viewpoint
     map/energy                                         relaxation energy of each insertion
     errors/position_m, errors/heading_deg              against ground truth
     timing/<stage>_ms                                  per-stage timing
     log                                                warnings and the summary
+
+The map is drawn in a 3-D view, not a 2-D one: a 2-D view draws +y down (the image
+convention), which would mirror the map (x right, y up, heading counter-clockwise). So the map
+entities are 3-D (``Points3D``, ``LineStrips3D``, ``Arrows3D``) at z = 0 under
+``ViewCoordinates.RIGHT_HAND_Z_UP`` and are logged in true map coordinates (y is never negated,
+so hovering shows map coordinates). The Map view looks at them through ``map/eye``, a pinhole
+camera above the map looking down -z with +y up on screen, which the view tracks
+(``EyeControls3D(tracking_entity=...)``); it is moved with every logged graph so that the whole
+map (and the ground truth) stays framed as it grows. Dragging in the view takes over the eye;
+"reset view" returns to the tracked one.
 
 Per-frame rows and time series are collected for a few frames and sent as columns
 (``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
@@ -36,7 +48,7 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import McapReader
-from rerun.components import LineStrip2DBatch
+from rerun.components import LineStrip3DBatch
 
 from appmap.errors import AppmapError
 from appmap.sinks import FrameResult, Summary
@@ -54,6 +66,14 @@ _CURRENT = (255, 80, 40)
 _TRUTH = (60, 200, 90)
 _CAND = (250, 200, 40)
 
+#: The entity the Map view looks through (a pinhole camera straight above the map).
+MAP_EYE = "map/eye"
+_EYE_FOV_Y = math.radians(50.0)
+#: The eye's pose in the map frame: its RDF axes (right, down, forward) are +x, -y, -z, i.e. it
+#: looks down at the floor with +x to the right and +y up on screen (not mirrored).
+_EYE_ROTATION = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
+_EYE_MARGIN_M = 0.3
+
 
 def blueprint() -> rrb.Blueprint:
     """The default layout: frames and panoramas left, the map centre, plots right."""
@@ -67,10 +87,13 @@ def blueprint() -> rrb.Blueprint:
                 row_shares=[3, 1, 1, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial2DView(name="Map", origin="map",
+                # 3-D, seen from above: a 2-D view would draw the map's +y downwards
+                rrb.Spatial3DView(name="Map", origin="map",
                                   contents=["map/nodes", "map/springs", "map/current",
                                             "map/heading", "map/candidates", "map/truth",
-                                            "map/truth_links"]),
+                                            "map/truth_links", MAP_EYE],
+                                  eye_controls=rrb.EyeControls3D(tracking_entity=MAP_EYE),
+                                  line_grid=rrb.LineGrid3D(visible=True, spacing=1.0)),
                 rrb.TextLogView(name="Log", origin="log"),
                 row_shares=[4, 1],
             ),
@@ -126,14 +149,38 @@ def _to_u8(image: np.ndarray) -> np.ndarray:
     return ((image - lo) * scale).astype(np.uint8)
 
 
+def _xyz(xy: np.ndarray) -> np.ndarray:
+    """Map points (n, 2) as 3-D points (n, 3) on the floor, z = 0."""
+    xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
+    out = np.zeros((len(xy), 3), dtype=np.float32)
+    out[:, :2] = xy
+    return out
+
+
 def _strips(positions: np.ndarray, edges: np.ndarray) -> pa.Array:
-    """The springs as two-point line strips, built as one Arrow array (no loop per strip)."""
-    points = np.ascontiguousarray(positions[edges], dtype=np.float32).reshape(-1)
-    kind = LineStrip2DBatch._ARROW_DATATYPE
+    """The springs as two-point 3-D line strips at z = 0, built as one Arrow array (no loop
+    per strip)."""
+    points = _xyz(positions)[edges].reshape(-1)
+    kind = LineStrip3DBatch._ARROW_DATATYPE
     inner = pa.FixedSizeListArray.from_arrays(pa.array(points, type=pa.float32()),
                                               type=kind.value_type)
     offsets = pa.array(np.arange(0, 2 * len(edges) + 1, 2, dtype=np.int32))
     return pa.ListArray.from_arrays(offsets, inner, type=kind)
+
+
+def eye_position(points: np.ndarray, fov_y: float = _EYE_FOV_Y,
+                 margin: float = _EYE_MARGIN_M) -> np.ndarray:
+    """Where ``map/eye`` goes to frame ``points`` (n, 2) from above: (x, y, height) over the
+    centre of their bounding box, high enough that the larger side plus a margin fits the
+    vertical field of view (the Map view is about as wide as high, or wider)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    points = points[np.isfinite(points).all(axis=1)]
+    if not len(points):
+        points = np.zeros((1, 2))
+    lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
+    half = max(float(np.max(hi - lo)) / 2.0, 0.5)
+    centre = (lo + hi) / 2.0
+    return np.array([centre[0], centre[1], half / math.tan(fov_y / 2.0)], dtype=np.float32)
 
 
 class _Rows:
@@ -223,8 +270,15 @@ class RerunSink:
         self._flushed_at = time.monotonic()
         self._map_logged_at = -10**9
         self._last_map = None
+        self._eye_static = False
         self._last_frame = -1
         self._last_stamp = 0
+        # the map frame: x, y on the floor, z up (right-handed), and the Map view's eye
+        self.rec.log("map", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.rec.log(MAP_EYE, rr.Pinhole(fov_y=_EYE_FOV_Y, aspect_ratio=1.0,
+                                         camera_xyz=rr.ViewCoordinates.RDF,
+                                         image_plane_distance=0.01, color=(0, 0, 0, 0),
+                                         line_width=0.0), static=True)
         if embed_log:
             # Rerun's own MCAP reader, synchronously: the raw topics keep their topic names as
             # entity paths and land on the same message_log_time timeline as the stages.
@@ -236,6 +290,9 @@ class RerunSink:
 
     def reference_map(self, positions: np.ndarray, edges: np.ndarray) -> None:
         self._last_map = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
+        # a fixed map: the eye frames it once and for all, on every timeline
+        self.rec.log(MAP_EYE, self._eye_transform(self._last_map), static=True)
+        self._eye_static = True
         self.rec.set_time("frame", sequence=0)
         self._log_graph(self._last_map, np.asarray(edges, dtype=np.int64).reshape(-1, 2))
 
@@ -323,22 +380,22 @@ class RerunSink:
             if not rows.frames:
                 continue
             lengths = np.array([len(v[0]) for v in rows.values], dtype=np.int64)
-            positions = np.concatenate([v[0] for v in rows.values]).astype(np.float32)
+            positions = _xyz(np.concatenate([v[0] for v in rows.values]))
             colors = np.repeat(np.array([v[1] for v in rows.values], dtype=np.uint8),
                                lengths, axis=0)
             radii = np.repeat(np.array([v[2] for v in rows.values], dtype=np.float32), lengths)
             labels = ([label for v in rows.values for label in v[3]]
                       if rows.values[0][3] is not None else None)
-            columns = rr.Points2D.columns(positions=positions, colors=colors, radii=radii,
+            columns = rr.Points3D.columns(positions=positions, colors=colors, radii=radii,
                                           labels=labels).partition(lengths)
             rr.send_columns(path, indexes=rows.indexes(), columns=columns, recording=rec)
         if self._arrows.frames:
             rows = self._arrows
-            origins = np.array([v[0] for v in rows.values], dtype=np.float32).reshape(-1, 2)
-            vectors = np.array([v[1] for v in rows.values], dtype=np.float32).reshape(-1, 2)
+            origins = _xyz(np.array([v[0] for v in rows.values], dtype=np.float32))
+            vectors = _xyz(np.array([v[1] for v in rows.values], dtype=np.float32))
             colors = np.tile(np.array(_CURRENT, dtype=np.uint8), (len(origins), 1))
             rr.send_columns("map/heading", indexes=rows.indexes(),
-                            columns=rr.Arrows2D.columns(origins=origins, vectors=vectors,
+                            columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
                                                         colors=colors), recording=rec)
         for path, rows in self._series.items():
             if rows.frames:
@@ -372,13 +429,27 @@ class RerunSink:
                             columns=rr.Image.columns(buffer=buffer, format=[fmt] * (stop - start)))
             start = stop
 
-    def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
-        self.rec.log("map/nodes", rr.Points2D(positions, colors=[_NODE], radii=[0.03]))
+    def _log_graph(self, positions: np.ndarray, edges: np.ndarray,
+                   frame_also: np.ndarray | None = None) -> None:
+        """The whole graph at the current time, and the eye moved to frame it (and
+        ``frame_also``, e.g. the ground truth)."""
+        self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
         if edges.size:
-            self.rec.log("map/springs", rr.LineStrips2D(_strips(positions, edges),
+            self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
                                                         colors=[_SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
+        framed = positions if frame_also is None else np.concatenate(
+            [positions.reshape(-1, 2), np.asarray(frame_also, dtype=np.float32).reshape(-1, 2)])
+        self._log_eye(framed)
+
+    def _log_eye(self, points: np.ndarray) -> None:
+        if not self._eye_static:
+            self.rec.log(MAP_EYE, self._eye_transform(points))
+
+    @staticmethod
+    def _eye_transform(points: np.ndarray) -> rr.Transform3D:
+        return rr.Transform3D(translation=eye_position(points), mat3x3=_EYE_ROTATION)
 
     def warning(self, stamp_ns: int | None, text: str) -> None:
         if self._last_frame >= 0:
@@ -390,15 +461,17 @@ class RerunSink:
         rec = self.rec
         if self._last_frame >= 0:
             self._time(self._last_frame, self._last_stamp)
-        if summary.node_xy is not None and len(summary.node_xy):
-            self._log_graph(np.asarray(summary.node_xy, dtype=np.float32),
-                            np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2))
+        truth = None
         if summary.truth_in_map is not None and summary.node_xy is not None:
-            truth = np.asarray(summary.truth_in_map, dtype=np.float32)
-            nodes = np.asarray(summary.node_xy, dtype=np.float32)
-            rec.log("map/truth", rr.Points2D(truth, colors=[_TRUTH], radii=[0.025]))
-            rec.log("map/truth_links", rr.LineStrips2D(np.stack([nodes, truth], axis=1),
-                                                       colors=[_TRUTH], radii=[0.004]))
+            truth = np.asarray(summary.truth_in_map, dtype=np.float32).reshape(-1, 2)
+            nodes = np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2)
+            rec.log("map/truth", rr.Points3D(_xyz(truth), colors=[_TRUTH], radii=[0.025]))
+            rec.log("map/truth_links", rr.LineStrips3D(
+                np.stack([_xyz(nodes), _xyz(truth)], axis=1), colors=[_TRUTH], radii=[0.004]))
+        if summary.node_xy is not None and len(summary.node_xy):
+            self._log_graph(np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2),
+                            np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2),
+                            frame_also=truth)
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
 

@@ -71,7 +71,8 @@ def test_connect_streams_to_a_running_server() -> None:
         out = subprocess.run([sys.executable, "-m", "appmap", "process",
                               str(DATA / "office.mcap"), "--connect",
                               f"rerun+http://127.0.0.1:{port}/proxy"],
-                             capture_output=True, text=True, timeout=120, env=ENV)
+                             capture_output=True, text=True, timeout=120, env=ENV,
+                             check=False)
         assert out.returncode == 0, out.stderr
     finally:
         server.terminate()

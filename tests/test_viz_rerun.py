@@ -1,11 +1,14 @@
-"""The Rerun recording of a replay: verified by rerun, read back, and made in strict mode."""
+"""The Rerun recording of a replay: verified by rerun, read back, and made in strict mode;
+the map is shown upright (+y up, not mirrored) in true map coordinates."""
 
 from __future__ import annotations
 
+import math
 import subprocess
 from collections import Counter, defaultdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
@@ -21,30 +24,35 @@ FRAMES = 48
 PER_FRAME = {  # entity -> archetype, one row per frame
     "/camera/raw": "Image", "/camera/panorama": "Image", "/camera/filtered": "Image",
     "/descriptor/magnitude": "Image", "/descriptor/phase": "Image",
-    "/map/current": "Points2D",
+    "/map/current": "Points3D",
 }
 PER_MATCH = {  # one row per frame that had an earlier node to match (all but the first)
-    "/map/candidates": "Points2D", "/map/heading": "Arrows2D",
+    "/map/candidates": "Points3D", "/map/heading": "Arrows3D",
     "/descriptor/distance/best": "Scalars", "/errors/position_m": "Scalars",
     "/errors/heading_deg": "Scalars",
 }
-PRESENT = {"/map/nodes": "Points2D", "/map/springs": "LineStrips2D", "/map/truth": "Points2D",
-           "/map/truth_links": "LineStrips2D", "/log": "TextLog",
+PRESENT = {"/map/nodes": "Points3D", "/map/springs": "LineStrips3D", "/map/truth": "Points3D",
+           "/map/truth_links": "LineStrips3D", "/map/eye": "Transform3D", "/log": "TextLog",
            "/timing/unwarp_ms": "Scalars", "/timing/map_ms": "Scalars",
            "/map/energy/final": "Scalars"}
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
+def replay(tmp_path_factory):
     path = tmp_path_factory.mktemp("rrd") / "office.rrd"
     rr.set_strict_mode(True)  # misuse of the SDK raises instead of warning
     try:
         sink = RerunSink("office", rrd=str(path))
-        run(OFFICE, load_config(), sink=sink)
+        result = run(OFFICE, load_config(), sink=sink)
         sink.close()
     finally:
         rr.set_strict_mode(False)
-    return path
+    return path, result
+
+
+@pytest.fixture(scope="module")
+def recording(replay) -> Path:
+    return replay[0]
 
 
 def _rows(path: Path) -> tuple[Counter, dict[str, set[str]]]:
@@ -61,7 +69,8 @@ def _rows(path: Path) -> tuple[Counter, dict[str, set[str]]]:
 
 def test_rrd_verifies(recording: Path) -> None:
     out = subprocess.run([rerun_cli(), "rrd", "verify", str(recording)], capture_output=True,
-                         text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
+                         text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"},
+                         check=False)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -96,3 +105,82 @@ def test_embedded_log_shares_the_time_axis(tmp_path) -> None:
     assert rows["/camera/omni/image_raw"] == FRAMES  # the raw topic, as recorded
     assert "message_log_time" in timelines["/camera/omni/image_raw"]
     assert "message_log_time" in timelines["/camera/panorama"]
+
+
+def _latest(path: Path, entity: str, component: str):
+    """The value of ``component`` (e.g. ``"Points3D:positions"``) on ``entity``: the static
+    one, or else the one at the highest ``frame``."""
+    best = None
+    for chunk in RrdReader(path).store().stream():
+        if str(chunk.entity_path) != entity:
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names:
+            continue
+        values = batch.column(component).to_pylist()
+        frames = (batch.column("frame").to_pylist() if "frame" in batch.schema.names
+                  else [math.inf] * len(values))
+        for frame, value in zip(frames, values):
+            if value is not None and (best is None or frame >= best[0]):
+                best = (frame, value)
+    assert best is not None, (entity, component)
+    return best[1]
+
+
+def _map_view(path: Path) -> dict[str, list]:
+    """The blueprint components of the view named Map, by name."""
+    reader = RrdReader(path)
+    found: dict[str, dict[str, list]] = defaultdict(dict)
+    for chunk in reader.store(store=reader.blueprints()[0]).stream():
+        entity = str(chunk.entity_path)
+        view = "/".join(entity.split("/")[:3])  # /view/<id>[/<property>]
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:
+                found[view][name] = batch.column(name).to_pylist()[-1]
+    views = [v for v in found.values() if v.get("ViewBlueprint:display_name") == ["Map"]]
+    assert len(views) == 1, "no single view named Map in the blueprint"
+    return views[0]
+
+
+def test_map_is_upright_in_true_coordinates(replay) -> None:
+    """The Map view shows +x right and +y up (a 2-D view would draw +y down, mirroring the
+    map), the whole map in view, and the map data in its own coordinates (not negated)."""
+    path, result = replay
+    # a 3-D view of the map frame, z up and right-handed, looking through map/eye
+    view = _map_view(path)
+    assert view["ViewBlueprint:class_identifier"] == ["3D"]
+    assert view["ViewBlueprint:space_origin"] == ["map"]
+    assert view["EyeControls3D:tracking_entity"] == ["map/eye"]
+    z_up = rr.components.ViewCoordinatesBatch(rr.ViewCoordinates.RIGHT_HAND_Z_UP)
+    assert _latest(path, "/map", "ViewCoordinates:xyz") == z_up.as_arrow_array().to_pylist()
+
+    # the final map as logged is the run's map, at z = 0, y not flipped
+    nodes = np.asarray(_latest(path, "/map/nodes", "Points3D:positions"))
+    expected = np.asarray(result.summary.node_xy, dtype=np.float32)
+    np.testing.assert_allclose(nodes[:, :2], expected, atol=1e-6)
+    assert np.all(nodes[:, 2] == 0.0)
+    assert nodes[0, 1] < 0.3 and nodes[-1, 1] > 3.0  # the serpentine starts at y = 0, goes up
+
+    # project the nodes through the eye: camera axes (right, down, forward) in the map frame
+    eye_xyz = _latest(path, "/map/eye", "Pinhole:camera_xyz")
+    assert eye_xyz == rr.components.ViewCoordinatesBatch(
+        rr.ViewCoordinates.RDF).as_arrow_array().to_pylist()
+    rotation = np.asarray(_latest(path, "/map/eye", "Transform3D:mat3x3")).reshape(3, 3).T
+    origin = np.asarray(_latest(path, "/map/eye", "Transform3D:translation")).reshape(3)
+    camera = (nodes - origin) @ rotation  # rows: (right, down, forward) per node
+    assert np.all(camera[:, 2] > 0), "map behind the eye"
+    screen_right, screen_up = camera[:, 0] / camera[:, 2], -camera[:, 1] / camera[:, 2]
+    # along the map's axes: +x goes right on screen, +y goes up (a mirror flips one of them)
+    assert np.corrcoef(nodes[:, 0], screen_right)[0, 1] > 0.99
+    assert np.corrcoef(nodes[:, 1], screen_up)[0, 1] > 0.99
+    assert np.linalg.det(rotation) > 0
+    # and every node is inside the vertical field of view (a square's worth of it)
+    focal = _latest(path, "/map/eye", "Pinhole:image_from_camera")[0][0]
+    height = _latest(path, "/map/eye", "Pinhole:resolution")[0][1]
+    half_fov = (height / 2) / focal
+    assert np.all(np.abs(screen_right) < half_fov) and np.all(np.abs(screen_up) < half_fov)
+
+    # the heading arrows lie on the floor
+    vectors = np.asarray(_latest(path, "/map/heading", "Arrows3D:vectors"))
+    assert np.all(vectors[:, 2] == 0.0) and np.all(np.hypot(vectors[:, 0], vectors[:, 1]) > 0)
