@@ -23,8 +23,8 @@ entities are 3-D (``Points3D``, ``LineStrips3D``, ``Arrows3D``) at z = 0 under
 so hovering shows map coordinates). The Map view looks at them through ``map/eye``, a pinhole
 camera above the map looking down -z with +y up on screen, which the view tracks
 (``EyeControls3D(tracking_entity=...)``); it is moved with every logged graph so that the whole
-map (and the ground truth) stays framed as it grows. Dragging in the view takes over the eye;
-"reset view" returns to the tracked one.
+map (and the ground truth) stays framed as it grows (over a reference map it stays put).
+Dragging in the view takes the eye over from ``map/eye``.
 
 Per-frame rows and time series are collected for a few frames and sent as columns
 (``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
@@ -173,14 +173,13 @@ def eye_position(points: np.ndarray, fov_y: float = _EYE_FOV_Y,
     """Where ``map/eye`` goes to frame ``points`` (n, 2) from above: (x, y, height) over the
     centre of their bounding box, high enough that the larger side plus a margin fits the
     vertical field of view (the Map view is about as wide as high, or wider)."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    points = points[np.isfinite(points).all(axis=1)]
+    points = np.asarray(points).reshape(-1, 2)
     if not len(points):
-        points = np.zeros((1, 2))
-    lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
-    half = max(float(np.max(hi - lo)) / 2.0, 0.5)
-    centre = (lo + hi) / 2.0
-    return np.array([centre[0], centre[1], half / math.tan(fov_y / 2.0)], dtype=np.float32)
+        points = np.zeros((1, 2), dtype=np.float32)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    half = max(float(max(hi[0] - lo[0], hi[1] - lo[1])) / 2.0 + margin, 0.5)
+    return np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0,
+                     half / math.tan(fov_y / 2.0)], dtype=np.float32)
 
 
 class _Rows:
@@ -265,6 +264,7 @@ class RerunSink:
         self._images: dict[str, _Rows] = defaultdict(_Rows)
         self._points: dict[str, _Rows] = defaultdict(_Rows)   # (positions, colour, radius, labels)
         self._arrows = _Rows()                                 # map/heading: (origin, vector)
+        self._eyes = _Rows()                                   # map/eye: its position
         self._series: dict[str, _Rows] = defaultdict(_Rows)
         self._pending = 0
         self._flushed_at = time.monotonic()
@@ -355,6 +355,8 @@ class RerunSink:
                 self._map_logged_at = index
                 self._time(index, stamp)
                 self._log_graph(positions, np.asarray(snap.edges).reshape(-1, 2))
+                if not self._eye_static:
+                    self._eyes.add(index, stamp, eye_position(positions))
             if n:
                 self._points["map/current"].add(
                     index, stamp, (positions[snap.new_node][None], _CURRENT, 0.06, None))
@@ -397,6 +399,12 @@ class RerunSink:
             rr.send_columns("map/heading", indexes=rows.indexes(),
                             columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
                                                         colors=colors), recording=rec)
+        if self._eyes.frames:
+            rows = self._eyes
+            rr.send_columns(MAP_EYE, indexes=rows.indexes(), recording=rec,
+                            columns=rr.Transform3D.columns(
+                                translation=np.array(rows.values, dtype=np.float32),
+                                mat3x3=np.tile(_EYE_ROTATION, (len(rows.frames), 1, 1))))
         for path, rows in self._series.items():
             if rows.frames:
                 rr.send_columns(path, indexes=rows.indexes(), recording=rec,
@@ -405,6 +413,7 @@ class RerunSink:
         self._images.clear()
         self._points.clear()
         self._arrows = _Rows()
+        self._eyes = _Rows()
         self._series.clear()
         self._pending = 0
         self._flushed_at = time.monotonic()
@@ -429,23 +438,14 @@ class RerunSink:
                             columns=rr.Image.columns(buffer=buffer, format=[fmt] * (stop - start)))
             start = stop
 
-    def _log_graph(self, positions: np.ndarray, edges: np.ndarray,
-                   frame_also: np.ndarray | None = None) -> None:
-        """The whole graph at the current time, and the eye moved to frame it (and
-        ``frame_also``, e.g. the ground truth)."""
+    def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
+        """The whole graph at the current time (the eye is moved apart)."""
         self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
         if edges.size:
             self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
                                                         colors=[_SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
-        framed = positions if frame_also is None else np.concatenate(
-            [positions.reshape(-1, 2), np.asarray(frame_also, dtype=np.float32).reshape(-1, 2)])
-        self._log_eye(framed)
-
-    def _log_eye(self, points: np.ndarray) -> None:
-        if not self._eye_static:
-            self.rec.log(MAP_EYE, self._eye_transform(points))
 
     @staticmethod
     def _eye_transform(points: np.ndarray) -> rr.Transform3D:
@@ -469,9 +469,11 @@ class RerunSink:
             rec.log("map/truth_links", rr.LineStrips3D(
                 np.stack([_xyz(nodes), _xyz(truth)], axis=1), colors=[_TRUTH], radii=[0.004]))
         if summary.node_xy is not None and len(summary.node_xy):
-            self._log_graph(np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2),
-                            np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2),
-                            frame_also=truth)
+            nodes = np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2)
+            self._log_graph(nodes, np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2))
+            if not self._eye_static:  # frame the final map and its ground truth
+                framed = nodes if truth is None else np.concatenate([nodes, truth])
+                rec.log(MAP_EYE, self._eye_transform(framed))
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
 
