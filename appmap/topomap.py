@@ -262,6 +262,8 @@ class MapParams:
     linear_range: float = 1.5
     bias_range: float = 0.1
     loop_floor: int = 10
+    loop_lift: int = 4
+    lift_margin: float = 1.0
     local_turns: bool = False
     geodesic_hops: int = 0
     geodesic_active: int = 16
@@ -372,6 +374,9 @@ class MapUpdate:
         object.__setattr__(self, "energy", readonly(np.asarray(self.energy, dtype=np.float64)))
         object.__setattr__(self, "removed", readonly(
             np.asarray(self.removed, dtype=np.int64).reshape(-1, 2)))
+
+
+_DEBUG = False
 
 
 class _Ring:
@@ -523,6 +528,7 @@ class TopologicalMap:
         self._travel = np.zeros(0)  # odometry path length from the start of t's chain
         self._bias = 0.0  # estimated odometry heading bias, rad per metre
         self._floor = -1.0  # fitted loop-closure floor, fraction of a step's distance (<0: none)
+        self._lift = 0.0  # fitted loop-closure minimum rest length, fraction of a step (0: none)
         self._stamps = np.zeros(0, np.int64)
         self._link = np.zeros(0, bool)  # node t has an odometry spring to t - 1
         self._chain = np.zeros(0, np.int64)  # first node of t's odometry chain
@@ -625,7 +631,8 @@ class TopologicalMap:
         d, m = self._d_step.median(), self._m_step.median()
         return (d, m) if d > 0 and m > 0 else None
 
-    def _rest(self, distance, floor: float | None = None) -> np.ndarray:
+    def _rest(self, distance, floor: float | None = None,
+              lift: float | None = None) -> np.ndarray:
         """Rest length of appearance springs: the calibrated metres, capped at one typical
         step when ``linear_range`` gates them (the curve is only trusted that far), and below
         one step at most the line from the loop-closure floor (``floor``, a fraction of the
@@ -638,6 +645,9 @@ class TopologicalMap:
             floor = self._floor if floor is None else floor
             if floor >= 0:
                 out = np.minimum(out, self._floor_line(distance, floor, scale))
+            lift = self._lift if lift is None else lift
+            if lift > 0:
+                out = np.maximum(out, lift * scale[1])
         return out
 
     @staticmethod
@@ -1130,8 +1140,13 @@ class TopologicalMap:
         scale = self._step_scale()
         if i.size >= 10 and scale is not None:
             dist = self._dist[app[same]]
-            floors = np.concatenate([[-1.0], np.arange(p.loop_floor) / max(p.loop_floor, 1)])
-            rests = np.stack([self._rest(dist, floor=float(f)) for f in floors])
+            floors = np.concatenate([[-1.0], np.arange(p.loop_floor) / max(p.loop_floor, 1),
+                                     np.full(p.loop_lift, -1.0)])
+            lifts = np.concatenate([np.zeros(1 + p.loop_floor),
+                                    np.arange(1, p.loop_lift + 1) / max(p.loop_lift, 1)])
+            rests = np.stack([self._rest(dist, floor=float(f), lift=float(g))
+                              for f, g in zip(floors, lifts)])
+            penalty = np.where(lifts > 0, p.lift_margin, 0.0)
             sigma = 0.5 * scale[1]
             lo = int(min(i.min(), j.min()))
             travel = self._travel[lo:n]
@@ -1148,9 +1163,9 @@ class TopologicalMap:
                 return np.log1p(r * r).sum(axis=2)
 
             def best(biases: np.ndarray) -> tuple[float, float]:
-                c = cost(biases)  # floor-major: on a tie the calibrated curve and then the
-                at = np.unravel_index(int(np.argmin(c)), c.shape)  # lower floor win
-                return float(floors[at[0]]), float(biases[at[1]])
+                c = cost(biases) + penalty[:, None]  # model-major: on a tie the calibrated
+                at = np.unravel_index(int(np.argmin(c)), c.shape)  # curve, the lower floor win
+                return at[0], float(biases[at[1]])
 
             if p.heading_bias:
                 grid = np.linspace(-p.bias_range, p.bias_range, 41)
@@ -1160,7 +1175,14 @@ class TopologicalMap:
                 grid = np.append(fine, bias)
             else:
                 grid = np.array([self._bias])
-            self._floor, self._bias = best(grid)
+            model, self._bias = best(grid)
+            if _DEBUG:
+                c = cost(grid).min(axis=1)
+                base = c[0]; fl = c[1:1 + p.loop_floor].min() if p.loop_floor else np.inf
+                li = c[1 + p.loop_floor:].min() if p.loop_lift else np.inf
+                print(f"DBG n={n} c={i.size} calib={base:.2f} floor={fl - base:+.2f} "
+                      f"lift={li - base:+.2f} pick={model} bias={self._bias:+.4f}")
+            self._floor, self._lift = float(floors[model]), float(lifts[model])
         if not p.heading_bias:
             return
         # corrected odometry: each chain restarts at its first odometry position
