@@ -178,6 +178,22 @@ class MapParams:
         step distance ``D1`` at most ``step * (D - f D1) / (D1 - f D1)`` (0 below the floor);
         the fit keeps the calibrated curve unless a floor lets the corrected odometry keep
         the closures at their rest lengths better (see ``TopologicalMap._estimate_bias``).
+    loop_lift : int
+        With odometry, candidate minimum rest lengths of loop closures, fitted with the
+        heading bias and the floor at each global pass (0: none): ``g = 1 / loop_lift, ...,
+        1`` of the typical odometry step. The converse of ``loop_floor``: where descriptor
+        distances of one step vary a lot along a drive (kitchen: 180-710 for 0.1 m) and
+        saturate within a step, the calibration's extrapolation below its first bin is zero
+        for about half of the true one-step closures; such rest lengths pull the rows of a
+        serpentine together and the bias fit off (kitchen: 0.034 rad/m against the
+        simulator's 0.017). Candidate ``g`` makes every closure's rest length at least
+        ``g`` steps.
+    lift_margin : float
+        A lifted rest-length model is chosen only when its robust cost is below the best of
+        the calibrated curve and the floors by more than this (Cauchy cost units, about one
+        closure at its scale): on grids with a few slightly short closures the lift gains
+        0.0-0.2 and only moves the bias within the heading noise; where the calibration is
+        wrong it gains 5-40.
     local_turns : bool
         Rotate each odometry step by the local odometry-to-map rotation estimated from the
         layout (lets strong appearance springs bend the odometry path); False keeps the steps
@@ -262,7 +278,7 @@ class MapParams:
     linear_range: float = 1.5
     bias_range: float = 0.1
     loop_floor: int = 10
-    loop_lift: int = 4
+    loop_lift: int = 1
     lift_margin: float = 1.0
     local_turns: bool = False
     geodesic_hops: int = 0
@@ -317,6 +333,9 @@ class MapParams:
         if self.loop_k < 0 or self.loop_exclude < 0 or self.loop_floor < 0:
             raise ConfigError(f"map parameters loop_k, loop_exclude and loop_floor must be >= 0, "
                               f"got {self.loop_k}, {self.loop_exclude}, {self.loop_floor}")
+        if self.loop_lift < 0 or not self.lift_margin >= 0:
+            raise ConfigError(f"map parameters loop_lift and lift_margin must be >= 0, "
+                              f"got {self.loop_lift}, {self.lift_margin}")
         if self.hops < 0 or self.global_period < 0 or self.global_growth < 0 or self.min_move < 0:
             raise ConfigError("map parameters hops, global_period, global_growth and min_move "
                               f"must be >= 0, got {self.hops}, {self.global_period}, "
@@ -374,9 +393,6 @@ class MapUpdate:
         object.__setattr__(self, "energy", readonly(np.asarray(self.energy, dtype=np.float64)))
         object.__setattr__(self, "removed", readonly(
             np.asarray(self.removed, dtype=np.int64).reshape(-1, 2)))
-
-
-_DEBUG = False
 
 
 class _Ring:
@@ -637,7 +653,8 @@ class TopologicalMap:
         step when ``linear_range`` gates them (the curve is only trusted that far), and below
         one step at most the line from the loop-closure floor (``floor``, a fraction of the
         typical step's descriptor distance; the fitted one when None, negative: none) to the
-        typical step."""
+        typical step, and then at least ``lift`` typical steps (the fitted one when None, 0:
+        none; see ``MapParams.loop_lift``)."""
         out = self._metres(distance)
         scale = self._step_scale()
         if scale is not None and math.isfinite(self.params.linear_range):
@@ -1125,9 +1142,16 @@ class TopologicalMap:
         fraction of a step, and rest lengths that are too long would make the fit prefer a
         bias that spreads revisits apart.
 
-        With fewer than ten loop closures the bias and floor are left as they are. Then the
+        With ``loop_lift`` the candidates also include rest lengths of at least ``g`` typical
+        steps (see :attr:`MapParams.loop_lift`), chosen only when they cost ``lift_margin``
+        less than the best of the others: where the calibrated curve makes true one-step
+        closures zero long, no bias keeps them at their rest lengths, they cost about as much
+        whatever the bias (flattening the cost) and pull the fit towards the bias that brings
+        adjacent passes closest.
+
+        With fewer than ten loop closures the bias, floor and lift are left as they are. Then the
         corrected odometry and the odometry springs' steps are recomputed (without
-        ``heading_bias`` only the floor is fitted, and nothing else changes).
+        ``heading_bias`` only the floor and lift are fitted, and nothing else changes).
         """
         n, p = self._n, self.params
         link = self._link[:n]
@@ -1176,12 +1200,6 @@ class TopologicalMap:
             else:
                 grid = np.array([self._bias])
             model, self._bias = best(grid)
-            if _DEBUG:
-                c = cost(grid).min(axis=1)
-                base = c[0]; fl = c[1:1 + p.loop_floor].min() if p.loop_floor else np.inf
-                li = c[1 + p.loop_floor:].min() if p.loop_lift else np.inf
-                print(f"DBG n={n} c={i.size} calib={base:.2f} floor={fl - base:+.2f} "
-                      f"lift={li - base:+.2f} pick={model} bias={self._bias:+.4f}")
             self._floor, self._lift = float(floors[model]), float(lifts[model])
         if not p.heading_bias:
             return
@@ -1248,7 +1266,7 @@ class TopologicalMap:
     def _global_pass(self) -> tuple[int, bool]:
         self._since_global = 0
         steps, diverged = 0, False
-        if ((self.params.heading_bias or self.params.loop_floor)
+        if ((self.params.heading_bias or self.params.loop_floor or self.params.loop_lift)
                 and self._link[: self._n].any()):
             self._estimate_bias()
         if not self.params.use_odometry and self.params.landmarks:

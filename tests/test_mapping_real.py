@@ -81,6 +81,25 @@ def test_map_with_odometry_beats_dead_reckoning_on_a_random_walk(tmp_path):
     assert quality.neighbours > dead.neighbours
 
 
+def test_map_with_odometry_beats_dead_reckoning_where_descriptors_saturate(tmp_path):
+    """kitchen: one-step descriptor distances vary 180-710 along the drive and saturate within
+    a step, so the calibrated curve makes about half of the true one-step loop closures zero
+    long. Before the lifted rest lengths were fitted with the heading bias (docs/mapping.md)
+    the bias fit wandered over the passes (0.000, 0.036, 0.040, 0.011, 0.034 rad/m against
+    the simulator's 0.017) and the map ended at 0.0053 / 0.993, worse than dead reckoning."""
+    from appmap.replay import Replay
+    log = tmp_path / "kitchen.mcap"
+    record_sim(SimOptions(set_name="kitchen"), log)
+    replay = Replay(log)
+    odom = np.array([f.odom.xy for f in replay])
+    truth = np.array([(f.truth.x, f.truth.y) for f in replay])
+    dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
+    quality, _, _, _ = _quality(log, True)
+    # measured: map 0.0018 / 1.000, dead reckoning 0.0022 / 1.000
+    assert quality.disparity <= 0.005 and quality.neighbours >= 0.95
+    assert quality.disparity < dead.disparity
+
+
 def test_appearance_only_map_is_finite_and_connected(hall_log):
     quality, _, _, summary = _quality(hall_log, False)
     assert np.all(np.isfinite(summary.node_xy))

@@ -239,6 +239,10 @@ def test_params_from_plain_values():
     with pytest.raises(ConfigError):
         MapParams(loop_floor=-1)
     with pytest.raises(ConfigError):
+        MapParams(loop_lift=-1)
+    with pytest.raises(ConfigError):
+        MapParams(lift_margin=float("nan"))
+    with pytest.raises(ConfigError):
         MapParams(landmarks=2)
 
 
