@@ -965,12 +965,12 @@ class TopologicalMap:
         of the nodes ``rev``, and remove the springs to the nodes they no longer count (see
         ``MapParams.knn_graph``); returns the removed pairs."""
         count = min(self.params.k, self.params.short_k)
-        for s in added:
-            if self._kind[s] == _APPEARANCE:
-                i, j = int(self._si[s]), int(self._sj[s])
-                self._pair[(min(i, j) << 32) | max(i, j)] = int(s)
-                if near.size and j == near[0]:
-                    self._anchor.add(int(s))
+        short = [int(s) for s in added if self._kind[s] == _APPEARANCE]
+        for s in short:
+            i, j = int(self._si[s]), int(self._sj[s])
+            self._pair[(min(i, j) << 32) | max(i, j)] = s
+        if short:  # the closest of them ties t to the map for good: the graph stays connected
+            self._anchor.add(min(short, key=lambda s: self._dist[s]))
         self._knn.append([(float(d), int(u)) for d, u in zip(near_d, near)])
         self._kth[t] = near_d[count - 1] if near_d.shape[0] >= count else math.inf
         removed = []

@@ -300,3 +300,16 @@ def test_finish_runs_one_last_global_pass():
     assert update is not None and update.global_pass and update.node == len(xy) - 1
     assert tmap.finish() is None  # nothing inserted since
     assert TopologicalMap().finish() is None
+
+
+def test_knn_graph_stays_connected_under_a_tight_threshold():
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    rng = np.random.default_rng(7)
+    xy = rng.uniform(0.0, 3.0, (120, 2))
+    tmap = build(fourier_features(xy, seed=7), None,
+                 MapParams(use_odometry=False, threshold=1.0))  # below most 4th neighbours
+    e = tmap.edges
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(xy), len(xy)))
+    assert connected_components(graph, directed=False)[0] == 1
+    assert np.all(np.isfinite(tmap.positions))
