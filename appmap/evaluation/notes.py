@@ -237,13 +237,15 @@ def _mapping_notes(doc: dict) -> list[str]:
            "are far from the grid's shape (disparity about 0.6), and the long corridors are "
            "repetitive. The seed judged its maps by eye on the office set; here the fold "
            "verdict is automatic (more than 10% of the particles whose layout neighbours are "
-           "not within three spring hops)." if incr_fold == 0 else
+           "not within two spring hops)." if incr_fold == 0 else
            "), but they are not always correct as in the seed: `detect_folds` flags "
            f"{_pct(incr_fold)} of them. On the 50 cm sets (lab2, office) appearance changes "
            "completely between neighbours, so descriptor distance says little about metric "
            "distance, and the long corridors are repetitive. The seed judged its maps by eye "
            "on the office set; here the verdict is automatic and strict (more than 10% of "
-           "the particles whose layout neighbours are not within three spring hops)."),
+           "the particles whose layout neighbours are not within two spring hops), the more "
+           "so as the incremental map's springs are the 4-nearest-neighbour graph, sparser "
+           "than the batch map's 8 (its landmark springs are not counted)."),
     ]
 
 
