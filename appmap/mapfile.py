@@ -3,6 +3,9 @@
 A map records the parameters that made it (working size, filter, descriptor and its
 parameters) so that a query made with other parameters is refused rather than silently
 compared against incompatible descriptors.
+
+Arrays added to the format later are optional, so older files of the same version still load:
+``headings`` (node headings in the map frame) reads as NaN where a file has none.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ class MapData:
     edges : (m, 2) int64 node index pairs
     truth : (n, 3) float64 ground-truth x, y, yaw per node (NaN where unknown)
     state : descriptor arrays learned by fitting (rotational PCA basis), by name
+    headings : (n,) float64 node headings in the map frame, rad (NaN where unknown: maps built
+        without odometry, or files saved before headings were stored); None means all NaN
     """
 
     params: dict[str, Any]
@@ -51,6 +56,15 @@ class MapData:
     edges: np.ndarray
     truth: np.ndarray
     state: dict[str, np.ndarray] = field(default_factory=dict)
+    headings: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.stamps_ns)
+        headings = (np.full(n, np.nan) if self.headings is None
+                    else np.asarray(self.headings, dtype=np.float64).reshape(-1))
+        if headings.shape != (n,):
+            raise ValueError(f"headings has {headings.size} values for {n} nodes")
+        object.__setattr__(self, "headings", headings)
 
     def __len__(self) -> int:
         return len(self.stamps_ns)
@@ -89,6 +103,7 @@ def save_map(path: str | Path, data: MapData) -> None:
         "xy": np.asarray(data.xy, dtype=np.float64),
         "edges": np.asarray(data.edges, dtype=np.int64).reshape(-1, 2),
         "truth": np.asarray(data.truth, dtype=np.float64).reshape(-1, 3),
+        "headings": np.asarray(data.headings, dtype=np.float64),
     }
     for name, value in data.state.items():
         arrays[f"state.{name}"] = np.ascontiguousarray(value)
@@ -144,6 +159,8 @@ def load_map(path: str | Path) -> MapData:
         (arrays["xy"].shape == (n, 2), "xy"),
         (arrays["truth"].shape == (n, 3), "truth"),
         (arrays["edges"].ndim == 2 and arrays["edges"].shape[1] == 2, "edges"),
+        ("headings" not in arrays or (arrays["headings"].shape == (n,)
+                                      and arrays["headings"].dtype.kind == "f"), "headings"),
     ]
     bad = [name for ok, name in checks if not ok]
     if bad:
@@ -156,4 +173,5 @@ def load_map(path: str | Path) -> MapData:
     state = {k.removeprefix("state."): v for k, v in arrays.items() if k.startswith("state.")}
     return MapData(params=header.get("params", {}), position=arrays["position"],
                    orientation=arrays["orientation"], stamps_ns=arrays["stamps_ns"],
-                   xy=arrays["xy"], edges=edges, truth=arrays["truth"], state=state)
+                   xy=arrays["xy"], edges=edges, truth=arrays["truth"], state=state,
+                   headings=arrays.get("headings"))

@@ -181,10 +181,10 @@ class Pipeline:
 
         snapshot = None
         if self.map is not None:
-            odom_xy = None
+            odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
-                odom_xy = frame.odom.xy
-            update = self.map.update(position, odom_xy, frame.stamp_ns)
+                odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
+            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw)
             self.store.add(position, orientation, frame.stamp_ns)
             self.truths.add(frame.truth)
             self._edges.remove(update.removed)
@@ -194,11 +194,19 @@ class Pipeline:
                                    folded=update.folded)
             timings["map"] = time.perf_counter() - t4
 
+        map_heading = None
+        if localization is not None and localization.best is not None:
+            best = localization.best
+            node_heading = float(self.node_headings()[best.node])
+            if math.isfinite(node_heading):
+                # heading_rad is the frame's yaw less the node's (see head_err above)
+                map_heading = math.remainder(node_heading + best.heading_rad, 2 * math.pi)
+
         result = FrameResult(frame=frame, panorama=panorama, filtered=filtered,
                              position=position, orientation=orientation,
                              localization=localization, map=snapshot, timings_s=timings,
                              best_truth=best_truth, position_error_m=pos_err,
-                             heading_error_deg=head_err)
+                             heading_error_deg=head_err, map_heading_rad=map_heading)
         self.sink.frame(result)
         return result
 
@@ -218,6 +226,12 @@ class Pipeline:
             return np.asarray(self.map.edges, dtype=np.int64).reshape(-1, 2)
         return np.asarray(self.reference.edges)
 
+    def node_headings(self) -> np.ndarray:
+        """(n,) node headings in the map frame, rad (NaN where unknown)."""
+        if self.map is not None:
+            return np.asarray(self.map.headings, dtype=np.float64)
+        return np.asarray(self.reference.headings, dtype=np.float64)
+
     def node_truth(self) -> np.ndarray:
         return self.truths.values.reshape(-1, 3)
 
@@ -229,4 +243,4 @@ class Pipeline:
                        orientation=self.store.orientation.copy(),
                        stamps_ns=self.store.stamps_ns.copy(), xy=self.node_xy(),
                        edges=self.node_edges(), truth=self.node_truth(),
-                       state=self.descriptor.state())
+                       state=self.descriptor.state(), headings=self.node_headings())

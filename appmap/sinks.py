@@ -46,6 +46,9 @@ class FrameResult:
     best_truth: Pose2D | None = None
     position_error_m: float | None = None
     heading_error_deg: float | None = None
+    #: the frame's heading in the map frame, rad: its best node's heading in the map frame
+    #: plus the frame's heading relative to that node (None where the node's is unknown)
+    map_heading_rad: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -540,6 +540,7 @@ class TopologicalMap:
         self._sq = np.zeros(0, np.float32)
         self._pos = np.zeros(0, np.complex128)
         self._odom = np.zeros(0, np.complex128)  # odometry as given (NaN: none)
+        self._yaw = np.zeros(0)  # odometry yaw as given, rad (NaN: none)
         self._codom = np.zeros(0, np.complex128)  # odometry with the heading bias removed
         self._travel = np.zeros(0)  # odometry path length from the start of t's chain
         self._bias = 0.0  # estimated odometry heading bias, rad per metre
@@ -597,6 +598,24 @@ class TopologicalMap:
         a, b = self._si[alive], self._sj[alive]
         pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0)
         return readonly(pairs)
+
+    @property
+    def headings(self) -> np.ndarray:
+        """(n,) float64 node headings in the map frame, rad in [-pi, pi): the odometry yaw
+        less the heading bias over the node's travel along its chain (the map lays the nodes
+        out in the bias-corrected odometry frame, see :meth:`_estimate_bias`; with
+        ``local_turns`` also turned by the rotation of the node's odometry spring). NaN where
+        unknown: no odometry position or yaw (an appearance-only map's frame is arbitrary up
+        to a rotation and a reflection), or with ``local_turns`` no odometry spring. Computed
+        from the current bias when asked."""
+        n = self._n
+        yaw = self._yaw[:n] - self._bias * self._travel[:n]
+        if self.params.local_turns:
+            spring = self._odo_spring[:n]
+            turn = np.full(n, math.nan)
+            turn[spring >= 0] = np.angle(self._turn[spring[spring >= 0]])
+            yaw = yaw + turn
+        return readonly(np.remainder(yaw + math.pi, 2 * math.pi) - math.pi)
 
     @property
     def stamps_ns(self) -> np.ndarray:
@@ -741,7 +760,7 @@ class TopologicalMap:
 
     # -- the verb
     def update(self, descriptor: np.ndarray, odom_xy: np.ndarray | None = None,
-               stamp_ns: int = 0) -> MapUpdate:
+               stamp_ns: int = 0, odom_yaw: float | None = None) -> MapUpdate:
         """Insert the node of one frame and relax the map around it.
 
         Parameters
@@ -753,6 +772,9 @@ class TopologicalMap:
             ``params.use_odometry`` is False.
         stamp_ns : int
             Log time of the frame, nanoseconds.
+        odom_yaw : float or None
+            Odometry yaw of the frame, rad, in the odometry frame (only for :attr:`headings`;
+            ignored without ``odom_xy``).
 
         Returns
         -------
@@ -782,6 +804,8 @@ class TopologicalMap:
         self._sq[t] = float(q64 @ q64)
         self._stamps[t] = int(stamp_ns)
         self._odom[t] = complex(math.nan, math.nan) if odom is None else odom
+        self._yaw[t] = (float(odom_yaw) if odom is not None and odom_yaw is not None
+                        else math.nan)
 
         # nearest nodes in descriptor space
         knn = not p.use_odometry and p.knn_graph
@@ -929,7 +953,7 @@ class TopologicalMap:
         if size <= self._pos.shape[0]:
             return
         for name in ("_desc", "_sq", "_pos", "_odom", "_codom", "_travel", "_stamps", "_link",
-                     "_chain", "_local", "_odo_spring", "_kth"):
+                     "_chain", "_local", "_odo_spring", "_kth", "_yaw"):
             setattr(self, name, _grow(getattr(self, name), size))
 
     def _nearest(self, t: int, q: np.ndarray, q64: np.ndarray

@@ -7,7 +7,8 @@ tree that mirrors the stages::
     descriptor/magnitude, descriptor/phase             the descriptor as images
     descriptor/distance/best, .../second               distance to the best two nodes
     map                                                the map frame (RIGHT_HAND_Z_UP, metres)
-    map/nodes, map/springs, map/current, map/heading   the spring graph in the map frame
+    map/nodes, map/springs, map/current                the spring graph in the map frame
+    map/heading                                        the frame's heading in the map frame
     map/candidates                                     the top-k nodes of the frame
     map/truth, map/truth_links                         ground truth after similarity alignment
     map/eye                                            the Map view's top-down viewpoint
@@ -25,6 +26,14 @@ camera above the map looking down -z with +y up on screen, which the view tracks
 (``EyeControls3D(tracking_entity=...)``); it is moved with every logged graph so that the whole
 map (and the ground truth) stays framed as it grows (over a reference map it stays put).
 Dragging in the view takes the eye over from ``map/eye``.
+
+``map/heading`` is an arrow at the frame's best node pointing the way the frame faces in the
+map frame (``FrameResult.map_heading_rad``): the node's heading in the map frame (with
+odometry, its bias-corrected odometry yaw; ``TopologicalMap.headings``, ``MapData.headings``)
+plus the frame's heading relative to the node from the descriptors. It is not drawn where the
+node's heading is unknown: an appearance-only map (its frame is arbitrary up to a rotation and
+a reflection), a map file saved without headings, nodes without odometry; once an arrow was
+drawn, such a frame logs an empty one so that no earlier arrow stays on screen.
 
 Per-frame rows and time series are collected for a few frames and sent as columns
 (``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
@@ -263,7 +272,8 @@ class RerunSink:
         self.flush_s = float(flush_s)
         self._images: dict[str, _Rows] = defaultdict(_Rows)
         self._points: dict[str, _Rows] = defaultdict(_Rows)   # (positions, colour, radius, labels)
-        self._arrows = _Rows()                                 # map/heading: (origin, vector)
+        self._arrows = _Rows()                         # map/heading: (origin, vector) or None
+        self._arrow_shown = False                      # an arrow was logged (None: clear it)
         self._eyes = _Rows()                                   # map/eye: its position
         self._series: dict[str, _Rows] = defaultdict(_Rows)
         self._pending = 0
@@ -368,10 +378,13 @@ class RerunSink:
                 index, stamp, (positions[[c.node for c in kept]].reshape(-1, 2), _CAND, 0.05,
                                [str(c.rank) for c in kept]))
             best = loc.candidates[0]
-            if best.node < len(positions):
-                yaw = best.heading_rad
+            yaw = result.map_heading_rad
+            if yaw is not None and best.node < len(positions):
+                self._arrow_shown = True
                 self._arrows.add(index, stamp, (positions[best.node],
                                                 (0.3 * math.cos(yaw), 0.3 * math.sin(yaw))))
+            elif self._arrow_shown:  # no heading known: no arrow, not the last one
+                self._arrows.add(index, stamp, None)
 
     def _flush(self) -> None:
         """Send every collected row as columns."""
@@ -393,12 +406,14 @@ class RerunSink:
             rr.send_columns(path, indexes=rows.indexes(), columns=columns, recording=rec)
         if self._arrows.frames:
             rows = self._arrows
-            origins = _xyz(np.array([v[0] for v in rows.values], dtype=np.float32))
-            vectors = _xyz(np.array([v[1] for v in rows.values], dtype=np.float32))
+            drawn = [v for v in rows.values if v is not None]
+            lengths = np.array([v is not None for v in rows.values], dtype=np.int64)
+            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32))
+            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32))
             colors = np.tile(np.array(_CURRENT, dtype=np.uint8), (len(origins), 1))
-            rr.send_columns("map/heading", indexes=rows.indexes(),
+            rr.send_columns("map/heading", indexes=rows.indexes(), recording=rec,
                             columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
-                                                        colors=colors), recording=rec)
+                                                        colors=colors).partition(lengths))
         if self._eyes.frames:
             rows = self._eyes
             rr.send_columns(MAP_EYE, indexes=rows.indexes(), recording=rec,
