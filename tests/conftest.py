@@ -62,3 +62,36 @@ def rerun_cli() -> str | None:
     import sys
     beside = Path(sys.executable).parent / "rerun"
     return str(beside) if beside.exists() else shutil.which("rerun")
+
+
+def heading_arrows(rrd: Path) -> dict[int, tuple[np.ndarray, np.ndarray] | None]:
+    """The ``map/heading`` arrows of a recording by frame: (origin, vector) in the map frame
+    (3-D), or None for a row that logged no arrow."""
+    from rerun.chunk import RrdReader
+    out: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
+    for chunk in RrdReader(rrd).store().stream():
+        if str(chunk.entity_path) != "/map/heading" or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for frame, origins, vectors in zip(batch.column("frame").to_pylist(),
+                                           batch.column("Arrows3D:origins").to_pylist(),
+                                           batch.column("Arrows3D:vectors").to_pylist()):
+            out[frame] = ((np.asarray(origins[0]), np.asarray(vectors[0]))
+                          if vectors else None)
+    return out
+
+
+def map_rotation(xy: np.ndarray, truth_xy: np.ndarray) -> float:
+    """The angle (rad) of the rigid rotation that best brings map points onto ground truth."""
+    a = np.asarray(xy) - np.mean(xy, axis=0)
+    b = np.asarray(truth_xy) - np.mean(truth_xy, axis=0)
+    return float(np.angle(np.vdot(a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1])))
+
+
+def angle_errors_deg(arrows: dict, truth_yaw: dict[int, float], turn: float) -> np.ndarray:
+    """Per drawn arrow: its direction turned by ``turn`` less the frame's true yaw, degrees in
+    (-180, 180]."""
+    frames = sorted(f for f, arrow in arrows.items() if arrow is not None)
+    yaw = np.array([math.atan2(arrows[f][1][1], arrows[f][1][0]) for f in frames])
+    true = np.array([truth_yaw[f] for f in frames])
+    return np.degrees(np.angle(np.exp(1j * (yaw + turn - true))))

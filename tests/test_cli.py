@@ -9,12 +9,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
+from appmap.mapfile import load_map
 from appmap.mcaplog import LogWriter
 from appmap.records import Pose2D
-from tests.conftest import DATA, rerun_cli
+from appmap.replay import Replay
+from tests.conftest import DATA, angle_errors_deg, heading_arrows, map_rotation, rerun_cli
 
 OFFICE = DATA / "office.mcap"
 OFFICE_CATA = DATA / "office_catadioptric.mcap"
@@ -91,6 +94,60 @@ def test_catadioptric_frames_localize_against_panoramic_map(tmp_path: Path) -> N
     right = [r for r in rank1 if r["map_time_ns"] == r["query_time_ns"]]
     assert len(right) >= 0.8 * 48
     assert sum(abs(float(r["heading_deg"])) < 2.0 for r in right) >= 0.9 * len(right)
+
+
+@pytest.fixture(scope="module")
+def office_map(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("map") / "office.npz"
+    out = appmap("process", OFFICE, "--save-map", path)
+    assert out.returncode == 0, out.stderr
+    return path
+
+
+@pytest.fixture(scope="module")
+def turned_query(tmp_path_factory) -> Path:
+    """The office drive again, the robot facing a random way at every pose."""
+    path = tmp_path_factory.mktemp("query") / "office_turned.mcap"
+    out = appmap("record", "sim", "--set", "office", "--heading", "random", "-o", path)
+    assert out.returncode == 0, out.stderr
+    return path
+
+
+@pytest.mark.parametrize("query", ["catadioptric", "turned"])
+def test_localizing_heading_arrows_follow_the_true_yaw(tmp_path: Path, office_map: Path,
+                                                       turned_query: Path, query: str) -> None:
+    """Against a saved map (built with odometry), map/heading is the frame's heading in the
+    map frame: the best node's heading plus the heading relative to it. After the rotation
+    of the map onto the ground truth it is the query's true yaw within a few degrees, also
+    when the robot faces another way than when the map was made ("turned": the relative
+    heading is then large, which checks its sign)."""
+    log = OFFICE_CATA if query == "catadioptric" else turned_query
+    rrd = tmp_path / "q.rrd"
+    out = appmap("process", log, "--map", office_map, "--rrd", rrd)
+    assert out.returncode == 0, out.stderr
+    ref = load_map(office_map)
+    arrows = heading_arrows(rrd)
+    assert len(arrows) == 48 and all(a is not None for a in arrows.values())
+    truth = {f.index: f.truth.yaw_rad for f in Replay(log)}
+    error = angle_errors_deg(arrows, truth, map_rotation(ref.xy, ref.truth[:, :2]))
+    # measured: -5.5 to +2.7 deg both ways; the map's own heading drifts by about 8 deg
+    # along the drive (the fitted odometry bias is 0.7 deg/m, the simulator's 1 deg/m)
+    assert np.abs(error).max() < 6.5 and np.median(np.abs(error)) < 3.0
+    assert np.all(np.isfinite(ref.headings))  # the map file holds the nodes' headings
+
+
+def test_map_file_without_headings_draws_no_arrow(tmp_path: Path, office_map: Path) -> None:
+    """A map file saved before node headings were stored: localizing works, no arrow."""
+    with np.load(office_map) as archive:
+        arrays = {k: archive[k] for k in archive.files if k != "headings"}
+    old = tmp_path / "old.npz"
+    np.savez_compressed(old, **arrays)
+    assert np.all(np.isnan(load_map(old).headings))
+    rrd, matches = tmp_path / "q.rrd", tmp_path / "m.csv"
+    out = appmap("process", OFFICE_CATA, "--map", old, "--rrd", rrd, "--matches", matches)
+    assert out.returncode == 0, out.stderr
+    assert len([r for r in read_matches(matches) if r["rank"] == "1"]) == 48
+    assert heading_arrows(rrd) == {}
 
 
 def test_missing_file_is_one_line_exit_1(tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from pathlib import Path
@@ -120,6 +121,51 @@ def test_map_file_validation(tmp_path: Path) -> None:
              b'"version": 1}', dtype=np.uint8), position=np.array([object()], dtype=object))
     with pytest.raises(MapFileError):
         load_map(tmp_path / "pickled.npz")
+
+
+def _old_map_file(path: Path, n: int) -> None:
+    """A map file as appmap wrote it before node headings were stored (format version 1)."""
+    header = {"format": "appmap-map", "version": 1, "params": {"descriptor": "fourier"},
+              "nodes": n}
+    with path.open("wb") as fh:  # a file object: savez would add .npz to the name
+        np.savez_compressed(
+            fh, header=np.frombuffer(json.dumps(header, sort_keys=True).encode(), np.uint8),
+            position=np.ones((n, 8), np.float32), orientation=np.ones((n, 2, 3), np.complex64),
+            stamps_ns=np.arange(n, dtype=np.int64), xy=np.zeros((n, 2)),
+            edges=np.array([[0, 1], [1, 2]], dtype=np.int64), truth=np.full((n, 3), np.nan))
+
+
+def test_map_file_node_headings(tmp_path: Path) -> None:
+    n = 4
+    headings = np.array([0.0, 1.5, np.nan, -3.0])
+    data = MapData(params={"descriptor": "fourier"}, position=np.ones((n, 8), np.float32),
+                   orientation=np.ones((n, 2, 3), np.complex64),
+                   stamps_ns=np.arange(n, dtype=np.int64), xy=np.zeros((n, 2)),
+                   edges=np.array([[0, 1], [1, 2]]), truth=np.full((n, 3), np.nan),
+                   headings=headings)
+    save_map(tmp_path / "new.map", data)
+    np.testing.assert_array_equal(load_map(tmp_path / "new.map").headings, headings)
+    # a map made without headings has them unknown
+    bare = MapData(params={}, position=data.position, orientation=data.orientation,
+                   stamps_ns=data.stamps_ns, xy=data.xy, edges=data.edges, truth=data.truth)
+    assert bare.headings.shape == (n,) and np.all(np.isnan(bare.headings))
+    with pytest.raises(ValueError):
+        MapData(params={}, position=data.position, orientation=data.orientation,
+                stamps_ns=data.stamps_ns, xy=data.xy, edges=data.edges, truth=data.truth,
+                headings=np.zeros(n + 1))
+    # a file written before headings were stored still loads, its headings unknown
+    _old_map_file(tmp_path / "old.map", n)
+    old = load_map(tmp_path / "old.map")
+    assert len(old) == n and old.headings.shape == (n,) and np.all(np.isnan(old.headings))
+    np.testing.assert_array_equal(old.position, data.position)
+    # headings that do not match the nodes are refused
+    with np.load(tmp_path / "new.map") as archive:
+        arrays = dict(archive)
+    for bad in (np.zeros(n + 1), np.zeros((n, 2)), np.array(["a"] * n)):
+        with (tmp_path / "bad.map").open("wb") as fh:
+            np.savez_compressed(fh, **{**arrays, "headings": bad})
+        with pytest.raises(MapFileError, match="headings"):
+            load_map(tmp_path / "bad.map")
 
 
 @pytest.fixture(scope="module")

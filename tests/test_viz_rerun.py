@@ -14,9 +14,15 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from appmap.config import load_config
+from appmap.localize import Candidate, Localization
 from appmap.process import run
+from appmap.records import Frame
+from appmap.replay import Replay
+from appmap.sinks import FrameResult, Summary
 from appmap.viz_rerun import RerunSink
-from tests.conftest import DATA, rerun_cli
+from tests.conftest import (
+    DATA, angle_errors_deg, heading_arrows, map_rotation, rerun_cli,
+)
 
 OFFICE = DATA / "office.mcap"
 FRAMES = 48
@@ -184,3 +190,64 @@ def test_map_is_upright_in_true_coordinates(replay) -> None:
     # the heading arrows lie on the floor
     vectors = np.asarray(_latest(path, "/map/heading", "Arrows3D:vectors"))
     assert np.all(vectors[:, 2] == 0.0) and np.all(np.hypot(vectors[:, 0], vectors[:, 1]) > 0)
+
+
+def test_heading_arrows_point_the_way_the_robot_faces(replay) -> None:
+    """map/heading is the frame's heading in the map frame (its best node's heading plus the
+    heading relative to the node), not the relative heading alone: after the map's rotation
+    onto the ground truth it follows the true yaw of the serpentine drive (rows alternately
+    along +x and -x), and at the last frame the robot drives along -x."""
+    path, result = replay
+    arrows = heading_arrows(path)
+    assert len(arrows) == FRAMES - 1 and all(a is not None for a in arrows.values())
+    truth = {f.index: f.truth.yaw_rad for f in Replay(OFFICE)}
+    turn = map_rotation(result.summary.node_xy, result.summary.truth_xy)
+    error = np.abs(angle_errors_deg(arrows, truth, turn))
+    # measured: median 11 deg, 39 of 47 within 25 deg (the relative heading to an earlier node
+    # a step away or more); the relative heading alone: median 30 deg, 21 within 25 deg
+    assert np.median(error) < 15.0 and np.mean(error < 25.0) >= 0.75
+    origin, vector = arrows[FRAMES - 1]
+    assert vector[0] < -0.95 * np.hypot(vector[0], vector[1])  # along -x in the map frame
+    assert error[-1] < 10.0
+    nodes = np.asarray(result.summary.node_xy)
+    assert np.min(np.hypot(*(nodes - origin[:2]).T)) < 0.2  # drawn at a node (of that time)
+
+
+def test_no_heading_arrow_without_odometry(tmp_path) -> None:
+    """An appearance-only map's frame is arbitrary up to a rotation and a reflection: its
+    nodes have no heading in it, and no arrow is drawn (not a wrong one)."""
+    path = tmp_path / "appearance.rrd"
+    sink = RerunSink("office", rrd=str(path))
+    run(OFFICE, load_config(use_odometry=False), sink=sink)
+    sink.close()
+    rows, _ = _rows(path)
+    assert rows["/map/candidates"] == FRAMES - 1
+    assert heading_arrows(path) == {} and rows["/map/heading"] == 0
+
+
+def _result(index: int, heading: float | None) -> FrameResult:
+    image = np.zeros((4, 8), np.float32)
+    frame = Frame(index=index, stamp_ns=1000 + index, image=np.zeros((4, 8), np.uint8))
+    best = Candidate(rank=1, node=0, map_stamp_ns=0, distance=1.0, heading_rad=0.0)
+    return FrameResult(frame=frame, panorama=image, filtered=image, position=np.zeros(4),
+                       orientation=np.zeros(4), localization=Localization(0, (best,), 1.0),
+                       map=None, timings_s={}, map_heading_rad=heading)
+
+
+def test_unknown_heading_clears_the_arrow(tmp_path) -> None:
+    """Where the best node's heading is unknown no arrow is drawn: none before the first
+    known heading, an empty row (so the last arrow does not stay on screen) after it."""
+    path = tmp_path / "clear.rrd"
+    sink = RerunSink("synthetic", rrd=str(path), flush_frames=2)
+    sink.reference_map(np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([[0, 1]]))
+    for index, heading in enumerate([None, math.pi / 2, None, math.pi]):
+        sink.frame(_result(index, heading))
+    sink.finish(Summary(0, 0, {}, 2, 1, ()))
+    sink.close()
+    arrows = heading_arrows(path)
+    assert sorted(arrows) == [1, 2, 3] and arrows[2] is None
+    for index, yaw in ((1, math.pi / 2), (3, math.pi)):
+        origin, vector = arrows[index]
+        np.testing.assert_allclose(origin, [1.0, 2.0, 0.0])
+        np.testing.assert_allclose(vector, [0.3 * math.cos(yaw), 0.3 * math.sin(yaw), 0.0],
+                                   atol=1e-6)
