@@ -174,6 +174,74 @@ def test_odometry_can_be_ignored_or_missing():
     assert np.all(np.isfinite(gappy.positions))
 
 
+def drive_with_yaw(xy: np.ndarray, seed: int, bias_deg_per_m: float = 3.0,
+                   length_noise: float = 0.03, yaw_noise_deg: float = 0.2
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """True yaw per node (the robot turns on a node, then drives to the next) and the wheel
+    odometry of the drive (xy and yaw) integrated as the simulator does: each step driven
+    along the odometry yaw, which drifts by the heading bias per metre and by yaw noise."""
+    rng = np.random.default_rng(seed)
+    z = xy[:, 0] + 1j * xy[:, 1]
+    dz = np.diff(z)
+    yaw = np.angle(np.append(dz, dz[-1]))  # true yaw at each node
+    length = np.abs(dz)
+    drift = np.concatenate([[0.0], np.cumsum(np.deg2rad(bias_deg_per_m) * length
+                                              + np.deg2rad(yaw_noise_deg)
+                                              * rng.normal(size=dz.shape))])
+    odom_yaw = yaw - yaw[0] + drift  # the odometry frame starts at the first pose
+    steps = length * (1 + length_noise * rng.normal(size=dz.shape)) * np.exp(1j * odom_yaw[:-1])
+    odom = np.concatenate([[0j], np.cumsum(steps)])
+    return yaw, np.column_stack([odom.real, odom.imag]), odom_yaw
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_headings_are_the_yaw_in_the_map_frame(seed):
+    """With a heading bias of 3 deg/m the raw odometry yaw is tens of degrees off by the end
+    of the drive; the map's headings (odometry yaw less the fitted bias over the travel) are
+    the true yaw turned by the map's rotation, as the node positions are."""
+    xy = serpentine(6, 8)
+    desc = fourier_features(xy, seed=seed)
+    yaw, odom, odom_yaw = drive_with_yaw(xy, seed=seed + 100)
+    tmap = TopologicalMap(MapParams())
+    for t in range(len(xy)):
+        tmap.update(desc[t], odom[t], t, odom_yaw=float(odom_yaw[t]))
+    tmap.finish()
+    headings = tmap.headings
+    assert headings.shape == (len(xy),) and headings.dtype == np.float64
+    assert np.all(np.abs(headings) <= math.pi)
+    with pytest.raises(ValueError):
+        headings[0] = 0.0  # read-only
+    # the map's rotation onto the truth (rigid, from the node positions alone)
+    a = tmap.positions - tmap.positions.mean(axis=0)
+    b = xy - xy.mean(axis=0)
+    turn = np.angle(np.vdot(a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1]))
+
+    def error_deg(h):
+        return np.degrees(np.angle(np.exp(1j * (h + turn - yaw))))
+
+    # measured: within 1.1-2.7 and 2.4-3.7 deg (seeds 0, 1), about as one step's worth of
+    # bias (the correction of a step's heading lags its drift by a step) plus the yaw noise
+    error = error_deg(headings)
+    assert np.abs(error).max() < 4.5 and np.ptp(error) < 2.5
+    assert np.abs(error_deg(odom_yaw + yaw[0])).max() > 30.0  # the raw odometry yaw is far off
+
+
+def test_headings_unknown_without_odometry_yaw():
+    xy = serpentine(4, 4)
+    desc = fourier_features(xy, d=64)
+    yaw, odom, odom_yaw = drive_with_yaw(xy, seed=5)
+    for tmap in (build(desc, None, MapParams(use_odometry=False)),  # appearance only
+                 build(desc, odom, MapParams(use_odometry=False)),  # odometry ignored
+                 build(desc, odom, MapParams())):  # odometry but no yaw given
+        assert tmap.headings.shape == (len(xy),) and np.all(np.isnan(tmap.headings))
+    gappy = TopologicalMap(MapParams())
+    for t in range(len(xy)):
+        gappy.update(desc[t], None if t % 5 == 2 else odom[t], t, odom_yaw=float(odom_yaw[t]))
+    known = np.isfinite(gappy.headings)
+    assert np.array_equal(known, np.arange(len(xy)) % 5 != 2)
+    assert TopologicalMap().headings.shape == (0,)
+
+
 def test_no_nan_on_hostile_input():
     rng = np.random.default_rng(0)
     tmap = TopologicalMap(MapParams(global_period=10))
@@ -300,71 +368,3 @@ def test_finish_runs_one_last_global_pass():
     assert update is not None and update.global_pass and update.node == len(xy) - 1
     assert tmap.finish() is None  # nothing inserted since
     assert TopologicalMap().finish() is None
-
-
-def drive_with_yaw(xy: np.ndarray, seed: int, bias_deg_per_m: float = 3.0,
-                   length_noise: float = 0.03, yaw_noise_deg: float = 0.2
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """True yaw per node (the robot turns on a node, then drives to the next) and the wheel
-    odometry of the drive (xy and yaw) integrated as the simulator does: each step driven
-    along the odometry yaw, which drifts by the heading bias per metre and by yaw noise."""
-    rng = np.random.default_rng(seed)
-    z = xy[:, 0] + 1j * xy[:, 1]
-    dz = np.diff(z)
-    yaw = np.angle(np.append(dz, dz[-1]))  # true yaw at each node
-    length = np.abs(dz)
-    drift = np.concatenate([[0.0], np.cumsum(np.deg2rad(bias_deg_per_m) * length
-                                              + np.deg2rad(yaw_noise_deg)
-                                              * rng.normal(size=dz.shape))])
-    odom_yaw = yaw - yaw[0] + drift  # the odometry frame starts at the first pose
-    steps = length * (1 + length_noise * rng.normal(size=dz.shape)) * np.exp(1j * odom_yaw[:-1])
-    odom = np.concatenate([[0j], np.cumsum(steps)])
-    return yaw, np.column_stack([odom.real, odom.imag]), odom_yaw
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_headings_are_the_yaw_in_the_map_frame(seed):
-    """With a heading bias of 3 deg/m the raw odometry yaw is tens of degrees off by the end
-    of the drive; the map's headings (odometry yaw less the fitted bias over the travel) are
-    the true yaw turned by the map's rotation, as the node positions are."""
-    xy = serpentine(6, 8)
-    desc = fourier_features(xy, seed=seed)
-    yaw, odom, odom_yaw = drive_with_yaw(xy, seed=seed + 100)
-    tmap = TopologicalMap(MapParams())
-    for t in range(len(xy)):
-        tmap.update(desc[t], odom[t], t, odom_yaw=float(odom_yaw[t]))
-    tmap.finish()
-    headings = tmap.headings
-    assert headings.shape == (len(xy),) and headings.dtype == np.float64
-    assert np.all(np.abs(headings) <= math.pi)
-    with pytest.raises(ValueError):
-        headings[0] = 0.0  # read-only
-    # the map's rotation onto the truth (rigid, from the node positions alone)
-    a = tmap.positions - tmap.positions.mean(axis=0)
-    b = xy - xy.mean(axis=0)
-    turn = np.angle(np.vdot(a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1]))
-
-    def error_deg(h):
-        return np.degrees(np.angle(np.exp(1j * (h + turn - yaw))))
-
-    # measured: within 1.1-2.7 and 2.4-3.7 deg (seeds 0, 1), about as one step's worth of
-    # bias (the correction of a step's heading lags its drift by a step) plus the yaw noise
-    error = error_deg(headings)
-    assert np.abs(error).max() < 4.5 and np.ptp(error) < 2.5
-    assert np.abs(error_deg(odom_yaw + yaw[0])).max() > 30.0  # the raw odometry yaw is far off
-
-
-def test_headings_unknown_without_odometry_yaw():
-    xy = serpentine(4, 4)
-    desc = fourier_features(xy, d=64)
-    yaw, odom, odom_yaw = drive_with_yaw(xy, seed=5)
-    for tmap in (build(desc, None, MapParams(use_odometry=False)),  # appearance only
-                 build(desc, odom, MapParams(use_odometry=False)),  # odometry ignored
-                 build(desc, odom, MapParams())):  # odometry but no yaw given
-        assert tmap.headings.shape == (len(xy),) and np.all(np.isnan(tmap.headings))
-    gappy = TopologicalMap(MapParams())
-    for t in range(len(xy)):
-        gappy.update(desc[t], None if t % 5 == 2 else odom[t], t, odom_yaw=float(odom_yaw[t]))
-    known = np.isfinite(gappy.headings)
-    assert np.array_equal(known, np.arange(len(xy)) % 5 != 2)
-    assert TopologicalMap().headings.shape == (0,)
