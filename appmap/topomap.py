@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 from scipy import sparse
 from scipy.optimize import least_squares
+from scipy.sparse.linalg import spsolve
 
 from appmap.errors import ConfigError
 from appmap.landmarks import farthest_landmarks, landmark_mds
@@ -194,6 +195,26 @@ class MapParams:
         closure at its scale): on grids with a few slightly short closures the lift gains
         0.0-0.2 and only moves the bias within the heading noise; where the calibration is
         wrong it gains 5-40.
+    heading_knot : float
+        With odometry and ``heading_bias``, knot spacing (metres of travel) of a heading
+        correction fitted on top of the constant bias at each global pass (0: the constant
+        bias alone, as before). Odometry heading drifts by a bias per metre plus a random walk
+        (simulator: 1 deg/m and 0.3 deg per step), which no constant bias undoes: a serpentine
+        row a few degrees off puts its far end a step off its neighbour row. The correction
+        is piecewise linear over travel; it and the bias are fitted by robust (Cauchy, scale
+        ``heading_scale``) Gauss-Newton of the loop closures' lengths in the corrected
+        odometry against their rest lengths, starting from the grid-searched bias, with a
+        random-walk prior on the knot differences (``heading_walk``), so with few closures
+        or little travel the correction stays near zero.
+    heading_walk : float
+        Standard deviation (rad) of the odometry heading random walk per odometry step: the
+        prior of the difference of two adjacent knots of the heading correction has standard
+        deviation ``heading_walk * sqrt(heading_knot / typical step)``.
+    heading_scale : float
+        Cauchy scale of the heading-correction fit, a fraction of the typical odometry step
+        (the grid search of the bias and rest-length model uses half a step; the refinement
+        needs the sharper scale, or the prior wins over the closures: on the simulator's grids
+        the closures' rest lengths are right to a few millimetres).
     local_turns : bool
         Rotate each odometry step by the local odometry-to-map rotation estimated from the
         layout (lets strong appearance springs bend the odometry path); False keeps the steps
@@ -280,6 +301,9 @@ class MapParams:
     loop_floor: int = 10
     loop_lift: int = 1
     lift_margin: float = 1.0
+    heading_knot: float = 1.0
+    heading_walk: float = 0.005
+    heading_scale: float = 0.25
     local_turns: bool = False
     geodesic_hops: int = 0
     geodesic_active: int = 16
@@ -336,6 +360,11 @@ class MapParams:
         if self.loop_lift < 0 or not self.lift_margin >= 0:
             raise ConfigError(f"map parameters loop_lift and lift_margin must be >= 0, "
                               f"got {self.loop_lift}, {self.lift_margin}")
+        if not (0 <= self.heading_knot < math.inf and self.heading_walk > 0
+                and self.heading_scale > 0):
+            raise ConfigError("map parameters heading_knot must be >= 0, heading_walk and "
+                              f"heading_scale > 0, got {self.heading_knot}, "
+                              f"{self.heading_walk}, {self.heading_scale}")
         if self.hops < 0 or self.global_period < 0 or self.global_growth < 0 or self.min_move < 0:
             raise ConfigError("map parameters hops, global_period, global_growth and min_move "
                               f"must be >= 0, got {self.hops}, {self.global_period}, "
@@ -543,6 +572,7 @@ class TopologicalMap:
         self._codom = np.zeros(0, np.complex128)  # odometry with the heading bias removed
         self._travel = np.zeros(0)  # odometry path length from the start of t's chain
         self._bias = 0.0  # estimated odometry heading bias, rad per metre
+        self._curve = np.zeros(0)  # heading correction on top of the bias at the latest pass
         self._floor = -1.0  # fitted loop-closure floor, fraction of a step's distance (<0: none)
         self._lift = 0.0  # fitted loop-closure minimum rest length, fraction of a step (0: none)
         self._stamps = np.zeros(0, np.int64)
@@ -792,8 +822,8 @@ class TopologicalMap:
         if linked:
             raw = odom - self._odom[t - 1]
             self._travel[t] = self._travel[t - 1] + abs(raw)
-            step = raw * complex(math.cos(self._bias * self._travel[t]),
-                                 -math.sin(self._bias * self._travel[t]))
+            angle = self._bias * self._travel[t] + (self._curve[-1] if self._curve.size else 0.0)
+            step = raw * complex(math.cos(angle), -math.sin(angle))
             self._codom[t] = self._codom[t - 1] + step
         else:
             self._travel[t] = 0.0
@@ -1149,7 +1179,13 @@ class TopologicalMap:
         whatever the bias (flattening the cost) and pull the fit towards the bias that brings
         adjacent passes closest.
 
-        With fewer than ten loop closures the bias, floor and lift are left as they are. Then the
+        With ``heading_knot`` the bias is then refined jointly with a heading correction that
+        is piecewise linear over travel (see :meth:`_fit_curve`), for the chosen rest-length
+        model, from two starts (the constant bias, and the latest correction) keeping the one
+        of lower cost: the odometry's heading also random-walks, which no constant bias undoes.
+
+        With fewer than ten loop closures the bias, floor, lift and correction are left as
+        they are (new nodes keep the correction's last value). Then the
         corrected odometry and the odometry springs' steps are recomputed (without
         ``heading_bias`` only the floor and lift are fitted, and nothing else changes).
         """
@@ -1199,12 +1235,25 @@ class TopologicalMap:
                 grid = np.append(fine, bias)
             else:
                 grid = np.array([self._bias])
+            before = self._bias * travel + self._pad_curve(n)[lo:n]  # the latest correction
             model, self._bias = best(grid)
             self._floor, self._lift = float(floors[model]), float(lifts[model])
+            if p.heading_bias and p.heading_knot > 0:
+                base = steps * np.exp(-1j * self._bias * travel)
+                # from the constant bias and from the latest correction: the cost has local
+                # minima, and either start alone falls into one on some drives
+                fits = [self._fit_curve(base, travel, ii, jj, rests[model],
+                                        p.heading_scale * scale[1], scale[1], init)
+                        for init in (None, before - self._bias * travel)]
+                curve, extra, _ = min(fits, key=lambda fit: fit[2])
+                self._bias += extra
+                self._curve = np.concatenate([np.full(lo, curve[0]), curve])
         if not p.heading_bias:
             return
+        self._curve = self._pad_curve(n)
         # corrected odometry: each chain restarts at its first odometry position
-        inc = np.where(link, raw * np.exp(-1j * self._bias * self._travel[:n]),
+        angle = self._bias * self._travel[:n] + self._curve[:n]
+        inc = np.where(link, raw * np.exp(-1j * angle),
                        np.where(np.isnan(self._odom[:n].real), 0j, self._odom[:n]))
         total = np.cumsum(inc)
         chain = self._chain[:n]
@@ -1219,6 +1268,104 @@ class TopologicalMap:
             known = ~np.isnan(self._codom[:n].real)
             shift = self._pos[chain] - self._codom[chain]
             self._pos[:n] = np.where(known, self._codom[:n] + shift, self._pos[:n])
+
+    def _pad_curve(self, n: int) -> np.ndarray:
+        """The heading correction of the latest fit for nodes ``0..n-1``: nodes inserted
+        since keep its last value."""
+        if self._curve.size >= n:
+            return self._curve[:n]
+        last = self._curve[-1] if self._curve.size else 0.0
+        return np.concatenate([self._curve, np.full(n - self._curve.size, last)])
+
+    def _fit_curve(self, steps: np.ndarray, travel: np.ndarray, ii: np.ndarray, jj: np.ndarray,
+                   rest: np.ndarray, sigma: float, step_m: float,
+                   init: np.ndarray | None = None,
+                   iterations: int = 12) -> tuple[np.ndarray, float, float]:
+        """Heading correction (rad, per node) on top of the constant bias, and a change of
+        the bias (rad per metre): the correction is piecewise linear over travel with knots
+        every ``heading_knot`` metres; both are fitted by robust (Cauchy, scale ``sigma``)
+        Gauss-Newton of the loop-closure lengths ``|p_i - p_j|`` against ``rest``, where ``p``
+        integrates ``steps`` (already corrected for the bias; ``steps[0]`` is the origin),
+        each rotated by minus the correction plus the bias change times ``travel``, with a
+        random-walk prior on the knot differences (standard deviation ``heading_walk *
+        sqrt(heading_knot / step_m)``) and none on the bias change. Without closures the
+        prior keeps the correction at zero (or at ``init``, the starting correction per
+        node). Returns the correction per node, the bias change and the final cost.
+
+        The Jacobian is sparse: closure ``(a, b)`` depends on the knots of the steps
+        ``a+1..b`` only, and its derivatives are differences of prefix sums over each
+        knot's steps, so an iteration costs O(nodes + closures x knots spanned)."""
+        p = self.params
+        h = p.heading_knot
+        s = np.cumsum(np.abs(steps))
+        s -= s[0]
+        knot = np.minimum(np.floor(s / h).astype(np.int64), int(s[-1] // h))
+        frac = s / h - knot
+        count = int(knot[-1]) + 2
+        a, b = np.minimum(ii, jj), np.maximum(ii, jj)
+        # closure p involves the steps a+1..b, i.e. knots knot[a+1]..knot[b]+1
+        first = knot[np.minimum(a + 1, b)]
+        width = knot[b] + 2 - first
+        row = np.repeat(np.arange(a.size), width)
+        col = np.repeat(first, width) + (np.arange(row.size)
+                                         - np.repeat(np.cumsum(width) - width, width))
+        start = np.searchsorted(knot, np.arange(count + 1), side="left")  # first step of knot m
+        a1, b1 = a[row] + 1, b[row] + 1
+        lo_a, hi_a = start[col], start[col + 1]  # steps whose left knot is col
+        lo_b, hi_b = start[np.maximum(col - 1, 0)], np.where(col > 0, start[col], 0)
+        walk = p.heading_walk * math.sqrt(h / step_m)
+        diff = sparse.diags([-np.ones(count - 1), np.ones(count - 1)], [0, 1],
+                            shape=(count - 1, count))
+        prior = (diff.T @ diff) / walk**2 + sparse.identity(count) * (1e-6 / walk**2)
+        prior = sparse.block_diag([prior, sparse.identity(1) * 1e-6]).tocsc()  # bias: ~free
+
+        def evaluate(w: np.ndarray):
+            theta = (1.0 - frac) * w[knot] + frac * w[knot + 1] + w[count] * travel
+            q = steps * np.exp(-1j * theta)
+            path = np.cumsum(q)
+            d = path[b] - path[a]
+            length = np.abs(d)
+            r = (length - rest) / sigma
+            f = float(np.log1p(r * r).sum() + 0.5 * w @ (prior @ w))
+            return f, q, d, length, r
+
+        def sums(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+            c = np.concatenate([[0j], np.cumsum(x)])  # c[k] = sum of x[:k]
+            return c[np.clip(b1, lo, hi)] - c[np.clip(a1, lo, hi)]
+
+        w = np.zeros(count + 1)
+        if init is not None:
+            w[:count] = np.interp(np.arange(count) * h, s, init)
+        f, q, d, length, r = evaluate(w)
+        for _ in range(iterations):
+            e = -1j * q
+            dd = sums(e * (1.0 - frac), lo_a, hi_a) + sums(e * frac, lo_b, hi_b)
+            u = d / np.maximum(length, 1e-12)
+            c = np.concatenate([[0j], np.cumsum(e * travel)])
+            jac = sparse.csr_matrix(
+                (np.concatenate([np.real(np.conj(u[row]) * dd),
+                                 np.real(np.conj(u) * (c[b + 1] - c[a + 1]))]),
+                 (np.concatenate([row, np.arange(a.size)]),
+                  np.concatenate([col, np.full(a.size, count)]))),
+                shape=(a.size, count + 1)) / sigma
+            weight = 1.0 / (1.0 + r * r)
+            # Gauss-Newton of sum log(1 + r^2) ~ sum weight * r^2 (IRLS), plus the prior
+            normal = (jac.T @ sparse.diags(2.0 * weight) @ jac + prior).tocsc()
+            grad = jac.T @ (2.0 * weight * r) + prior @ w
+            delta = spsolve(normal, -grad)
+            for _ in range(8):
+                trial = evaluate(w + delta)
+                if trial[0] <= f:
+                    break
+                delta *= 0.5
+            else:
+                break
+            w = w + delta
+            converged = f - trial[0] < 1e-6 * max(f, 1.0)
+            f, q, d, length, r = trial
+            if converged:
+                break
+        return (1.0 - frac) * w[knot] + frac * w[knot + 1], float(w[count]), f
 
     def _landmark_layout(self) -> None:
         """Renew the landmark springs from the graph-geodesic distances along the short
