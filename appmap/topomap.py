@@ -205,7 +205,8 @@ class MapParams:
         ``heading_scale``) Gauss-Newton of the loop closures' lengths in the corrected
         odometry against their rest lengths, starting from the grid-searched bias, with a
         random-walk prior on the knot differences (``heading_walk``), so with few closures
-        or little travel the correction stays near zero.
+        or little travel the correction stays near zero. At most 256 knots: on longer drives
+        the spacing grows (the fit's cost stays about linear in the closures).
     heading_walk : float
         Standard deviation (rad) of the odometry heading random walk per odometry step: the
         prior of the difference of two adjacent knots of the heading correction has standard
@@ -1296,9 +1297,9 @@ class TopologicalMap:
         ``a+1..b`` only, and its derivatives are differences of prefix sums over each
         knot's steps, so an iteration costs O(nodes + closures x knots spanned)."""
         p = self.params
-        h = p.heading_knot
         s = np.cumsum(np.abs(steps))
         s -= s[0]
+        h = max(p.heading_knot, float(s[-1]) / _MAX_KNOTS)  # bounded cost on long drives
         knot = np.minimum(np.floor(s / h).astype(np.int64), int(s[-1] // h))
         frac = s / h - knot
         count = int(knot[-1]) + 2
@@ -1438,6 +1439,9 @@ class TopologicalMap:
             sparse_graph = bool(self._link[: self._n].any()) and self.params.loop_k < 3
             self._folded = detect_folds(positions, springs, hops=3 if sparse_graph else 2).folded
         return steps, diverged
+
+
+_MAX_KNOTS = 256  # knots of the heading correction at most (MapParams.heading_knot)
 
 
 # -- least squares polish --------------------------------------------------------------------

@@ -91,6 +91,30 @@ def test_map_with_drifting_odometry_recovers_the_grid(seed, global_period):
     assert not tmap.folded
 
 
+# Longer rows and a larger heading random walk (0.5 deg/step at 0.5 m steps, plus 1 deg/m):
+# a row a few degrees off puts its far end a step off its neighbour row, which no constant
+# bias undoes. Measured after finish (seeds 0, 1, 2): the constant bias (heading_knot = 0)
+# 0.0011 / 0.981, 0.0080 / 0.788, 0.0007 / 0.992; with the heading correction 0.0002 / 0.996,
+# 0.0006 / 1.000, 0.0002 / 1.000.
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_heading_correction_undoes_a_heading_random_walk(seed):
+    xy = serpentine(24, 5)
+    desc = fourier_features(xy, seed=seed)
+    odom = drifting_odometry(xy, seed=seed + 200, length_noise=0.02, heading_noise_deg=0.5,
+                             bias_deg_per_m=1.0)
+    tmap = build(desc, odom, MapParams())
+    tmap.finish()
+    quality = evaluate_map(tmap.positions, xy, tmap.edges, STEP_M, allow_reflection=False)
+    assert quality.disparity <= 0.002
+    assert quality.neighbours >= 0.99
+    if seed == 1:  # the constant bias alone falls short there
+        constant = build(desc, odom, MapParams(heading_knot=0.0))
+        constant.finish()
+        quality = evaluate_map(constant.positions, xy, constant.edges, STEP_M,
+                               allow_reflection=False)
+        assert quality.disparity > 0.005 and quality.neighbours < 0.9
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_appearance_only_map_is_roughly_right(seed):
     xy = serpentine(6, 8)
@@ -244,6 +268,10 @@ def test_params_from_plain_values():
         MapParams(lift_margin=float("nan"))
     with pytest.raises(ConfigError):
         MapParams(landmarks=2)
+    for bad in ({"heading_knot": -1.0}, {"heading_knot": math.inf}, {"heading_walk": 0.0},
+                {"heading_scale": float("nan")}):
+        with pytest.raises(ConfigError):
+            MapParams(**bad)
 
 
 def test_knn_graph_is_the_symmetric_nearest_neighbour_graph_of_all_nodes():
