@@ -633,14 +633,15 @@ class TopologicalMap:
     @property
     def headings(self) -> np.ndarray:
         """(n,) float64 node headings in the map frame, rad in [-pi, pi): the odometry yaw
-        less the heading bias over the node's travel along its chain (the map lays the nodes
-        out in the bias-corrected odometry frame, see :meth:`_estimate_bias`; with
+        less the heading correction over the node's travel along its chain (bias and curve:
+        the map lays the nodes out in the corrected odometry frame, see
+        :meth:`_estimate_bias`; with
         ``local_turns`` also turned by the rotation of the node's odometry spring). NaN where
         unknown: no odometry position or yaw (an appearance-only map's frame is arbitrary up
         to a rotation and a reflection), or with ``local_turns`` no odometry spring. Computed
         from the current bias when asked."""
         n = self._n
-        yaw = self._yaw[:n] - self._bias * self._travel[:n]
+        yaw = self._yaw[:n] - self._bias * self._travel[:n] - self._pad_curve(n)
         if self.params.local_turns:
             spring = self._odo_spring[:n]
             turn = np.full(n, math.nan)
