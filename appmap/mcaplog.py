@@ -1,8 +1,9 @@
 """ROS 2 MCAP logs: the one module that speaks MCAP and CDR (through ``mcap`` and ``rosbags``).
 
 Reading is streaming and fault tolerant: records are taken one at a time from the file, a chunk
-that cannot be decompressed or fails its CRC is skipped and counted, and a file cut short (no
-footer, a chunk cut in half) yields every message before the cut. Writing follows
+that cannot be decompressed or fails its CRC is skipped and counted, a damaged record header
+(opcode or length) makes the scan resynchronise on the next record that holds up, and a file
+cut short (no footer, a chunk cut in half) yields every message before the cut. Writing follows
 CONVENTIONS section 1: profile ``ros2``, CDR messages, ``ros2msg`` schemas from the rosbags
 Humble typestore, zstd chunks, summary and indexes, and the rosbag2 channel metadata keys.
 Each message is flushed to the operating system as its chunk completes, so a recorder killed
@@ -11,11 +12,14 @@ mid-run leaves every finished chunk readable.
 
 from __future__ import annotations
 
+import bisect
 import io
 import logging
 import math
 import os
+import re
 import struct
+import zlib
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -25,12 +29,12 @@ from typing import Any, BinaryIO
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import (
-    Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema, Statistics,
+    Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Header, Message,
+    Metadata, MetadataIndex, Schema, Statistics, SummaryOffset,
 )
 from mcap.opcode import Opcode
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -98,19 +102,31 @@ class Damage:
     truncated: bool = False
     unreadable_bytes: int = 0
     undecodable: Counter = field(default_factory=Counter)
+    damaged_regions: int = 0    # stretches of bytes skipped to resynchronise on a record
+    skipped_bytes: int = 0
+    repaired_chunks: int = 0    # chunks read whole despite a damaged opcode or length field
 
     @property
     def any(self) -> bool:
-        return bool(self.corrupt_chunks or self.truncated or self.undecodable)
+        return bool(self.corrupt_chunks or self.truncated or self.undecodable
+                    or self.damaged_regions or self.repaired_chunks)
 
     def describe(self) -> str:
         parts = []
         if self.truncated:
             parts.append(f"the log is cut short: its last {self.unreadable_bytes} bytes "
                          "(an incomplete chunk or summary) could not be read")
+        lost = []
         if self.corrupt_chunks:
-            parts.append(f"{self.corrupt_chunks} corrupt chunk(s) skipped, "
-                         f"{self.lost_messages} message(s) lost")
+            lost.append(f"{self.corrupt_chunks} corrupt chunk(s) skipped")
+        if self.damaged_regions:
+            lost.append(f"{self.damaged_regions} damaged region(s) of {self.skipped_bytes} "
+                        "bytes skipped")
+        if lost:
+            parts.append(", ".join(lost) + f", {self.lost_messages} message(s) lost")
+        if self.repaired_chunks:
+            parts.append(f"{self.repaired_chunks} chunk(s) with a damaged record header "
+                         "read whole (CRC checked)")
         for topic, n in sorted(self.undecodable.items()):
             parts.append(f"{n} message(s) on {topic} could not be deserialized")
         return "; ".join(parts)
@@ -157,6 +173,10 @@ class LogScanner:
         self.statistics: Statistics | None = None
         self.damage = Damage()
         self.complete = False
+        self._fh: BinaryIO | None = None
+        self._summary_points: list[int] | None = None
+        self._decoded: tuple[int, list[Any]] | None = None
+        self._seen = 0
 
     def _add_channel(self, record: Channel) -> None:
         schema = self.schemas.get(record.schema_id)
@@ -172,46 +192,279 @@ class LogScanner:
         ``channel_ids`` limits the messages yielded (all records are still scanned so that
         channels and metadata are known). Each call rescans the file from the start and
         resets :attr:`damage`.
+
+        A record header that does not hold up (unknown opcode, a length past the end of the
+        file or disagreeing with the chunk's own fields, a footer that is not at the end) is
+        first read as a chunk through its inner fields, kept when its CRC matches; otherwise
+        the scan resynchronises on the next record that does hold up (see :meth:`_resync`).
         """
         self.damage = Damage()
-        lost_chunk_pending = False
+        self.complete = False
+        self.statistics = None
+        self._summary_points = None
+        self._decoded = None
+        self._seen = 0
+        damage = self.damage
+        size = self.size
+        lost_pending = False   # message indexes from here on belong to a chunk that was lost
+        after_chunk = False    # the previous record was a chunk or one of its message indexes
         with self.path.open("rb") as fh:
-            reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 31)
-            records = reader.records
-            good_end = 8
+            self._fh = fh
+            pos = 8
             while True:
-                try:
-                    record = next(records)
-                    good_end = fh.tell()
-                except StopIteration:
-                    self.complete = True
+                fh.seek(pos)
+                head = fh.read(9)
+                if len(head) < 9:
+                    damage.truncated = True
+                    damage.unreadable_bytes = size - pos
                     break
-                except (EndOfFile, RecordLengthLimitExceeded, ValueError, McapError,
-                        UnicodeDecodeError, OSError, MemoryError) as exc:
-                    self.damage.truncated = True
-                    self.damage.unreadable_bytes = max(0, self.size - good_end)
-                    log.debug("scan stopped after byte %d: %r", good_end, exc)
-                    break
-                if isinstance(record, Chunk):
-                    try:
-                        inner = breakup_chunk_checked(record)
-                    except Exception as exc:  # noqa: BLE001 - any failure means this chunk is lost
-                        log.debug("corrupt chunk: %r", exc)
-                        self.damage.corrupt_chunks += 1
-                        lost_chunk_pending = True
+                opcode, length = _RECORD_HEADER.unpack(head)
+                end = pos + 9 + length
+                if opcode == Opcode.CHUNK:
+                    outcome = self._chunk_at(pos, length)
+                    if outcome is not None:
+                        status, records, pos = outcome
+                        after_chunk = True
+                        if records is None:
+                            damage.corrupt_chunks += 1
+                            lost_pending = True
+                            continue
+                        if status == "repaired":
+                            log.debug("chunk with a damaged length field read whole")
+                            damage.repaired_chunks += 1
+                        lost_pending = False
+                        self._seen += sum(1 for item in records if type(item) is Message)
+                        for item in records:
+                            yield from self._handle(item, channel_ids)
                         continue
-                    lost_chunk_pending = False
-                    for item in inner:
-                        yield from self._handle(item, channel_ids)
-                elif isinstance(record, MessageIndex):
-                    if lost_chunk_pending:
-                        self.damage.lost_messages += len(record.records)
-                else:
-                    lost_chunk_pending = False
-                    yield from self._handle(record, channel_ids)
-                    if isinstance(record, Footer):
-                        self.complete = True
-                        break
+                elif (opcode in _MIN_LENGTH and length >= _MIN_LENGTH[opcode] and end <= size):
+                    body = fh.read(length)
+                    if opcode == Opcode.MESSAGE_INDEX:
+                        entries = _index_entries(body)
+                        if entries is not None:
+                            if not after_chunk:   # a message index always follows its chunk
+                                damage.corrupt_chunks += 1
+                                lost_pending = after_chunk = True
+                            if lost_pending:
+                                damage.lost_messages += entries
+                            pos = end
+                            continue
+                    elif opcode == Opcode.FOOTER:
+                        if end + 8 == size and fh.read(8) == _MAGIC:
+                            self.complete = True
+                            break
+                    else:
+                        record = _parse_record(opcode, body)
+                        if record is not None:
+                            lost_pending = after_chunk = False
+                            if type(record) is Message:
+                                self._seen += 1
+                            yield from self._handle(record, channel_ids)
+                            pos = end
+                            continue
+                # this record header does not hold up
+                if opcode != Opcode.CHUNK:
+                    outcome = self._chunk_at(pos, None)   # a chunk whose opcode was hit?
+                    if outcome is not None and outcome[1] is not None:
+                        damage.repaired_chunks += 1
+                        lost_pending, after_chunk = False, True
+                        records, pos = outcome[1], outcome[2]
+                        self._seen += sum(1 for item in records if type(item) is Message)
+                        for item in records:
+                            yield from self._handle(item, channel_ids)
+                        continue
+                    if opcode >= 0x80 and end <= size and self._plausible_next(end):
+                        lost_pending = after_chunk = False   # a private record: skipped
+                        pos = end
+                        continue
+                found = self._resync(pos)
+                if found is None:
+                    log.debug("no readable record after byte %d", pos)
+                    damage.truncated = True
+                    damage.unreadable_bytes = size - pos
+                    break
+                log.debug("bytes %d to %d skipped", pos, found)
+                damage.damaged_regions += 1
+                damage.skipped_bytes += found - pos
+                lost_pending = after_chunk = True
+                pos = found
+            self._fh = None
+        stats = self.statistics
+        if (stats is not None and (damage.corrupt_chunks or damage.damaged_regions)
+                and stats.message_count >= self._seen):
+            # the summary's count is exact where message indexes may be lost with their chunk
+            damage.lost_messages = stats.message_count - self._seen
+
+    # -- reading records at an offset (the scan seeks before each record it reads)
+    def _read_at(self, offset: int, n: int) -> bytes:
+        fh = self._fh
+        fh.seek(offset)
+        return fh.read(n)
+
+    def _chunk_head(self, pos: int) -> _ChunkHead | None:
+        """The fields before the records of a chunk whose record starts at ``pos``; None when
+        they cannot be a chunk's (unknown compression, impossible sizes)."""
+        fixed = self._read_at(pos + 9, _CHUNK_FIXED.size)
+        if len(fixed) < _CHUNK_FIXED.size:
+            return None
+        start, stop, usize, crc, clen = _CHUNK_FIXED.unpack(fixed)
+        if clen > 4 or usize > _MAX_UNCOMPRESSED:
+            return None
+        rest = self._fh.read(clen + 8)
+        if len(rest) < clen + 8:
+            return None
+        try:
+            compression = rest[:clen].decode()
+        except UnicodeDecodeError:
+            return None
+        (records_length,) = _U64.unpack_from(rest, clen)
+        if compression not in _COMPRESSIONS or records_length > self.size:
+            return None
+        return _ChunkHead(start, stop, usize, crc, compression, records_length,
+                          _CHUNK_FIXED.size + clen + 8)
+
+    def _decode_chunk(self, pos: int, head: _ChunkHead) -> list[Any] | None:
+        """The records of the chunk at ``pos`` (CRC checked), or None when it is corrupt."""
+        if self._decoded is not None and self._decoded[0] == pos:
+            records = self._decoded[1]
+            self._decoded = None
+            return records
+        data = self._read_at(pos + 9 + head.header_length, head.records_length)
+        if len(data) < head.records_length:
+            return None
+        chunk = Chunk(compression=head.compression, data=data,
+                      message_end_time=head.end_time, message_start_time=head.start_time,
+                      uncompressed_crc=head.crc, uncompressed_size=head.uncompressed_size)
+        try:
+            records = breakup_chunk_checked(chunk)
+        except Exception as exc:  # noqa: BLE001 - any failure means this chunk is lost
+            log.debug("corrupt chunk at byte %d: %r", pos, exc)
+            return None
+        return records
+
+    def _chunk_at(self, pos: int, length: int | None
+                  ) -> tuple[str, list[Any] | None, int] | None:
+        """The chunk at ``pos``: ("ok" or "repaired", records, next offset), (.., None, next
+        offset) when it is corrupt but its extent is sure, or None when it does not hold up.
+
+        ``length`` is the record's length field; None reads the record as a chunk whatever
+        its opcode, and keeps it only when a nonzero CRC matches.
+        """
+        head = self._chunk_head(pos)
+        if head is None:
+            return None
+        inner_end = pos + 9 + head.length
+        if inner_end > self.size:
+            return None
+        if head.length == length:
+            records = self._decode_chunk(pos, head)
+            if records is not None:
+                return "ok", records, inner_end
+            if self._plausible_next(inner_end):
+                return "corrupt", None, inner_end
+            return None   # the CRC fails and nothing sensible follows: the length is suspect
+        # the length field (or the opcode) disagrees with the chunk's own fields
+        if not self._plausible_next(inner_end):
+            return None
+        if length is None and not head.crc:
+            return None
+        records = self._decode_chunk(pos, head)
+        if records is None:
+            return None if length is None else ("corrupt", None, inner_end)
+        return "repaired", records, inner_end
+
+    def _plausible_next(self, pos: int) -> bool:
+        """Whether a record header can start at ``pos`` (or the file ends there, cut short)."""
+        if pos > self.size:
+            return False
+        if self.size - pos < 9:
+            return True
+        opcode, length = _RECORD_HEADER.unpack(self._read_at(pos, 9))
+        return (opcode in _MIN_LENGTH and opcode != Opcode.HEADER
+                and _MIN_LENGTH[opcode] <= length < max(self.size, 1 << 36))
+
+    # -- resynchronisation
+    def _resync(self, pos: int) -> int | None:
+        """The offset of the next record after ``pos`` that holds up, or None.
+
+        The summary's chunk, message-index and metadata offsets are tried first (exact when
+        the damage moved nothing); otherwise the file is searched forward in windows of
+        1 MiB for a record type byte followed by a length that fits in the file, and each
+        such place is checked by :meth:`_candidate`.
+        """
+        if self._summary_points is None:
+            self._summary_points = self._load_summary_points()
+        points = self._summary_points
+        for point in points[bisect.bisect_right(points, pos):]:
+            if self._candidate(point):
+                return point
+        nonzero = max(1, (self.size.bit_length() + 7) // 8)
+        pattern = re.compile(b"[\\x02-\\x0f](?=[\\x00-\\xff]{%d}\\x00{%d})"
+                             % (nonzero, 8 - nonzero))
+        start = pos + 1
+        while start + 9 <= self.size:
+            window = self._read_at(start, _WINDOW + 8)
+            for match in pattern.finditer(window):
+                if match.start() >= _WINDOW:
+                    break
+                if self._candidate(start + match.start()):
+                    return start + match.start()
+            start += _WINDOW
+        return None
+
+    def _candidate(self, pos: int) -> bool:
+        """Whether a record that fits in the file and parses starts at ``pos``, followed by
+        another record header (or the end of the file). A chunk must also decompress and
+        match its CRC; a footer must close the file."""
+        head = self._read_at(pos, 9)
+        if len(head) < 9:
+            return False
+        opcode, length = _RECORD_HEADER.unpack(head)
+        end = pos + 9 + length
+        if (opcode not in _MIN_LENGTH or opcode == Opcode.HEADER or length < _MIN_LENGTH[opcode]
+                or end > self.size):
+            return False
+        if opcode == Opcode.FOOTER:
+            return length == 20 and end + 8 == self.size and self._read_at(end, 8) == _MAGIC
+        if opcode == Opcode.CHUNK:
+            chunk = self._chunk_head(pos)
+            if (chunk is None or chunk.length != length or chunk.start_time > chunk.end_time
+                    or not self._plausible_next(end)):
+                return False
+            records = self._decode_chunk(pos, chunk)
+            if records is None:
+                return False
+            self._decoded = (pos, records)
+            return True
+        if not self._plausible_next(end):
+            return False
+        body = self._read_at(pos + 9, length)
+        if opcode == Opcode.MESSAGE_INDEX:
+            return _index_entries(body) is not None
+        record = _parse_record(opcode, body)
+        if isinstance(record, Message):
+            return record.channel_id in self.channels
+        return record is not None
+
+    def _load_summary_points(self) -> list[int]:
+        """Record offsets listed by the summary section (when the footer and the summary's CRC
+        hold up): chunks, their message indexes, metadata, attachments, the footer."""
+        size = self.size
+        if size < 8 + 9 + 29 + 8:
+            return []
+        footer_pos = size - 8 - 29
+        tail = self._read_at(footer_pos, 37)
+        opcode, length = _RECORD_HEADER.unpack_from(tail)
+        if opcode != Opcode.FOOTER or length != 20 or tail[29:] != _MAGIC:
+            return []
+        points = {footer_pos}
+        summary_start, _, crc = _FOOTER.unpack_from(tail, 9)
+        if 8 < summary_start < footer_pos and footer_pos - summary_start <= _MAX_SUMMARY:
+            summary = self._read_at(summary_start, footer_pos - summary_start)
+            if not crc or zlib.crc32(tail[:25], zlib.crc32(summary)) == crc:
+                points.add(summary_start)
+                points.update(_summary_offsets(summary))
+        return sorted(p for p in points if 8 < p < size)
 
     def _handle(self, record: Any, channel_ids: set[int] | None
                 ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
@@ -234,7 +487,6 @@ class LogScanner:
 
 def breakup_chunk_checked(chunk: Chunk) -> list[Any]:
     """The records inside a chunk, after decompression and a CRC check."""
-    import zlib
     data = _decompress(chunk)
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise McapError("chunk CRC mismatch")
@@ -243,6 +495,98 @@ def breakup_chunk_checked(chunk: Chunk) -> list[Any]:
 
 _RECORD_HEADER = struct.Struct("<BQ")        # opcode, length
 _MESSAGE_HEADER = struct.Struct("<HIQQ")     # channel id, sequence, log time, publish time
+
+
+# --------------------------------------------------------------------------- record layout
+# (MCAP specification, https://mcap.dev/spec; the ``mcap`` package's records.py)
+
+_MAGIC = b"\x89MCAP0\r\n"
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_FOOTER = struct.Struct("<QQI")            # summary start, summary offset start, summary CRC
+_CHUNK_FIXED = struct.Struct("<QQQII")     # start, end time, uncompressed size, CRC, len(comp.)
+_COMPRESSIONS = frozenset({"", "zstd", "lz4"})
+_MAX_UNCOMPRESSED = 1 << 32                # a chunk claiming more is taken as damaged
+_WINDOW = 1 << 20                          # bytes searched at a time when resynchronising
+_MAX_SUMMARY = 64 << 20                    # a larger summary section is not used to resync
+
+# the smallest content length of each record type (every field there, strings and maps empty)
+_MIN_LENGTH = {
+    Opcode.HEADER: 8, Opcode.FOOTER: 20, Opcode.SCHEMA: 14, Opcode.CHANNEL: 16,
+    Opcode.MESSAGE: 22, Opcode.CHUNK: 40, Opcode.MESSAGE_INDEX: 6, Opcode.CHUNK_INDEX: 64,
+    Opcode.ATTACHMENT: 36, Opcode.ATTACHMENT_INDEX: 48, Opcode.STATISTICS: 46,
+    Opcode.METADATA: 8, Opcode.METADATA_INDEX: 20, Opcode.SUMMARY_OFFSET: 17,
+    Opcode.DATA_END: 4,
+}
+_MIN_LENGTH = {int(op): n for op, n in _MIN_LENGTH.items()}
+_READERS = {
+    Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+    Opcode.CHUNK_INDEX: ChunkIndex, Opcode.ATTACHMENT: Attachment,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex, Opcode.STATISTICS: Statistics,
+    Opcode.METADATA: Metadata, Opcode.METADATA_INDEX: MetadataIndex,
+    Opcode.SUMMARY_OFFSET: SummaryOffset, Opcode.DATA_END: DataEnd,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class _ChunkHead:
+    """The fields of a chunk record before its records."""
+
+    start_time: int
+    end_time: int
+    uncompressed_size: int
+    crc: int
+    compression: str
+    records_length: int
+    header_length: int   # bytes of content before the records
+
+    @property
+    def length(self) -> int:
+        """The record's content length as its own fields give it."""
+        return self.header_length + self.records_length
+
+
+def _parse_record(opcode: int, body: bytes) -> Any:
+    """A record outside chunks read from its content; None when it does not parse."""
+    stream = ReadDataStream(io.BytesIO(body))
+    try:
+        if opcode == Opcode.MESSAGE:
+            return Message.read(stream, len(body))
+        reader = _READERS.get(opcode)
+        return None if reader is None else reader.read(stream)
+    except (EndOfFile, McapError, ValueError, UnicodeDecodeError, struct.error, OverflowError,
+            MemoryError):
+        return None
+
+
+def _index_entries(body: bytes) -> int | None:
+    """The number of messages a message index record lists; None when it is malformed."""
+    if len(body) < 6:
+        return None
+    (nbytes,) = _U32.unpack_from(body, 2)
+    if nbytes % 16 or 6 + nbytes > len(body):
+        return None
+    return nbytes // 16
+
+
+def _summary_offsets(summary: bytes) -> list[int]:
+    """Record offsets in the data section named by the index records of a summary section."""
+    points = []
+    pos, end = 0, len(summary)
+    while pos + 9 <= end:
+        opcode, length = _RECORD_HEADER.unpack_from(summary, pos)
+        if pos + 9 + length > end:
+            break
+        if opcode in (Opcode.CHUNK_INDEX, Opcode.METADATA_INDEX, Opcode.ATTACHMENT_INDEX):
+            record = _parse_record(opcode, summary[pos + 9: pos + 9 + length])
+            if isinstance(record, ChunkIndex):
+                points.append(record.chunk_start_offset)
+                if record.message_index_length:
+                    points.append(record.chunk_start_offset + record.chunk_length)
+            elif record is not None:
+                points.append(record.offset)
+        pos += 9 + length
+    return points
 
 
 def _chunk_records(data: bytes) -> list[Any]:
