@@ -387,17 +387,19 @@ class LogScanner:
     def _resync(self, pos: int) -> int | None:
         """The offset of the next record after ``pos`` that holds up, or None.
 
-        The summary's chunk, message-index and metadata offsets are tried first (exact when
-        the damage moved nothing); otherwise the file is searched forward in windows of
-        1 MiB for a record type byte followed by a length that fits in the file, and each
-        such place is checked by :meth:`_candidate`.
+        When the file has a summary section and the first of its chunk, message-index and
+        metadata offsets after ``pos`` holds up (see :meth:`_candidate`), the scan goes on
+        there: exact, and immune to record-like bytes inside the damage. Offsets moved by
+        inserted bytes fail the check; then, and without a summary, the file is searched
+        forward in windows of 1 MiB for a record type byte followed by a length that fits
+        in the file, each such place checked by :meth:`_candidate`.
         """
         if self._summary_points is None:
             self._summary_points = self._load_summary_points()
         points = self._summary_points
-        for point in points[bisect.bisect_right(points, pos):]:
-            if self._candidate(point):
-                return point
+        after = bisect.bisect_right(points, pos)
+        if after < len(points) and self._candidate(points[after]):
+            return points[after]
         nonzero = max(1, (self.size.bit_length() + 7) // 8)
         pattern = re.compile(b"[\\x02-\\x0f](?=[\\x00-\\xff]{%d}\\x00{%d})"
                              % (nonzero, 8 - nonzero))
@@ -447,8 +449,9 @@ class LogScanner:
         return record is not None
 
     def _load_summary_points(self) -> list[int]:
-        """Record offsets listed by the summary section (when the footer and the summary's CRC
-        hold up): chunks, their message indexes, metadata, attachments, the footer."""
+        """Record offsets listed by the summary section, when the footer and the summary's
+        CRC hold up: chunks, their message indexes, metadata, attachments, the summary, the
+        footer. Empty without a summary."""
         size = self.size
         if size < 8 + 9 + 29 + 8:
             return []
@@ -457,13 +460,13 @@ class LogScanner:
         opcode, length = _RECORD_HEADER.unpack_from(tail)
         if opcode != Opcode.FOOTER or length != 20 or tail[29:] != _MAGIC:
             return []
-        points = {footer_pos}
         summary_start, _, crc = _FOOTER.unpack_from(tail, 9)
-        if 8 < summary_start < footer_pos and footer_pos - summary_start <= _MAX_SUMMARY:
-            summary = self._read_at(summary_start, footer_pos - summary_start)
-            if not crc or zlib.crc32(tail[:25], zlib.crc32(summary)) == crc:
-                points.add(summary_start)
-                points.update(_summary_offsets(summary))
+        if not 8 < summary_start < footer_pos or footer_pos - summary_start > _MAX_SUMMARY:
+            return []
+        summary = self._read_at(summary_start, footer_pos - summary_start)
+        if crc and zlib.crc32(tail[:25], zlib.crc32(summary)) != crc:
+            return []   # damaged, or moved by bytes inserted before it: its offsets are stale
+        points = {footer_pos, summary_start, *_summary_offsets(summary)}
         return sorted(p for p in points if 8 < p < size)
 
     def _handle(self, record: Any, channel_ids: set[int] | None
