@@ -105,11 +105,12 @@ class Damage:
     damaged_regions: int = 0    # stretches of bytes skipped to resynchronise on a record
     skipped_bytes: int = 0
     repaired_chunks: int = 0    # chunks read whole despite a damaged opcode or length field
+    orphan_messages: int = 0    # messages whose channel's definition was lost
 
     @property
     def any(self) -> bool:
         return bool(self.corrupt_chunks or self.truncated or self.undecodable
-                    or self.damaged_regions or self.repaired_chunks)
+                    or self.damaged_regions or self.repaired_chunks or self.orphan_messages)
 
     def describe(self) -> str:
         parts = []
@@ -124,6 +125,9 @@ class Damage:
                         "bytes skipped")
         if lost:
             parts.append(", ".join(lost) + f", {self.lost_messages} message(s) lost")
+        if self.orphan_messages:
+            parts.append(f"{self.orphan_messages} message(s) skipped: their channel's "
+                         "definition was lost with a damaged chunk")
         if self.repaired_chunks:
             parts.append(f"{self.repaired_chunks} chunk(s) with a damaged record header "
                          "read whole (CRC checked)")
@@ -175,6 +179,7 @@ class LogScanner:
         self.complete = False
         self._fh: BinaryIO | None = None
         self._summary_points: list[int] | None = None
+        self._summary_records: list[Any] = []
         self._decoded: tuple[int, list[Any]] | None = None
         self._seen = 0
 
@@ -184,6 +189,12 @@ class LogScanner:
         self.raw_channels[record.id] = record
         self.channels[record.id] = ChannelInfo(record.id, record.topic, msgtype,
                                                record.message_encoding)
+
+    def _handle_definition(self, record: Schema | Channel) -> None:
+        if isinstance(record, Schema):
+            self.schemas.setdefault(record.id, record)
+        elif record.id not in self.channels:
+            self._add_channel(record)
 
     def messages(self, channel_ids: set[int] | None = None
                  ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
@@ -202,6 +213,7 @@ class LogScanner:
         self.complete = False
         self.statistics = None
         self._summary_points = None
+        self._summary_records = []
         self._decoded = None
         self._seen = 0
         damage = self.damage
@@ -466,22 +478,28 @@ class LogScanner:
         summary = self._read_at(summary_start, footer_pos - summary_start)
         if crc and zlib.crc32(tail[:25], zlib.crc32(summary)) != crc:
             return []   # damaged, or moved by bytes inserted before it: its offsets are stale
-        points = {footer_pos, summary_start, *_summary_offsets(summary)}
+        offsets, self._summary_records = _read_summary(summary)
+        points = {footer_pos, summary_start, *offsets}
         return sorted(p for p in points if 8 < p < size)
 
     def _handle(self, record: Any, channel_ids: set[int] | None
                 ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
         if isinstance(record, Message):
             channel = self.channels.get(record.channel_id)
+            if channel is None and self._fh is not None and self._summary_points is None:
+                # its Channel record may have been lost with a damaged chunk: the summary
+                # repeats them all
+                self._summary_points = self._load_summary_points()
+                for item in self._summary_records:
+                    self._handle_definition(item)
+                channel = self.channels.get(record.channel_id)
             if channel is None:
+                self.damage.orphan_messages += 1
                 return
             if channel_ids is None or record.channel_id in channel_ids:
                 yield channel, record.log_time, record.publish_time, record.data
-        elif isinstance(record, Schema):
-            self.schemas.setdefault(record.id, record)
-        elif isinstance(record, Channel):
-            if record.id not in self.channels:
-                self._add_channel(record)
+        elif isinstance(record, (Schema, Channel)):
+            self._handle_definition(record)
         elif isinstance(record, Metadata):
             self.metadata[record.name] = dict(record.metadata)
         elif isinstance(record, Statistics):
@@ -572,9 +590,11 @@ def _index_entries(body: bytes) -> int | None:
     return nbytes // 16
 
 
-def _summary_offsets(summary: bytes) -> list[int]:
-    """Record offsets in the data section named by the index records of a summary section."""
-    points = []
+def _read_summary(summary: bytes) -> tuple[list[int], list[Any]]:
+    """The record offsets in the data section named by the index records of a summary
+    section, and its Schema and Channel records."""
+    points: list[int] = []
+    records: list[Any] = []
     pos, end = 0, len(summary)
     while pos + 9 <= end:
         opcode, length = _RECORD_HEADER.unpack_from(summary, pos)
@@ -588,8 +608,12 @@ def _summary_offsets(summary: bytes) -> list[int]:
                     points.append(record.chunk_start_offset + record.chunk_length)
             elif record is not None:
                 points.append(record.offset)
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            record = _parse_record(opcode, summary[pos + 9: pos + 9 + length])
+            if record is not None:
+                records.append(record)
         pos += 9 + length
-    return points
+    return points, records
 
 
 def _chunk_records(data: bytes) -> list[Any]:
