@@ -180,6 +180,7 @@ class LogScanner:
         self._fh: BinaryIO | None = None
         self._summary_points: list[int] | None = None
         self._summary_records: list[Any] = []
+        self._chunked = False
         self._decoded: tuple[int, list[Any]] | None = None
         self._seen = 0
 
@@ -214,12 +215,14 @@ class LogScanner:
         self.statistics = None
         self._summary_points = None
         self._summary_records = []
+        self._chunked = False   # a chunk was read: messages are not expected outside chunks
         self._decoded = None
         self._seen = 0
         damage = self.damage
         size = self.size
         lost_pending = False   # message indexes from here on belong to a chunk that was lost
         after_chunk = False    # the previous record was a chunk or one of its message indexes
+        adrift = False         # resynchronised, and no chunk has been read since
         with self.path.open("rb") as fh:
             self._fh = fh
             pos = 8
@@ -236,7 +239,8 @@ class LogScanner:
                     outcome = self._chunk_at(pos, length)
                     if outcome is not None:
                         status, records, pos = outcome
-                        after_chunk = True
+                        after_chunk = self._chunked = True
+                        adrift = False
                         if records is None:
                             damage.corrupt_chunks += 1
                             lost_pending = True
@@ -267,6 +271,10 @@ class LogScanner:
                             break
                     else:
                         record = _parse_record(opcode, body)
+                        if type(record) is Message and adrift and self._chunked:
+                            record = None   # likely inside a damaged uncompressed chunk
+                        elif type(record) is DataEnd:
+                            adrift = False
                         if record is not None:
                             lost_pending = after_chunk = False
                             if type(record) is Message:
@@ -279,7 +287,8 @@ class LogScanner:
                     outcome = self._chunk_at(pos, None)   # a chunk whose opcode was hit?
                     if outcome is not None and outcome[1] is not None:
                         damage.repaired_chunks += 1
-                        lost_pending, after_chunk = False, True
+                        lost_pending, after_chunk, self._chunked = False, True, True
+                        adrift = False
                         records, pos = outcome[1], outcome[2]
                         self._seen += sum(1 for item in records if type(item) is Message)
                         for item in records:
@@ -298,7 +307,7 @@ class LogScanner:
                 log.debug("bytes %d to %d skipped", pos, found)
                 damage.damaged_regions += 1
                 damage.skipped_bytes += found - pos
-                lost_pending = after_chunk = True
+                lost_pending = after_chunk = adrift = True
                 pos = found
             self._fh = None
         stats = self.statistics
@@ -457,7 +466,9 @@ class LogScanner:
             return _index_entries(body) is not None
         record = _parse_record(opcode, body)
         if isinstance(record, Message):
-            return record.channel_id in self.channels
+            # in a chunked file, a message outside chunks is far more likely one inside a
+            # damaged or cut chunk stored uncompressed, whose CRC cannot vouch for it
+            return not self._chunked and record.channel_id in self.channels
         return record is not None
 
     def _load_summary_points(self) -> list[int]:
