@@ -180,6 +180,7 @@ class LogScanner:
         self._fh: BinaryIO | None = None
         self._summary_points: list[int] | None = None
         self._summary_records: list[Any] = []
+        self._summary_definitions = False
         self._chunked = False
         self._decoded: tuple[int, list[Any]] | None = None
         self._seen = 0
@@ -215,6 +216,7 @@ class LogScanner:
         self.statistics = None
         self._summary_points = None
         self._summary_records = []
+        self._summary_definitions = False   # the summary's schemas and channels were taken
         self._chunked = False   # a chunk was read: messages are not expected outside chunks
         self._decoded = None
         self._seen = 0
@@ -497,10 +499,12 @@ class LogScanner:
                 ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
         if isinstance(record, Message):
             channel = self.channels.get(record.channel_id)
-            if channel is None and self._fh is not None and self._summary_points is None:
+            if channel is None and self._fh is not None and not self._summary_definitions:
                 # its Channel record may have been lost with a damaged chunk: the summary
                 # repeats them all
-                self._summary_points = self._load_summary_points()
+                self._summary_definitions = True
+                if self._summary_points is None:
+                    self._summary_points = self._load_summary_points()
                 for item in self._summary_records:
                     self._handle_definition(item)
                 channel = self.channels.get(record.channel_id)

@@ -198,3 +198,70 @@ def test_reader_survives_truncation_and_byte_flips(valid_log: bytes, tmp_path: P
     assert len(frames) <= 16
     for frame in frames:
         assert frame.image.shape == (56, 256)
+
+
+def _chunk_messages(data: bytes) -> list[tuple[int, list[tuple[int, int]], set[int]]]:
+    """(offset, [(channel id, log time)], ids of the channels it defines) of every chunk
+    record, as mcap's own reader reads them."""
+    import struct
+
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    out, chunk_offsets = [], []
+    pos = 8
+    while pos + 9 <= len(data):
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        if opcode == 0x06:
+            chunk_offsets.append(pos)
+        pos += 9 + length
+    import io
+    chunks = [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records
+              if isinstance(r, mcaplog.Chunk)]
+    for offset, chunk in zip(chunk_offsets, chunks):
+        records = breakup_chunk(chunk)
+        out.append((offset, [(m.channel_id, m.log_time) for m in records
+                             if isinstance(m, mcaplog.Message)],
+                    {c.id for c in records if isinstance(c, mcaplog.Channel)}))
+    return out
+
+
+@settings(max_examples=60, deadline=5000, suppress_health_check=[HealthCheck.too_slow,
+          HealthCheck.function_scoped_fixture])
+@given(which=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.integers(0, 52),
+                                                           st.integers(1, 255)),
+                                                 min_size=1, max_size=4),
+       garbage=st.binary(max_size=300), cut=st.booleans())
+def test_damaged_chunk_header_loses_nothing_else(valid_log: bytes, tmp_path: Path,
+                                                 which: float, flips, garbage: bytes,
+                                                 cut: bool) -> None:
+    """Bytes flipped in one chunk's header (opcode, length, its own fields), garbage inserted
+    before the next chunk, the file maybe cut: every message of every other chunk before the
+    cut is read, in order; the damaged chunk's are read whole or not at all. (When that chunk
+    defined channels and the summary cannot be used, cut off or moved by the garbage, those
+    channels' later messages are counted as orphans.)"""
+    chunks = _chunk_messages(valid_log)
+    k = min(int(which * len(chunks)), len(chunks) - 1)
+    data = bytearray(valid_log)
+    for where, xor in flips:
+        data[chunks[k][0] + where] ^= xor
+    keep = chunks[:-2] if cut else chunks
+    if k + 1 < len(chunks):
+        at = chunks[k + 1][0]
+        data[at:at] = garbage
+    if cut:
+        data = data[: chunks[-2][0] + len(garbage) + 3000]
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(bytes(data))
+    scanner = mcaplog.LogScanner(path)
+    try:
+        got = [(c.id, t) for c, t, _, _ in scanner.messages()]
+    except AppmapError:
+        return
+    whole = [m for _, ms, _ in keep for m in ms]
+    without = [m for i, (_, ms, _) in enumerate(keep) if i != k for m in ms]
+    orphaned = [m for m in without if m[0] not in chunks[k][2]]
+    assert got in (whole, without, orphaned)
+    if got != without and got == orphaned:
+        assert scanner.damage.orphan_messages == len(without) - len(orphaned)
+        assert (cut or garbage) and k < len(keep)
+    if garbage and k + 1 < len(keep):
+        assert scanner.damage.damaged_regions >= 1
