@@ -296,8 +296,10 @@ class LogScanner:
                         for item in records:
                             yield from self._handle(item, channel_ids)
                         continue
+                    # opcodes 0x80-0xff are private records, skipped; the others are not in
+                    # the specification, so are taken as damage
                     if opcode >= 0x80 and end <= size and self._plausible_next(end):
-                        lost_pending = after_chunk = False   # a private record: skipped
+                        lost_pending = after_chunk = False
                         pos = end
                         continue
                 found = self._resync(pos)
@@ -461,8 +463,8 @@ class LogScanner:
                 return False
             self._decoded = (pos, records)
             return True
-        if not self._plausible_next(end):
-            return False
+        if length > _MAX_SUMMARY or not self._plausible_next(end):
+            return False   # (a larger record is passed over: memory stays bounded)
         body = self._read_at(pos + 9, length)
         if opcode == Opcode.MESSAGE_INDEX:
             return _index_entries(body) is not None
