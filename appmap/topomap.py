@@ -276,6 +276,10 @@ class MapParams:
         Polish each global pass by least squares (:func:`refine`).
     place, local, whole : SpringParams
         Relaxation of the new particle alone, of the neighbourhood, and of the global pass.
+    whole_odometry : SpringParams
+        The global pass of a map with odometry: it starts from the corrected odometry, which
+        is near rest already, so it needs fewer steps (300 measured the same maps to four
+        decimals as 1000 on the logs of docs/mapping.md, at a third of the cost).
     seed : int
         Seed of :func:`build_batch`'s random layout.
     """
@@ -326,12 +330,13 @@ class MapParams:
     place: SpringParams = field(default_factory=lambda: _stage(60, 2.0, 3e-3))
     local: SpringParams = field(default_factory=lambda: _stage(100, 2.0, 3e-3))
     whole: SpringParams = field(default_factory=lambda: _stage(1000, 0.3, 1e-4))
+    whole_odometry: SpringParams = field(default_factory=lambda: _stage(300, 0.3, 1e-4))
     seed: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "threshold_mode", ThresholdMode(self.threshold_mode))
         object.__setattr__(self, "law", StiffnessLaw(self.law))
-        for name in ("place", "local", "whole"):
+        for name in ("place", "local", "whole", "whole_odometry"):
             value = getattr(self, name)
             if isinstance(value, dict):
                 object.__setattr__(self, name, SpringParams.from_dict(value))
@@ -603,6 +608,7 @@ class TopologicalMap:
         self._lm_k = np.zeros((0, 0))  # and stiffnesses (0: none)
         self._nn = _Ring(params.scale_window)
         self._nn_cached: tuple[int, float | None] = (-1, None)
+        self._step_cached: tuple[tuple[int, int], tuple[float, float] | None] = ((-1, -1), None)
         self._calib = _Calibration(params.scale_window * params.calibration_span)
         self._d_step = _Ring(params.scale_window)  # descriptor distance of one odometry step
         self._m_step = _Ring(params.scale_window)  # length of one odometry step, metres
@@ -692,11 +698,16 @@ class TopologicalMap:
         return self._calib(distance)
 
     def _step_scale(self) -> tuple[float, float] | None:
-        """(descriptor distance, metres) of a typical odometry step, None while unknown."""
-        if self._m_step.count < self.params.min_scale_samples:
-            return None
-        d, m = self._d_step.median(), self._m_step.median()
-        return (d, m) if d > 0 and m > 0 else None
+        """(descriptor distance, metres) of a typical odometry step, None while unknown;
+        computed once per odometry step pushed."""
+        key = (self._d_step.count, self._m_step.count)
+        if self._step_cached[0] != key:
+            value = None
+            if self._m_step.count >= self.params.min_scale_samples:
+                d, m = self._d_step.median(), self._m_step.median()
+                value = (d, m) if d > 0 and m > 0 else None
+            self._step_cached = (key, value)
+        return self._step_cached[1]
 
     def _rest(self, distance, floor: float | None = None,
               lift: float | None = None) -> np.ndarray:
@@ -1450,7 +1461,9 @@ class TopologicalMap:
             springs = self.springs
             every = _join(springs, self.landmark_springs)
             start = self._pos[: self._n].view(np.float64).reshape(-1, 2)
-            result = relax(start, every, self.params.whole)
+            stage = (self.params.whole_odometry if self._link[: self._n].any()
+                     else self.params.whole)
+            result = relax(start, every, stage)
             steps += result.steps
             diverged |= result.diverged
             self._pos[: self._n] = np.ascontiguousarray(result.positions).view(
