@@ -279,7 +279,7 @@ class MapParams:
     whole_odometry : SpringParams
         The global pass of a map with odometry: it starts from the corrected odometry, which
         is near rest already, so it needs fewer steps (300 measured the same maps to four
-        decimals as 1000 on the logs of docs/mapping.md, at a third of the cost).
+        decimals as 1000 on the logs of docs/mapping.md, for about 60 % of the cost).
     seed : int
         Seed of :func:`build_batch`'s random layout.
     """
