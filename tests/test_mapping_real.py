@@ -62,19 +62,24 @@ def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
         assert mapped.disparity < dead.disparity
 
 
+def _mapped_and_dead_reckoning(log):
+    """Map quality with odometry and that of the log's odometry alone."""
+    from appmap.replay import Replay
+    replay = Replay(log)
+    odom = np.array([f.odom.xy for f in replay])
+    truth = np.array([(f.truth.x, f.truth.y) for f in replay])
+    dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
+    return _quality(log, True)[0], dead
+
+
 def test_map_with_odometry_beats_dead_reckoning_on_a_random_walk(tmp_path):
     """Revisits off the grid: loop closures a fraction of a step long, below anything the
     distance-to-metres calibration learnt (docs/mapping.md). Before the loop-closure floor
     was fitted with the heading bias their rest lengths were too long and the map ended
     worse than its own odometry (0.0025 / 0.803 against 0.0009 / 0.969)."""
-    from appmap.replay import Replay
     log = tmp_path / "hall_random.mcap"
     record_sim(SimOptions(set_name="hall", trajectory="random", frames=400), log)
-    replay = Replay(log)
-    odom = np.array([f.odom.xy for f in replay])
-    truth = np.array([(f.truth.x, f.truth.y) for f in replay])
-    dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
-    quality, _, _, _ = _quality(log, True)
+    quality, dead = _mapped_and_dead_reckoning(log)
     # measured: map 0.0003 / 0.993, dead reckoning 0.0009 / 0.969
     assert quality.disparity <= 0.005 and quality.neighbours >= 0.95
     assert quality.disparity < dead.disparity
@@ -87,14 +92,9 @@ def test_map_with_odometry_beats_dead_reckoning_where_descriptors_saturate(tmp_p
     long. Before the lifted rest lengths were fitted with the heading bias (docs/mapping.md)
     the bias fit wandered over the passes (0.000, 0.036, 0.040, 0.011, 0.034 rad/m against
     the simulator's 0.017) and the map ended at 0.0053 / 0.993, worse than dead reckoning."""
-    from appmap.replay import Replay
     log = tmp_path / "kitchen.mcap"
     record_sim(SimOptions(set_name="kitchen"), log)
-    replay = Replay(log)
-    odom = np.array([f.odom.xy for f in replay])
-    truth = np.array([(f.truth.x, f.truth.y) for f in replay])
-    dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
-    quality, _, _, _ = _quality(log, True)
+    quality, dead = _mapped_and_dead_reckoning(log)
     # measured: map 0.0018 / 1.000, dead reckoning 0.0022 / 1.000
     assert quality.disparity <= 0.005 and quality.neighbours >= 0.95
     assert quality.disparity < dead.disparity
