@@ -1119,6 +1119,8 @@ class TopologicalMap:
         order = [t]
         frontier = [t]
         for _ in range(self.params.hops):
+            if not frontier:
+                break
             nxt = []
             for u in frontier:
                 for v in self._adj[u]:

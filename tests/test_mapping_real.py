@@ -108,3 +108,19 @@ def test_appearance_only_map_is_finite_and_connected(hall_log):
     # scikit-learn's Isomap k = 4 gives 0.050 / 0.811 on the same descriptors
     assert quality.disparity < 0.05
     assert quality.neighbours > 0.85
+
+
+def test_the_seeds_own_map_is_one_config_file_away(hall_log):
+    """configs/seed_map.toml gives the seed's incremental map as published; on hall it is
+    well behind the default map (measured 0.15 / 0.72 against 0.042 / 0.90)."""
+    seed_file = Path(__file__).resolve().parents[1] / "configs" / "seed_map.toml"
+    config = load_config(seed_file)
+    assert not config.map.knn_graph and config.map.landmarks == 0 and config.map.k == 8
+    assert config.map.global_period == 0 and config.map.local.damping == 1.0
+    summary = run(hall_log, config).summary
+    truth = np.asarray(summary.truth_xy)
+    seed = evaluate_map(np.asarray(summary.node_xy), truth, step=truth_step(truth))
+    default, _, _, _ = _quality(hall_log, False)
+    assert np.all(np.isfinite(summary.node_xy))
+    assert default.disparity < 0.5 * seed.disparity
+    assert default.neighbours > seed.neighbours
