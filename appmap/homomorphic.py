@@ -31,9 +31,11 @@ Choices made here (the paper leaves them open):
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+import cv2
 import numpy as np
 import scipy.fft
 
@@ -47,6 +49,7 @@ __all__ = [
     "PAPER",
     "ROBUST",
     "OFF",
+    "NIGHT",
     "PRESETS",
     "DEFAULT_PRESET",
     "homomorphic_filter",
@@ -73,6 +76,13 @@ class Normalisation(enum.Enum):
     #: unit variance: a global gain and contrast drop out, and no single bright or dark pixel
     #: sets the scale (as the min and max do).
     LOG_ZSCORE = "log-zscore"
+    #: No Butterworth step: a local contrast normalisation of the log image (subtract a
+    #: Gaussian local mean, divide by the Gaussian local std, both of width ``local_sigma``
+    #: px, after a ``presmooth`` px Gaussian) averaged with the gradient magnitude of the log
+    #: image (smoothed by ``gradient_sigma`` px), each standardised per panorama, and the sum
+    #: standardised again.  A global gain and a smooth illumination field drop out locally,
+    #: not only at the lowest frequencies (the ``"night"`` preset; docs/filter.md).
+    LOCAL_CONTRAST = "local-contrast"
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +104,10 @@ class HomomorphicParams:
         Post-processing of each output panorama (default min-max to [0, 1]).
     enabled : bool
         False makes the filter the identity (the ``"off"`` preset).
+    local_sigma, presmooth, gradient_sigma : float
+        Gaussian widths in px of ``Normalisation.LOCAL_CONTRAST`` (local mean and std window,
+        pre-smoothing, gradient smoothing); ignored by the other normalisations.  The
+        Gaussians are circular along the columns and mirrored at the top and bottom rows.
     """
 
     d0: float = 50.0
@@ -104,6 +118,9 @@ class HomomorphicParams:
     vertical: VerticalBoundary = VerticalBoundary.MIRROR
     normalisation: Normalisation = Normalisation.MINMAX
     enabled: bool = True
+    local_sigma: float = 2.0
+    presmooth: float = 0.7
+    gradient_sigma: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.vertical, str):
@@ -118,6 +135,11 @@ class HomomorphicParams:
             raise ConfigError(f"homomorphic order n must be an int >= 1, got {self.n!r}")
         if not (float(self.eps) > 0.0):
             raise ConfigError(f"homomorphic eps must be > 0, got {self.eps!r}")
+        if not (float(self.local_sigma) > 0.0):
+            raise ConfigError(f"homomorphic local_sigma must be > 0, got {self.local_sigma!r}")
+        for name in ("presmooth", "gradient_sigma"):
+            if not (float(getattr(self, name)) >= 0.0):
+                raise ConfigError(f"homomorphic {name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("alpha_h", "alpha_l"):
             if not np.isfinite(float(getattr(self, name))):
                 raise ConfigError(f"homomorphic {name} must be finite, got {getattr(self, name)!r}")
@@ -166,8 +188,17 @@ ROBUST = HomomorphicParams(d0=10.0, n=2, alpha_h=1.0, alpha_l=0.0,
                            normalisation=Normalisation.LOG_ZSCORE)
 #: The identity.
 OFF = HomomorphicParams(enabled=False, normalisation=Normalisation.NONE)
-#: Presets by name, for ``--homomorphic NAME`` and config files.
-PRESETS: dict[str, HomomorphicParams] = {"paper": PAPER, "robust": ROBUST, "off": OFF}
+#: For night (other lamps, no window light): local contrast normalisation of the log image
+#: (presmooth 0.7 px, local mean and std over a 2 px Gaussian) averaged with its gradient
+#: magnitude (1 px Gaussian).  Measured in docs/filter.md ("Night"): night recall@1 0.65-0.94
+#: on office/kitchen/corridor1 instead of robust's 0.20-0.50, the other conditions within 0.01
+#: of robust; on the held-out sets hall/lab1 night 0.49/0.84 instead of 0.06/0.21, dim 0.02 and
+#: 0.01 lower.  About 1.7x robust's cost.  Not the default: tuned on the sets it is reported on.
+NIGHT = HomomorphicParams(normalisation=Normalisation.LOCAL_CONTRAST,
+                          local_sigma=2.0, presmooth=0.7, gradient_sigma=1.0)
+#: Presets by name, for ``--filter NAME`` and config files.
+PRESETS: dict[str, HomomorphicParams] = {"paper": PAPER, "robust": ROBUST, "off": OFF,
+                                         "night": NIGHT}
 #: The preset the pipeline uses unless told otherwise (provisional until measured on the image sets).
 DEFAULT_PRESET = "robust"
 
@@ -233,6 +264,64 @@ class HomomorphicFilter:
             filtered -= eps
         return filtered
 
+    def _local_contrast(self, images: np.ndarray) -> np.ndarray:
+        """``Normalisation.LOCAL_CONTRAST`` on a chunk (each panorama standardised).
+
+        One panorama at a time: ``cv2`` blurs a single-channel image several times faster than
+        a multi-channel one or ``scipy.ndimage`` a batch.
+        """
+        out = np.empty_like(images)
+        for index, image in enumerate(images):
+            out[index] = self._local_contrast_one(image)
+        return out
+
+    def _local_contrast_one(self, image: np.ndarray) -> np.ndarray:
+        """``Normalisation.LOCAL_CONTRAST`` of one ``(rows, cols)`` panorama.
+
+        The panorama is padded once with ``margin`` wrapped columns on either side (circular
+        azimuth): each blur below is exact farther than the sum of the kernel radii before it
+        from the padded edges, and only the original columns are kept.
+        """
+        p = self.params
+        cols = self.shape[1]
+        r_pre, r_local, r_grad = (_radius(s) for s in (p.presmooth, p.local_sigma,
+                                                        p.gradient_sigma))
+        margin = max(r_pre + 2 * r_local, r_grad + 1)
+        wrap = np.arange(-margin, cols + margin) % cols  # any number of turns
+        log_image = np.maximum(image[:, wrap], 0.0)
+        log_image += np.float32(p.eps)
+        np.log(log_image, out=log_image)
+        keep = slice(margin, margin + cols)
+        # Local contrast: (L - local mean) / local std, in a window of local_sigma px.
+        smooth = _gauss(log_image, p.presmooth)
+        high = smooth - _gauss(smooth, p.local_sigma)
+        local_std = _gauss(high * high, p.local_sigma)[:, keep]
+        local_std += np.float32(1e-6)
+        np.sqrt(local_std, out=local_std)
+        contrast = high[:, keep] / local_std
+        _zscore_one(contrast)
+        # Gradient magnitude of the smoothed log image: the azimuthal difference L[c+1] - L[c-1]
+        # and the elevation gradient (L[r+1] - L[r-1]) / 2 (one-sided at the top and bottom, as
+        # np.gradient), i.e. azimuth weighted twice, as measured (docs/filter.md).
+        smooth = _gauss(log_image, p.gradient_sigma)
+        grad_cols = (smooth[:, margin + 1 : margin + cols + 1]
+                     - smooth[:, margin - 1 : margin + cols - 1])
+        smooth = smooth[:, keep]
+        grad_rows = np.zeros_like(grad_cols)
+        if self.shape[0] > 1:
+            np.subtract(smooth[2:], smooth[:-2], out=grad_rows[1:-1])
+            grad_rows[1:-1] *= np.float32(0.5)
+            np.subtract(smooth[1], smooth[0], out=grad_rows[0])
+            np.subtract(smooth[-1], smooth[-2], out=grad_rows[-1])
+        grad_cols *= grad_cols
+        grad_rows *= grad_rows
+        grad_cols += grad_rows
+        magnitude = np.sqrt(grad_cols, out=grad_cols)
+        _zscore_one(magnitude)
+        contrast += magnitude
+        _zscore_one(contrast)
+        return contrast
+
     def __call__(self, panoramas: np.ndarray) -> np.ndarray:
         return self.apply(panoramas)
 
@@ -261,13 +350,44 @@ class HomomorphicFilter:
         out = np.empty_like(images)
         for start in range(0, images.shape[0], self._CHUNK):
             chunk = images[start : start + self._CHUNK]
-            result = self._filter_log(chunk) if p.enabled else chunk.copy()
+            if not p.enabled:
+                result = chunk.copy()
+            elif p.normalisation is Normalisation.LOCAL_CONTRAST:
+                result = self._local_contrast(chunk)
+            else:
+                result = self._filter_log(chunk)
             if p.normalisation is Normalisation.MINMAX:
                 _minmax_inplace(result)
             elif p.normalisation is Normalisation.LOG_ZSCORE:
                 _zscore_inplace(result)
             out[start : start + self._CHUNK] = result
         return out[0] if single else out
+
+
+def _radius(sigma: float) -> int:
+    """Radius of a Gaussian kernel truncated at ``4 sigma`` (as ``scipy.ndimage``)."""
+    return math.ceil(4.0 * sigma) if sigma > 0 else 0
+
+
+def _gauss(image: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of one ``(rows, cols)`` float32 panorama, mirrored at all four edges.
+
+    ``cv2`` has no wrap border for filters: callers pad the columns circularly beforehand.
+    The kernel is truncated at ``4 sigma``, as ``scipy.ndimage.gaussian_filter``.
+    """
+    if sigma <= 0:
+        return image.copy()
+    size = 2 * _radius(sigma) + 1
+    return cv2.GaussianBlur(image, (size, size), sigma, sigmaY=sigma,
+                            borderType=cv2.BORDER_REFLECT)
+
+
+def _zscore_one(image: np.ndarray) -> None:
+    """Standardise one panorama in place to zero mean, unit std; a constant one becomes 0."""
+    image -= image.mean()
+    std = float(np.sqrt(np.vdot(image, image) / image.size))
+    if std > 0:
+        image /= np.float32(std)
 
 
 def _minmax_inplace(images: np.ndarray) -> None:

@@ -140,4 +140,72 @@ def test_params_validation() -> None:
         HomomorphicParams(d0=0.0)
     with pytest.raises(ConfigError, match="VerticalBoundary"):
         HomomorphicParams(vertical="wrap")
-    assert set(PRESETS) == {"paper", "robust", "off"}
+    assert set(PRESETS) == {"paper", "robust", "off", "night"}
+    with pytest.raises(ConfigError, match="local_sigma"):
+        HomomorphicParams(local_sigma=0.0)
+
+
+def night_filter(name: str) -> HomomorphicFilter:
+    # ln(eps + g f) is not exactly ln g + ln f; keep eps negligible for the gain check.
+    params = PRESETS[name]
+    if params.enabled:
+        params = HomomorphicParams.from_dict({"preset": name, "eps": 1e-6})
+    return HomomorphicFilter(params, (ROWS, COLS))
+
+
+@pytest.mark.parametrize("name", ["night", "off"])
+def test_night_preset_removes_gain_and_smooth_ramp(name: str) -> None:
+    """The night preset is invariant to a global gain and nearly so to a smooth illumination
+    ramp (an azimuth lobe of +-30 % and a vertical ramp); the identity (``off``) is not.
+
+    (``robust`` is closer still for so smooth a field, about 5e-4: the night preset normalises
+    locally, so the lobe's curvature leaks into the flat patches; see docs/filter.md.)
+    """
+    reflectance = scene(2, seed=5)
+    filt = night_filter(name)
+    out = filt.apply(reflectance)
+    gain_error = float(np.abs(filt.apply(0.3 * reflectance) - out).max())
+    ramp = filt.apply(reflectance * smooth_gain(1.0, 0.3))
+    ramp_error = max(relative_distance(a, b) for a, b in zip(out, ramp))
+    if name == "night":
+        assert out.dtype == np.float32 and out.shape == reflectance.shape
+        np.testing.assert_allclose(out.mean(axis=(1, 2)), 0.0, atol=1e-4)
+        np.testing.assert_allclose(out.std(axis=(1, 2)), 1.0, atol=1e-4)
+        assert gain_error < 1e-3, gain_error
+        assert ramp_error < 0.15, ramp_error
+    else:
+        assert gain_error > 0.1, gain_error
+        assert ramp_error > 0.4, ramp_error
+
+
+def test_night_preset_reference() -> None:
+    """The night preset against a direct scipy.ndimage implementation (wrap in azimuth)."""
+    import scipy.ndimage
+
+    def gauss(x: np.ndarray, sigma: float) -> np.ndarray:
+        return scipy.ndimage.gaussian_filter(x, sigma, mode=("reflect", "wrap"))
+
+    def z(x: np.ndarray) -> np.ndarray:
+        return (x - x.mean()) / x.std()
+
+    image = scene(1, seed=6)[0]
+    log_image = np.log(image.astype(np.float64) + 1e-2)
+    smooth = gauss(log_image, 0.7)
+    high = smooth - gauss(smooth, 2.0)
+    contrast = z(high / np.sqrt(gauss(high * high, 2.0) + 1e-6))
+    smooth = gauss(log_image, 1.0)
+    grad_cols = np.roll(smooth, -1, axis=1) - np.roll(smooth, 1, axis=1)
+    grad_rows = np.gradient(smooth, axis=0)
+    expected = z(contrast + z(np.hypot(grad_cols, grad_rows)))
+    got = homomorphic_filter(image, PRESETS["night"])
+    np.testing.assert_allclose(got, expected, atol=2e-3)
+
+
+@pytest.mark.parametrize("shift", [1, 17, -40])
+def test_night_preset_roll_commutes_and_batches(shift: int) -> None:
+    filt = HomomorphicFilter(PRESETS["night"], (ROWS, COLS))
+    images = scene(3, seed=7)
+    batch = filt.apply(images)
+    np.testing.assert_allclose(filt.apply(np.roll(images, shift, axis=2)),
+                               np.roll(batch, shift, axis=2), atol=1e-4)
+    np.testing.assert_allclose(filt.apply(images[1]), batch[1], atol=1e-6)
