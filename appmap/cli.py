@@ -182,7 +182,9 @@ def info(log_path: str) -> None:
               help="Global-appearance descriptor (default: fourier).")
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
               help="A parameter of the chosen descriptor, e.g. coefficients=16 (repeatable).")
-@click.option("--filter", "filter_name", help="Homomorphic filter preset (robust, paper, off).")
+@click.option("--filter", "filter_name",
+              help="Homomorphic filter preset: robust (default), night (lighting very unlike "
+                   "the map's, docs/filter.md), paper, off.")
 @click.option("-k", "--top-k", "k", type=click.IntRange(1), help="Map nodes per frame in "
               "--matches (default 3).")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False),

@@ -199,7 +199,7 @@ NIGHT = HomomorphicParams(normalisation=Normalisation.LOCAL_CONTRAST,
 #: Presets by name, for ``--filter NAME`` and config files.
 PRESETS: dict[str, HomomorphicParams] = {"paper": PAPER, "robust": ROBUST, "off": OFF,
                                          "night": NIGHT}
-#: The preset the pipeline uses unless told otherwise (provisional until measured on the image sets).
+#: The preset the pipeline uses unless told otherwise (chosen by measurement, docs/filter.md).
 DEFAULT_PRESET = "robust"
 
 
@@ -240,7 +240,8 @@ class HomomorphicFilter:
     _CHUNK = 16
 
     def _filter_log(self, images: np.ndarray) -> np.ndarray:
-        """Eqs. 1-3 on a chunk: ``exp(IDFT(H * DFT(ln(eps + f))))`` (minus eps if not normalised)."""
+        """Eqs. 1-3 on a chunk: ``exp(IDFT(H * DFT(ln(eps + f))))`` (minus eps if not
+        normalised)."""
         p = self.params
         eps = np.float32(p.eps)
         log_image = np.maximum(images, 0.0)
@@ -250,9 +251,8 @@ class HomomorphicFilter:
         if p.vertical is VerticalBoundary.MIRROR:
             spec = scipy.fft.rfft(scipy.fft.dct(log_image, type=2, axis=1, norm="ortho"), axis=2)
             spec *= self.transfer
-            filtered = scipy.fft.idct(
-                scipy.fft.irfft(spec, n=cols, axis=2), type=2, axis=1, norm="ortho", overwrite_x=True
-            )
+            filtered = scipy.fft.idct(scipy.fft.irfft(spec, n=cols, axis=2), type=2, axis=1,
+                                      norm="ortho", overwrite_x=True)
         else:
             spec = scipy.fft.rfft2(log_image, axes=(1, 2))
             spec *= self.transfer
