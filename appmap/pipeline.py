@@ -197,7 +197,8 @@ class Pipeline:
         map_heading = None
         if localization is not None and localization.best is not None:
             best = localization.best
-            node_heading = float(self.node_headings()[best.node])
+            node_heading = (self.map.heading(best.node) if self.map is not None
+                            else float(self.reference.headings[best.node]))
             if math.isfinite(node_heading):
                 # heading_rad is the frame's yaw less the node's (see head_err above)
                 map_heading = math.remainder(node_heading + best.heading_rad, 2 * math.pi)

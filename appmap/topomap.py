@@ -646,14 +646,25 @@ class TopologicalMap:
         unknown: no odometry position or yaw (an appearance-only map's frame is arbitrary up
         to a rotation and a reflection), or with ``local_turns`` no odometry spring. Computed
         from the current bias when asked."""
-        n = self._n
-        yaw = self._yaw[:n] - self._bias * self._travel[:n] - self._pad_curve(n)
+        return readonly(self._headings(np.arange(self._n)))
+
+    def heading(self, node: int) -> float:
+        """The map heading of one node (as :attr:`headings`, without computing them all)."""
+        if not 0 <= node < self._n:
+            raise IndexError(f"node {node} is not in a map of {self._n}")
+        return float(self._headings(np.array([node]))[0])
+
+    def _headings(self, ids: np.ndarray) -> np.ndarray:
+        """Map headings of the nodes ``ids`` (see :attr:`headings`)."""
+        size = self._curve.size  # nodes inserted since the latest fit keep its last value
+        curve = self._curve[np.minimum(ids, size - 1)] if size else 0.0
+        yaw = self._yaw[ids] - self._bias * self._travel[ids] - curve
         if self.params.local_turns:
-            spring = self._odo_spring[:n]
-            turn = np.full(n, math.nan)
+            spring = self._odo_spring[ids]
+            turn = np.full(ids.shape[0], math.nan)
             turn[spring >= 0] = np.angle(self._turn[spring[spring >= 0]])
             yaw = yaw + turn
-        return readonly(np.remainder(yaw + math.pi, 2 * math.pi) - math.pi)
+        return np.remainder(yaw + math.pi, 2 * math.pi) - math.pi
 
     @property
     def stamps_ns(self) -> np.ndarray:

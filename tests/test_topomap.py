@@ -233,6 +233,7 @@ def test_headings_are_the_yaw_in_the_map_frame(seed):
     headings = tmap.headings
     assert headings.shape == (len(xy),) and headings.dtype == np.float64
     assert np.all(np.abs(headings) <= math.pi)
+    assert [tmap.heading(i) for i in range(len(xy))] == headings.tolist()  # one at a time
     with pytest.raises(ValueError):
         headings[0] = 0.0  # read-only
     # the map's rotation onto the truth (rigid, from the node positions alone)
