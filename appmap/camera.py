@@ -15,9 +15,15 @@ from pathlib import Path
 
 from appmap.errors import CameraModelError
 
-__all__ = ["Projection", "Mirror", "CameraModel", "METADATA_NAME", "load_camera_file"]
+__all__ = ["Projection", "Mirror", "CameraModel", "METADATA_NAME", "MAX_FRAME_PIXELS",
+           "load_camera_file"]
 
 METADATA_NAME = "appmap.camera"
+
+#: The largest frame read anywhere (2^25 pixels, 33.5 Mpx): an 8K equirectangular panorama
+#: (7680 x 3840, 29.5 Mpx) fits, and a raw RGB frame of this size (96 MiB) fits in a log message
+#: (``appmap.mcaplog.MAX_MESSAGE_BYTES``). Larger images are refused before they are decoded.
+MAX_FRAME_PIXELS = 1 << 25
 
 
 class Projection(enum.Enum):
@@ -84,6 +90,11 @@ class CameraModel:
                     f"camera model: need 0 <= radius_inner < radius_outer, got "
                     f"{self.radius_inner} and {self.radius_outer}"
                 )
+        height, width = self.image_shape
+        if height * width > MAX_FRAME_PIXELS:
+            raise CameraModelError(
+                f"camera model: frames of {width}x{height} are over the limit of "
+                f"{MAX_FRAME_PIXELS} pixels (an 8K panorama fits); check the camera model")
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -131,6 +142,8 @@ class CameraModel:
                 number = float(str(values[key]).strip())
             except ValueError:
                 raise CameraModelError(f"{source}: {key}={values[key]!r} is not a number") from None
+            if not math.isfinite(number):
+                raise CameraModelError(f"{source}: {key}={values[key]!r} is not finite")
             kwargs[key] = int(round(number)) if key in ("rows", "cols", "width", "height") else number
         if "mirror" in values:
             try:

@@ -499,12 +499,8 @@ def record_bob(folder: str, output: str, camera_file: str | None, elevation_min:
 @handle_errors
 def record_find_mirror(image: str, elevation_min: float, elevation_max: float) -> None:
     """Find the mirror centre and radii in a catadioptric frame; print the camera model."""
-    import cv2
-    from recorders.mirror import find_mirror, format_camera_toml
-    frame = cv2.imread(image, cv2.IMREAD_COLOR)
-    if frame is None:
-        raise AppmapError(f"cannot read image {image}")
-    click.echo(format_camera_toml(find_mirror(frame[:, :, ::-1]), elevation_min, elevation_max))
+    from recorders.mirror import find_mirror, format_camera_toml, read_frame
+    click.echo(format_camera_toml(find_mirror(read_frame(image)), elevation_min, elevation_max))
 
 
 # --------------------------------------------------------------------------- evaluate

@@ -8,6 +8,15 @@ CONVENTIONS section 1: profile ``ros2``, CDR messages, ``ros2msg`` schemas from 
 Humble typestore, zstd chunks, summary and indexes, and the rosbag2 channel metadata keys.
 Each message is flushed to the operating system as its chunk completes, so a recorder killed
 mid-run leaves every finished chunk readable.
+
+What a log may claim is bounded, so that a small hostile file cannot cost much memory: a
+message over ``max_message_bytes`` (:data:`MAX_MESSAGE_BYTES` by default) is skipped, a chunk
+over that plus 64 MiB uncompressed is skipped unopened (a writer closes a chunk once it passes
+its target size, a few MiB in every tool, so a chunk holds at most that and one message), a
+compressed chunk must not decompress to more than its header says, and the channels, schemas
+and metadata kept are limited in number and bytes. Each refusal is counted in :class:`Damage`
+with its reason; the rest of the log is read. CDR string and sequence lengths are checked
+against the message by rosbags (:func:`undecodable_reason` names them).
 """
 
 from __future__ import annotations
@@ -44,7 +53,7 @@ from appmap.records import Pose2D
 __all__ = [
     "IMAGE", "COMPRESSED_IMAGE", "ODOMETRY", "POSE_STAMPED", "TF", "DEFAULT_TOPICS",
     "ChannelInfo", "Damage", "LogScanner", "LogWriter", "decode", "ros_type",
-    "yaw_from_quaternion",
+    "yaw_from_quaternion", "undecodable_reason", "MAX_MESSAGE_BYTES",
     "pose_of", "decode_pose", "scan_summary",
 ]
 
@@ -65,6 +74,10 @@ DEFAULT_TOPICS = {
 }
 
 _TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+
+#: The largest message read (bytes); a larger one is skipped and counted. An uncompressed RGB
+#: frame of ``appmap.camera.MAX_FRAME_PIXELS`` (96 MiB) fits.
+MAX_MESSAGE_BYTES = 128 << 20
 
 # rosbag2's serialization of a reliable, volatile, keep-last QoS profile (what `ros2 bag record`
 # writes for an ordinary sensor publisher).
@@ -105,12 +118,20 @@ class Damage:
     damaged_regions: int = 0    # stretches of bytes skipped to resynchronise on a record
     skipped_bytes: int = 0
     repaired_chunks: int = 0    # chunks read whole despite a damaged opcode or length field
-    orphan_messages: int = 0    # messages whose channel's definition was lost
+    orphan_messages: int = 0    # messages whose channel's definition was lost or refused
+    # what the log claimed past the reader's limits (refused, the rest of the log read)
+    max_message_bytes: int = MAX_MESSAGE_BYTES
+    oversized_messages: int = 0
+    oversized_chunks: int = 0
+    refused_definitions: int = 0   # channel and schema records past the limits
+    refused_metadata: int = 0      # metadata records past the limits
 
     @property
     def any(self) -> bool:
         return bool(self.corrupt_chunks or self.truncated or self.undecodable
-                    or self.damaged_regions or self.repaired_chunks or self.orphan_messages)
+                    or self.damaged_regions or self.repaired_chunks or self.orphan_messages
+                    or self.oversized_messages or self.oversized_chunks
+                    or self.refused_definitions or self.refused_metadata)
 
     def describe(self) -> str:
         parts = []
@@ -123,11 +144,26 @@ class Damage:
         if self.damaged_regions:
             lost.append(f"{self.damaged_regions} damaged region(s) of {self.skipped_bytes} "
                         "bytes skipped")
+        limit_mib = self.max_message_bytes / 2**20
+        if self.oversized_chunks:
+            lost.append(f"{self.oversized_chunks} chunk(s) over "
+                        f"{limit_mib + _CHUNK_SLACK / 2**20:g} MiB uncompressed skipped")
         if lost:
             parts.append(", ".join(lost) + f", {self.lost_messages} message(s) lost")
+        if self.oversized_messages:
+            parts.append(f"{self.oversized_messages} message(s) over the limit of "
+                         f"{limit_mib:g} MiB skipped")
+        if self.refused_definitions:
+            parts.append(f"{self.refused_definitions} channel or schema record(s) ignored: past "
+                         f"the limit of {_MAX_CHANNELS} channels, {_MAX_SCHEMAS} schemas or "
+                         f"{_MAX_DEFINITION_BYTES >> 20} MiB of them")
+        if self.refused_metadata:
+            parts.append(f"{self.refused_metadata} metadata record(s) ignored: over "
+                         f"{_MAX_METADATA_RECORD >> 20} MiB each or "
+                         f"{_MAX_METADATA_BYTES >> 20} MiB in all")
         if self.orphan_messages:
             parts.append(f"{self.orphan_messages} message(s) skipped: their channel's "
-                         "definition was lost with a damaged chunk")
+                         "definition was lost with a damaged chunk or ignored")
         if self.repaired_chunks:
             parts.append(f"{self.repaired_chunks} chunk(s) with a damaged record header "
                          "read whole (CRC checked)")
@@ -137,14 +173,23 @@ class Damage:
 
 
 def _decompress(chunk: Chunk) -> bytes:
+    """The records of a chunk, never more bytes than its ``uncompressed_size`` says."""
+    size = chunk.uncompressed_size
     if chunk.compression == "":
         return chunk.data
     if chunk.compression == "zstd":
-        return zstandard.ZstdDecompressor().decompress(
-            chunk.data, max_output_size=chunk.uncompressed_size)
+        # zstandard sizes its output by the frame's own content size when it has one, and
+        # ignores max_output_size then: a frame claiming more than the chunk is refused
+        claimed = zstandard.frame_content_size(chunk.data)
+        if claimed not in (-1, size):
+            raise McapError(f"zstd frame of {claimed} bytes in a chunk of {size}")
+        return zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=size)
     if chunk.compression == "lz4":
         import lz4.frame  # optional: only logs written by other tools use it
-        return lz4.frame.decompress(chunk.data)
+        out = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1)
+        if len(out) > size:
+            raise McapError(f"lz4 data decompress to more than the chunk's {size} bytes")
+        return out
     raise McapError(f"unsupported chunk compression {chunk.compression!r}")
 
 
@@ -155,8 +200,10 @@ class LogScanner:
     met (``channels``, ``metadata``), and :attr:`damage` tells what was lost.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, max_message_bytes: int = MAX_MESSAGE_BYTES) -> None:
         self.path = Path(path)
+        self.max_message_bytes = int(max_message_bytes)
+        self.max_chunk_bytes = self.max_message_bytes + _CHUNK_SLACK
         if not self.path.exists():
             raise LogError(f"no such log file: {self.path}")
         if self.path.is_dir():
@@ -174,8 +221,11 @@ class LogScanner:
         self.channels: dict[int, ChannelInfo] = {}
         self.raw_channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
+        self._metadata_sizes: dict[str, int] = {}
+        self._definition_bytes = 0
+        self._refused: set[tuple[bool, int]] = set()   # (is a schema, id) of ignored definitions
         self.statistics: Statistics | None = None
-        self.damage = Damage()
+        self.damage = Damage(max_message_bytes=self.max_message_bytes)
         self.complete = False
         self._fh: BinaryIO | None = None
         self._summary_points: list[int] | None = None
@@ -193,10 +243,34 @@ class LogScanner:
                                                record.message_encoding)
 
     def _handle_definition(self, record: Schema | Channel) -> None:
+        kept = self.schemas if isinstance(record, Schema) else self.channels
+        if record.id in kept:
+            return
         if isinstance(record, Schema):
-            self.schemas.setdefault(record.id, record)
-        elif record.id not in self.channels:
+            nbytes = len(record.name) + len(record.encoding) + len(record.data)
+        else:
+            nbytes = len(record.topic) + len(record.message_encoding) + sum(
+                len(k) + len(v) for k, v in record.metadata.items())
+        limit = _MAX_SCHEMAS if isinstance(record, Schema) else _MAX_CHANNELS
+        if len(kept) >= limit or self._definition_bytes + nbytes > _MAX_DEFINITION_BYTES:
+            # counted once though the summary section repeats it
+            self._refused.add((type(record) is Schema, record.id))
+            self.damage.refused_definitions = len(self._refused)
+            return
+        self._definition_bytes += nbytes
+        if isinstance(record, Schema):
+            self.schemas[record.id] = record
+        else:
             self._add_channel(record)
+
+    def _handle_metadata(self, record: Metadata) -> None:
+        nbytes = len(record.name) + sum(len(k) + len(v) for k, v in record.metadata.items())
+        total = sum(self._metadata_sizes.values()) - self._metadata_sizes.get(record.name, 0)
+        if nbytes > _MAX_METADATA_RECORD or total + nbytes > _MAX_METADATA_BYTES:
+            self.damage.refused_metadata += 1
+            return
+        self._metadata_sizes[record.name] = nbytes
+        self.metadata[record.name] = dict(record.metadata)
 
     def messages(self, channel_ids: set[int] | None = None
                  ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
@@ -211,7 +285,7 @@ class LogScanner:
         first read as a chunk through its inner fields, kept when its CRC matches; otherwise
         the scan resynchronises on the next record that does hold up (see :meth:`_resync`).
         """
-        self.damage = Damage()
+        self.damage = Damage(max_message_bytes=self.max_message_bytes)
         self.complete = False
         self.statistics = None
         self._summary_points = None
@@ -220,6 +294,7 @@ class LogScanner:
         self._chunked = False   # a chunk was read: messages are not expected outside chunks
         self._decoded = None
         self._seen = 0
+        self._refused = set()
         damage = self.damage
         size = self.size
         lost_pending = False   # message indexes from here on belong to a chunk that was lost
@@ -244,16 +319,33 @@ class LogScanner:
                         after_chunk = self._chunked = True
                         adrift = False
                         if records is None:
-                            damage.corrupt_chunks += 1
+                            if status == "oversized":
+                                damage.oversized_chunks += 1
+                            else:
+                                damage.corrupt_chunks += 1
                             lost_pending = True
                             continue
                         if status == "repaired":
                             log.debug("chunk with a damaged length field read whole")
                             damage.repaired_chunks += 1
                         lost_pending = False
-                        self._seen += sum(1 for item in records if type(item) is Message)
+                        self._seen += sum(1 for item in records if type(item) in _MESSAGES)
                         for item in records:
                             yield from self._handle(item, channel_ids)
+                        continue
+                elif (opcode in _MIN_LENGTH and length >= _MIN_LENGTH[opcode] and end <= size
+                      and self._too_large(opcode, length)):
+                    # not read: skipped whole when a record follows it, else taken as damage
+                    # (as is a message met adrift in a chunked file; see below)
+                    if self._plausible_next(end) and not (
+                            opcode == Opcode.MESSAGE and adrift and self._chunked):
+                        if opcode == Opcode.MESSAGE:
+                            damage.oversized_messages += 1
+                            self._seen += 1
+                        else:
+                            damage.refused_metadata += 1
+                        lost_pending = after_chunk = False
+                        pos = end
                         continue
                 elif (opcode in _MIN_LENGTH and length >= _MIN_LENGTH[opcode] and end <= size):
                     body = fh.read(length)
@@ -292,7 +384,7 @@ class LogScanner:
                         lost_pending, after_chunk, self._chunked = False, True, True
                         adrift = False
                         records, pos = outcome[1], outcome[2]
-                        self._seen += sum(1 for item in records if type(item) is Message)
+                        self._seen += sum(1 for item in records if type(item) in _MESSAGES)
                         for item in records:
                             yield from self._handle(item, channel_ids)
                         continue
@@ -315,10 +407,17 @@ class LogScanner:
                 pos = found
             self._fh = None
         stats = self.statistics
-        if (stats is not None and (damage.corrupt_chunks or damage.damaged_regions)
+        if (stats is not None
+                and (damage.corrupt_chunks or damage.damaged_regions or damage.oversized_chunks)
                 and stats.message_count >= self._seen):
             # the summary's count is exact where message indexes may be lost with their chunk
             damage.lost_messages = stats.message_count - self._seen
+
+    def _too_large(self, opcode: int, length: int) -> bool:
+        """Whether a record outside chunks is past the limits, and so is not read."""
+        if opcode == Opcode.MESSAGE:
+            return length - 22 > self.max_message_bytes
+        return opcode == Opcode.METADATA and length > _MAX_METADATA_RECORD
 
     # -- reading records at an offset (the scan seeks before each record it reads)
     def _read_at(self, offset: int, n: int) -> bytes:
@@ -354,6 +453,8 @@ class LogScanner:
             records = self._decoded[1]
             self._decoded = None
             return records
+        if head.uncompressed_size > self.max_chunk_bytes:
+            return None
         data = self._read_at(pos + 9 + head.header_length, head.records_length)
         if len(data) < head.records_length:
             return None
@@ -361,7 +462,7 @@ class LogScanner:
                       message_end_time=head.end_time, message_start_time=head.start_time,
                       uncompressed_crc=head.crc, uncompressed_size=head.uncompressed_size)
         try:
-            records = breakup_chunk_checked(chunk)
+            records = breakup_chunk_checked(chunk, self.max_message_bytes)
         except Exception as exc:  # noqa: BLE001 - any failure means this chunk is lost
             log.debug("corrupt chunk at byte %d: %r", pos, exc)
             return None
@@ -369,8 +470,9 @@ class LogScanner:
 
     def _chunk_at(self, pos: int, length: int | None
                   ) -> tuple[str, list[Any] | None, int] | None:
-        """The chunk at ``pos``: ("ok" or "repaired", records, next offset), (.., None, next
-        offset) when it is corrupt but its extent is sure, or None when it does not hold up.
+        """The chunk at ``pos``: ("ok" or "repaired", records, next offset), ("corrupt" or
+        "oversized", None, next offset) when it is corrupt or over ``max_chunk_bytes`` but its
+        extent is sure, or None when it does not hold up.
 
         ``length`` is the record's length field; None reads the record as a chunk whatever
         its opcode, and keeps it only when a nonzero CRC matches.
@@ -381,6 +483,9 @@ class LogScanner:
         inner_end = pos + 9 + head.length
         if inner_end > self.size:
             return None
+        if (head.length == length and head.uncompressed_size > self.max_chunk_bytes
+                and self._plausible_next(inner_end)):
+            return "oversized", None, inner_end   # not opened
         if head.length == length:
             records = self._decode_chunk(pos, head)
             if records is not None:
@@ -518,17 +623,31 @@ class LogScanner:
         elif isinstance(record, (Schema, Channel)):
             self._handle_definition(record)
         elif isinstance(record, Metadata):
-            self.metadata[record.name] = dict(record.metadata)
+            self._handle_metadata(record)
         elif isinstance(record, Statistics):
             self.statistics = record
+        elif isinstance(record, _Oversized):
+            self.damage.oversized_messages += 1
 
 
-def breakup_chunk_checked(chunk: Chunk) -> list[Any]:
+def breakup_chunk_checked(chunk: Chunk, max_message_bytes: int = MAX_MESSAGE_BYTES
+                          ) -> list[Any]:
     """The records inside a chunk, after decompression and a CRC check."""
     data = _decompress(chunk)
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise McapError("chunk CRC mismatch")
-    return _chunk_records(data)
+    return _chunk_records(data, max_message_bytes)
+
+
+@dataclass(frozen=True, slots=True)
+class _Oversized:
+    """A message record over the size limit, in place of the message."""
+
+    channel_id: int
+    length: int
+
+
+_MESSAGES = (Message, _Oversized)
 
 
 _RECORD_HEADER = struct.Struct("<BQ")        # opcode, length
@@ -547,6 +666,13 @@ _COMPRESSIONS = frozenset({"", "zstd", "lz4"})
 _MAX_UNCOMPRESSED = 1 << 32                # a chunk claiming more is taken as damaged
 _WINDOW = 1 << 20                          # bytes searched at a time when resynchronising
 _MAX_SUMMARY = 64 << 20                    # a larger summary section is not used to resync
+_CHUNK_SLACK = 64 << 20                    # a chunk may hold this much besides its largest message
+# MCAP ids are 16-bit (65535 channels and schemas); robots publish hundreds of topics
+_MAX_CHANNELS = 4096
+_MAX_SCHEMAS = 4096
+_MAX_DEFINITION_BYTES = 64 << 20           # schema and channel records kept, in all
+_MAX_METADATA_RECORD = 1 << 20             # one metadata record (the camera model: 300 bytes)
+_MAX_METADATA_BYTES = 16 << 20             # metadata records kept, in all
 
 # the smallest content length of each record type (every field there, strings and maps empty)
 _MIN_LENGTH = {
@@ -633,7 +759,7 @@ def _read_summary(summary: bytes) -> tuple[list[int], list[Any]]:
     return points, records
 
 
-def _chunk_records(data: bytes) -> list[Any]:
+def _chunk_records(data: bytes, max_message_bytes: int = MAX_MESSAGE_BYTES) -> list[Any]:
     """The Schema, Channel and Message records of a decompressed chunk, in order.
 
     Message headers are unpacked here in one call each: the ``mcap`` library reads every
@@ -656,6 +782,10 @@ def _chunk_records(data: bytes) -> list[Any]:
             if length < 22:
                 raise McapError(f"message record of {length} bytes at byte {pos} of a chunk")
             channel_id, sequence, log_time, publish_time = unpack_message(data, start)
+            if length - 22 > max_message_bytes:
+                records.append(_Oversized(channel_id, length - 22))
+                pos = stop
+                continue
             records.append(Message(channel_id=channel_id, log_time=log_time,
                                    data=data[start + 22:stop], publish_time=publish_time,
                                    sequence=sequence))
@@ -674,6 +804,20 @@ def ros_type(msgtype: str) -> Any:
 def decode(msgtype: str, data: bytes) -> Any:
     """Deserialize CDR ``data`` of a ROS 2 type known to the Humble typestore."""
     return _TYPESTORE.deserialize_cdr(data, msgtype)
+
+
+_CDR_LENGTH = re.compile(r"Invalid (string|sequence) length")
+
+
+def undecodable_reason(exc: Exception) -> str:
+    """Why a message did not deserialize, in words alike for every message with the fault
+    (so that skips are counted by reason): a string or sequence whose CDR length prefix runs
+    past the end of the message (rosbags checks every one), or any other malformation."""
+    found = _CDR_LENGTH.match(str(exc))
+    if found:
+        return (f"message does not deserialize: a CDR {found.group(1)} length is larger than "
+                "the message")
+    return "message does not deserialize"
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:

@@ -21,7 +21,7 @@ import numpy as np
 from appmap import mcaplog
 from appmap.camera import METADATA_NAME, CameraModel
 from appmap.errors import CameraModelError, LogError
-from appmap.imagecodec import FrameDecodeError, decode_compressed, decode_raw
+from appmap.imagecodec import FrameDecodeError, decode_compressed, decode_raw, image_size
 from appmap.records import Frame, Pose2D
 
 __all__ = ["Replay", "PoseTrack", "ReadReport"]
@@ -123,6 +123,12 @@ def _pick(channels: list[mcaplog.ChannelInfo], counts: Counter, types: tuple[str
     return best
 
 
+def _check_size(width: int, height: int, expected: tuple[int, int]) -> None:
+    if (height, width) != expected:
+        raise FrameDecodeError(f"frame size {width}x{height} differs from the camera model's "
+                               f"{expected[1]}x{expected[0]}")
+
+
 class Replay:
     """The frames of one log, paired with odometry and ground truth.
 
@@ -212,13 +218,19 @@ class Replay:
     def __len__(self) -> int:
         return self.report.frames_in_log
 
-    def _decode(self, data: bytes) -> np.ndarray:
+    def _decode(self, data: bytes, expected: tuple[int, int]) -> np.ndarray:
+        """The pixels of one frame message; a compressed frame is sized from its header first,
+        and not decoded when that size is not the camera model's."""
         msgtype = self.image_channel.msgtype
         msg = mcaplog.decode(msgtype, data)
         if msgtype == mcaplog.IMAGE:
-            return decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.is_bigendian,
-                              msg.data)
-        return decode_compressed(msg.format, msg.data)
+            image = decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.is_bigendian,
+                               msg.data)
+        else:
+            _check_size(*image_size(msg.data), expected)
+            image = decode_compressed(msg.format, msg.data)
+        _check_size(image.shape[1], image.shape[0], expected)
+        return image
 
     def __iter__(self) -> Iterator[Frame]:
         """Frames in log-time order; unusable ones are skipped and counted in :attr:`report`.
@@ -266,16 +278,12 @@ class Replay:
     def _frame(self, index: int, stamp: int, payload: bytes,
                expected: tuple[int, int]) -> Frame | None:
         try:
-            image = self._decode(payload)
+            image = self._decode(payload, expected)
         except FrameDecodeError as exc:
             self.report.skip(str(exc))
             return None
-        except Exception:  # noqa: BLE001 - CDR that does not deserialize
-            self.report.skip("message does not deserialize")
-            return None
-        if image.shape[:2] != expected:
-            self.report.skip(f"frame size {image.shape[1]}x{image.shape[0]} differs from the "
-                             f"camera model's {expected[1]}x{expected[0]}")
+        except Exception as exc:  # noqa: BLE001 - CDR that does not deserialize
+            self.report.skip(mcaplog.undecodable_reason(exc))
             return None
         odom = self.odometry.at(stamp) if self.odometry is not None else None
         truth = self.truth.at(stamp) if self.truth is not None else None

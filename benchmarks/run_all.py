@@ -224,13 +224,17 @@ NOTES = """## Reading the numbers
   The 100,000-node map is synthetic (no log of that length is rendered).
 * **Memory**: the localizing replays' peak RSS should not grow with the log; a mapping replay
   keeps every frame as a node, so it grows by the bytes per node and by nothing else.
+* **Hostile** logs (`benchmarks/bench_hostile.py`): `appmap process` on the image-bomb log
+  of issue 19 (catadioptric 400 x 400, 6 frames, every other one a 20000 x 20000 PNG of zeros
+  or a 335-byte JPEG claiming that size); the bombs are sized from their headers and skipped
+  undecoded. Peak RSS is the child's own (`os.wait4`); before the header check it was 900 MB.
 * A missed target says what bounds it in the details below: the Fourier signature is one
   single-precision matrix product (56 x 256 by 256 x 32 per panorama) and the
   *DFT sgemm alone* row bounds it; insertion cost is the topological map's
   (`appmap/topomap.py`, `appmap/spring.py`); both slow down with the machine's load.
 """
 
-SECTIONS = ("descriptors", "localize", "mapping", "pca", "replay", "memory")
+SECTIONS = ("descriptors", "localize", "mapping", "pca", "replay", "memory", "hostile")
 
 
 def _table(rows: list[Measurement]) -> list[str]:
@@ -443,6 +447,7 @@ def main(argv: list[str] | None = None) -> None:
     print("\n".join(f"{k}: {v}" for k, v in host))
     print(f"load average: {load_start}", flush=True)
 
+    import bench_hostile
     import bench_localize
     import bench_memory
     import bench_replay
@@ -455,6 +460,7 @@ def main(argv: list[str] | None = None) -> None:
         "pca": lambda out: pca_section(args.repeat, args.quick, out),
         "replay": lambda out: bench_replay.measure(args.cache, args.repeat, out=out),
         "memory": lambda out: bench_memory.measure(args.cache, args.quick, out=out),
+        "hostile": lambda out: bench_hostile.measure(args.repeat, out=out),
     }
     rows: list[Measurement] = []
     details: dict[str, str] = {}

@@ -17,7 +17,9 @@ Frames are written as ``sensor_msgs/msg/Image`` (or CompressedImage when asked) 
 ``geometry_msgs/msg/PoseStamped`` ground truth on ``/ground_truth/pose`` at the same stamp, and
 optionally ``nav_msgs/msg/Odometry`` equal to the truth (noise-free). Stamps are the CSV's
 times when given, else ``start_ns + i * period_s``. Unreadable or wrongly sized image files are
-skipped and counted with a warning; they never stop the import.
+skipped and counted with a warning; they never stop the import. An image's size is read from
+its file header before it is decoded (:func:`appmap.imagecodec.image_file_size`), so that a
+file of another size, or one over ``appmap.camera.MAX_FRAME_PIXELS``, is never decoded.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ import cv2
 import numpy as np
 
 from appmap.camera import METADATA_NAME, CameraModel
-from appmap.imagecodec import encode_compressed
+from appmap.errors import AppmapError
+from appmap.imagecodec import check_pixels, encode_compressed, image_file_size
 from appmap.mcaplog import LogWriter
 from appmap.records import Pose2D
 from recorders.errors import RecorderError
@@ -80,7 +83,16 @@ class ImportStats:
 
 def read_image(path: Path) -> np.ndarray | None:
     """An image file as (H, W) grey or (H, W, 3) RGB uint8 (uint16 grey kept); None if
-    unreadable."""
+    unreadable or over ``MAX_FRAME_PIXELS`` (said in a warning; not decoded)."""
+    try:
+        width, height = image_file_size(path)
+    except (AppmapError, OSError):
+        return None
+    try:
+        check_pixels(width, height, what=f"image {path}")
+    except AppmapError as exc:
+        log.warning("skipping %s", exc)
+        return None
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         return None
@@ -136,16 +148,21 @@ class _Importer:
             log.warning("more files skipped; the total is reported at the end")
 
     def add(self, path: Path, stamp_ns: int, pose: Pose2D | None) -> None:
+        try:
+            width, height = image_file_size(path)
+        except (AppmapError, OSError) as exc:
+            self.unreadable += 1
+            self._warn("skipping unreadable image file %s: %s", path, exc)
+            return
+        if (height, width) != self.camera.image_shape:   # not decoded
+            self.wrong_size += 1
+            self._warn("skipping %s: %dx%d, the camera model says %dx%d", path.name, width,
+                       height, self.camera.image_shape[1], self.camera.image_shape[0])
+            return
         image = read_image(path)
-        if image is None:
+        if image is None or image.shape[:2] != self.camera.image_shape:
             self.unreadable += 1
             self._warn("skipping unreadable image file %s", path)
-            return
-        if image.shape[:2] != self.camera.image_shape:
-            self.wrong_size += 1
-            self._warn("skipping %s: %dx%d, the camera model says %dx%d", path.name,
-                       image.shape[1], image.shape[0], self.camera.image_shape[1],
-                       self.camera.image_shape[0])
             return
         stamp_ns = max(int(stamp_ns), self._last_stamp + 1)
         self._last_stamp = stamp_ns

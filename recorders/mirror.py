@@ -18,12 +18,16 @@ from __future__ import annotations
 import logging
 import math
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 
+from appmap.camera import MAX_FRAME_PIXELS
+from appmap.imagecodec import image_file_size
 from recorders.errors import RecorderError
 
-__all__ = ["find_mirror", "format_camera_toml"]
+__all__ = ["find_mirror", "format_camera_toml", "read_frame"]
 
 log = logging.getLogger(__name__)
 
@@ -174,6 +178,23 @@ def _inner_radius(grey: np.ndarray, cx: float, cy: float, r_outer: float) -> flo
         offset = 0.5 * (a - c) / denom if denom != 0 else 0.0
         return float(radii[k] + np.clip(offset, -1, 1) * 0.5)
     return float(radii[k])
+
+
+def read_frame(path: str | Path) -> np.ndarray:
+    """An image file as (H, W, 3) RGB uint8, for :func:`find_mirror`.
+
+    Its size is read from the file header first: an image over ``MAX_FRAME_PIXELS`` is
+    refused (:class:`RecorderError`) without being decoded.
+    """
+    width, height = image_file_size(path)
+    if width * height > MAX_FRAME_PIXELS:
+        raise RecorderError(f"image {path} is {width}x{height}, over the limit of "
+                            f"{MAX_FRAME_PIXELS} pixels (an 8K frame fits); not decoded: give "
+                            "a frame of the camera at its own resolution")
+    frame = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if frame is None:
+        raise RecorderError(f"cannot read image {path}")
+    return np.ascontiguousarray(frame[:, :, ::-1])
 
 
 def find_mirror(image: np.ndarray) -> dict[str, float | int]:
