@@ -188,7 +188,7 @@ def _decompress(chunk: Chunk) -> bytes:
         import lz4.frame  # optional: only logs written by other tools use it
         out = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1)
         if len(out) > size:
-            raise McapError(f"lz4 data decompress to more than the chunk's {size} bytes")
+            raise McapError(f"lz4 data decompresses to more than the chunk's {size} bytes")
         return out
     raise McapError(f"unsupported chunk compression {chunk.compression!r}")
 
@@ -221,7 +221,8 @@ class LogScanner:
         self.channels: dict[int, ChannelInfo] = {}
         self.raw_channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
-        self._metadata_sizes: dict[str, int] = {}
+        self._metadata_sizes: dict[str, int] = {}   # what each kept record is counted for
+        self._metadata_bytes = 0
         self._definition_bytes = 0
         self._refused: set[tuple[bool, int]] = set()   # (is a schema, id) of ignored definitions
         self.statistics: Statistics | None = None
@@ -247,10 +248,9 @@ class LogScanner:
         if record.id in kept:
             return
         if isinstance(record, Schema):
-            nbytes = len(record.name) + len(record.encoding) + len(record.data)
+            nbytes = _kept_bytes((record.name, record.encoding, record.data), {})
         else:
-            nbytes = len(record.topic) + len(record.message_encoding) + sum(
-                len(k) + len(v) for k, v in record.metadata.items())
+            nbytes = _kept_bytes((record.topic, record.message_encoding), record.metadata)
         limit = _MAX_SCHEMAS if isinstance(record, Schema) else _MAX_CHANNELS
         if len(kept) >= limit or self._definition_bytes + nbytes > _MAX_DEFINITION_BYTES:
             # counted once though the summary section repeats it
@@ -264,12 +264,13 @@ class LogScanner:
             self._add_channel(record)
 
     def _handle_metadata(self, record: Metadata) -> None:
-        nbytes = len(record.name) + sum(len(k) + len(v) for k, v in record.metadata.items())
-        total = sum(self._metadata_sizes.values()) - self._metadata_sizes.get(record.name, 0)
+        nbytes = _kept_bytes((record.name,), record.metadata)
+        total = self._metadata_bytes - self._metadata_sizes.get(record.name, 0)
         if nbytes > _MAX_METADATA_RECORD or total + nbytes > _MAX_METADATA_BYTES:
             self.damage.refused_metadata += 1
             return
         self._metadata_sizes[record.name] = nbytes
+        self._metadata_bytes = total + nbytes
         self.metadata[record.name] = dict(record.metadata)
 
     def messages(self, channel_ids: set[int] | None = None
@@ -628,6 +629,13 @@ class LogScanner:
             self.statistics = record
         elif isinstance(record, _Oversized):
             self.damage.oversized_messages += 1
+
+
+def _kept_bytes(strings: tuple[str | bytes, ...], entries: dict[str, str]) -> int:
+    """What keeping a record costs, as counted against the limits: its strings' bytes, plus
+    100 bytes for the Python objects of the record and of each of its map entries."""
+    return (100 + sum(map(len, strings))
+            + sum(100 + len(k) + len(v) for k, v in entries.items()))
 
 
 def breakup_chunk_checked(chunk: Chunk, max_message_bytes: int = MAX_MESSAGE_BYTES

@@ -3,12 +3,12 @@
     python benchmarks/bench_hostile.py [--repeat N]
 
 Builds, in a temporary folder, the issue's image-bomb log (a catadioptric 400 x 400 PNG log of
-6 frames, every other one a 20000 x 20000 PNG of zeros, 395 KB each) and the same with JPEG
-bombs (a 335-byte JPEG whose frame header claims 20000 x 20000), and as the reference the 3 good
-frames alone; runs ``appmap process`` on each in a child process, and reports its exit status, the frames used and skipped, its peak
-resident memory (``ru_maxrss`` of that child, from ``os.wait4``) and its wall time (the best of
-``--repeat`` runs; the peak is the largest). Targets: exit 0, 3 frames used, 3 skipped,
-<= 300 MB and <= 3 s.
+6 frames, every other one a 20000 x 20000 PNG of zeros, 395 KB each), the same with JPEG bombs
+(a 335-byte JPEG whose frame header claims 20000 x 20000) and, as the reference, the 3 good
+frames alone. Runs ``appmap process`` on each in a child process and reports its exit status,
+the frames used and skipped, its peak resident memory (``ru_maxrss`` of that child alone, from
+``os.wait4``) and its wall time (the best of ``--repeat`` runs; the peak is the largest).
+Targets for the bomb logs: exit 0, 3 frames used, 3 skipped, <= 300 MB and <= 3 s.
 """
 
 from __future__ import annotations
