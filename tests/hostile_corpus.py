@@ -109,28 +109,38 @@ def bomb_log(path: Path, frames: int = 6, bomb: str = "png", side: int = 20000,
     return path
 
 
+# Runs the command given to it and prints its exit status and peak RSS (kB). The kernel counts
+# in a child's peak the memory of the process it was spawned from (until its exec), so the
+# command is spawned from this small launcher (about 10 MB), never from the caller.
+_LAUNCHER = """import os, subprocess, sys
+child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)
+_, status, usage = os.wait4(child.pid, 0)
+print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)
+"""
+
+
 def run_measured(cmd: list[str], env: dict[str, str] | None = None, timeout: float = 120
                  ) -> tuple[int, str, float, float]:
-    """Run ``cmd``: (exit status, stderr, peak resident memory in MB of that child alone,
-    from ``os.wait4``, wall seconds). A child still running after ``timeout`` is killed
-    (``TimeoutError``)."""
-    import threading
+    """Run ``cmd``: (exit status, stderr, peak resident memory of ``cmd`` in MB, wall seconds).
+
+    The peak is ``ru_maxrss`` of ``cmd`` from ``os.wait4``, in a launcher process of its own
+    (its count includes up to the launcher's own 10 MB). A command still running after
+    ``timeout`` is killed (``TimeoutError``).
+    """
+    import signal
+    import sys
     import time
     start = time.perf_counter()
-    child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
-    timer = threading.Timer(timeout, child.kill)
-    timer.start()
+    launcher = subprocess.Popen([sys.executable, "-c", _LAUNCHER, *cmd], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, env=env, start_new_session=True)
     try:
-        stderr = child.stderr.read().decode(errors="replace")
-        _, status, usage = os.wait4(child.pid, 0)
-    finally:
-        timer.cancel()
-        child.stderr.close()
-    wall = time.perf_counter() - start
-    child.returncode = os.waitstatus_to_exitcode(status)
-    if wall >= timeout and child.returncode < 0:
-        raise TimeoutError(f"{cmd} ran for more than {timeout} s")
-    return child.returncode, stderr, usage.ru_maxrss / 1024, wall
+        out, err = launcher.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        os.killpg(launcher.pid, signal.SIGKILL)   # the launcher and the command
+        launcher.communicate()
+        raise TimeoutError(f"{cmd} ran for more than {timeout} s") from exc
+    code, peak_kb = (int(v) for v in out.split())
+    return code, err.decode(errors="replace"), peak_kb / 1024, time.perf_counter() - start
 
 
 # --------------------------------------------------------------------------- lying logs
