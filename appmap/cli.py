@@ -183,8 +183,9 @@ def info(log_path: str) -> None:
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
               help="A parameter of the chosen descriptor, e.g. coefficients=16 (repeatable).")
 @click.option("--filter", "filter_name",
-              help="Homomorphic filter preset: robust (default), night (lighting very unlike "
-                   "the map's, docs/filter.md), paper, off.")
+              help="Illumination normalisation: contrast (default: local contrast, "
+                   "docs/generalization.md), robust, night, paper (the first seed's "
+                   "homomorphic filter), off.")
 @click.option("-k", "--top-k", "k", type=click.IntRange(1), help="Map nodes per frame in "
               "--matches (default 3).")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False),

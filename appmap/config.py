@@ -7,7 +7,7 @@ Example file (every key optional)::
     cols = 256
 
     [filter]
-    preset = "robust"        # see appmap.homomorphic.PRESETS
+    preset = "contrast"      # see appmap.filters.FILTERS
 
     [descriptor]
     name = "fourier"         # fourier | pca | gist
@@ -16,6 +16,7 @@ Example file (every key optional)::
 
     [localize]
     k = 3
+    verify = true            # re-rank the descriptor's shortlist (appmap.verify)
 
     [map]                    # keys of appmap.topomap.MapParams
     use_odometry = true
@@ -36,13 +37,12 @@ from pathlib import Path
 from typing import Any
 
 from appmap.errors import ConfigError
-from appmap.homomorphic import DEFAULT_PRESET
+from appmap.filters import DEFAULT_FILTER, FILTERS
 from appmap.topomap import MapParams
 from appmap.unwarp import WorkingSize
+from appmap.verify import HARMONICS
 
 __all__ = ["ProcessConfig", "load_config", "DEFAULT_FILTER"]
-
-DEFAULT_FILTER = DEFAULT_PRESET
 _SECTIONS = ("unwarp", "filter", "descriptor", "localize", "map", "input")
 
 
@@ -56,10 +56,14 @@ class ProcessConfig:
     k: int = 3
     pose_tolerance_s: float = 0.2
     map: MapParams = MapParams()
+    #: re-rank the descriptor's shortlist by rotation-aligned comparison (appmap.verify)
+    verify: bool = True
 
     def __post_init__(self) -> None:
         if self.k < 1:
             raise ConfigError(f"localize.k must be >= 1, got {self.k}")
+        if not isinstance(self.verify, bool):
+            raise ConfigError(f"localize.verify must be true or false, got {self.verify!r}")
         if self.pose_tolerance_s < 0:
             raise ConfigError(f"input.pose_tolerance_s must be >= 0, got {self.pose_tolerance_s}")
 
@@ -81,6 +85,7 @@ class ProcessConfig:
             "filter": self.filter,
             "descriptor": self.descriptor,
             "descriptor_params": _plain(params) if params is not None else {},
+            "verify_harmonics": HARMONICS if self.verify else 0,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -90,7 +95,7 @@ class ProcessConfig:
             "filter": {"preset": self.filter},
             "descriptor": {"name": self.descriptor, **{k: dict(v) for k, v in
                                                        self.descriptor_params.items()}},
-            "localize": {"k": self.k},
+            "localize": {"k": self.k, "verify": self.verify},
             "map": _plain(self.map),
             "input": {"pose_tolerance_s": self.pose_tolerance_s},
         }
@@ -130,7 +135,7 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConf
     """Read a TOML file (optional) and apply command-line overrides (None means unset).
 
     Overrides: rows, cols, filter, descriptor, descriptor_params (dict for the chosen
-    descriptor), k, use_odometry, pose_tolerance_s.
+    descriptor), k, verify, use_odometry, pose_tolerance_s.
     """
     data: dict[str, Any] = {}
     if path is not None:
@@ -151,7 +156,7 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConf
     from appmap.descriptors.registry import DESCRIPTORS
     _check_keys("descriptor", desc, {"name", *DESCRIPTORS})
     loc = data.get("localize", {})
-    _check_keys("localize", loc, {"k"})
+    _check_keys("localize", loc, {"k", "verify"})
     inp = data.get("input", {})
     _check_keys("input", inp, {"pose_tolerance_s"})
 
@@ -174,13 +179,12 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConf
     try:
         working = WorkingSize(int(pick("rows", unwarp, 56)), int(pick("cols", unwarp, 256)))
         filter_name = str(overrides.get("filter") or filt.get("preset", DEFAULT_FILTER))
-        from appmap.homomorphic import PRESETS
-        if filter_name not in PRESETS:
-            raise ConfigError(f"unknown filter preset {filter_name!r}; choose one of "
-                              f"{sorted(PRESETS)}")
+        if filter_name not in FILTERS:
+            raise ConfigError(f"unknown filter {filter_name!r}; choose one of "
+                              f"{', '.join(FILTERS)}")
         config = ProcessConfig(
             working=working, filter=filter_name, descriptor=name, descriptor_params=params,
-            k=int(pick("k", loc, 3)),
+            k=int(pick("k", loc, 3)), verify=pick("verify", loc, True),
             pose_tolerance_s=float(pick("pose_tolerance_s", inp, 0.2)),
             map=_map_params(map_values, MapParams()),
         )

@@ -1,7 +1,9 @@
-"""Localization: the nearest map nodes in descriptor space, with a heading for each.
+"""Localization: the nearest map nodes in descriptor space, verified, with a heading for each.
 
 The map's position descriptors sit in one growing float32 matrix with their squared norms, so
-a query costs one matrix-vector product and a partial sort.
+a query costs one matrix-vector product and a partial sort.  With a verifier
+(:mod:`appmap.verify`, the default) the ``SHORTLIST`` nearest nodes are re-ranked by the
+rotation-aligned distance of the whole panorama, and the headings come from the verifier.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 import scipy.linalg
 
 from appmap.descriptors.base import Descriptor
+from appmap.verify import SHORTLIST, SpectralVerifier
 
 __all__ = ["Candidate", "Localization", "DescriptorStore", "Localizer"]
 
@@ -78,11 +81,14 @@ class DescriptorStore:
 
     def __init__(self, dim: int, orientation_shape: tuple[int, ...], orientation_dtype,
                  capacity: int = 256, *, index_from: int = 4096, index_dims: int = 128,
-                 index_candidates: int = 192) -> None:
+                 index_candidates: int = 192,
+                 verify_shape: tuple[int, ...] | None = None) -> None:
         self._pos = np.zeros((capacity, dim), dtype=np.float32)
         self._sq = np.zeros(capacity, dtype=np.float32)
         self._orient = np.zeros((capacity, *orientation_shape), dtype=orientation_dtype)
         self._stamps = np.zeros(capacity, dtype=np.int64)
+        self._verify = (np.zeros((capacity, *verify_shape), dtype=np.complex64)
+                        if verify_shape is not None else None)
         self.size = 0
         self.index_from = index_from
         self.index_dims = min(index_dims, dim)
@@ -92,26 +98,33 @@ class DescriptorStore:
 
     @classmethod
     def from_arrays(cls, position: np.ndarray, orientation: np.ndarray,
-                    stamps_ns: np.ndarray, **options) -> DescriptorStore:
+                    stamps_ns: np.ndarray, verify: np.ndarray | None = None,
+                    **options) -> DescriptorStore:
         n = len(position)
         store = cls(position.shape[1], orientation.shape[1:], orientation.dtype,
-                    capacity=max(1, n), **options)
+                    capacity=max(1, n), verify_shape=None if verify is None else verify.shape[1:],
+                    **options)
         store._pos[:n] = position
         store._sq[:n] = np.einsum("ij,ij->i", store._pos[:n], store._pos[:n])
         store._orient[:n] = orientation
         store._stamps[:n] = stamps_ns
+        if verify is not None:
+            store._verify[:n] = verify
         store.size = n
         return store
 
     def _grow(self) -> None:
         cap = 2 * len(self._pos)
-        for name in ("_pos", "_sq", "_orient", "_stamps"):
+        for name in ("_pos", "_sq", "_orient", "_stamps", "_verify"):
             old = getattr(self, name)
+            if old is None:
+                continue
             new = np.zeros((cap, *old.shape[1:]), dtype=old.dtype)
             new[: self.size] = old[: self.size]
             setattr(self, name, new)
 
-    def add(self, position: np.ndarray, orientation: np.ndarray, stamp_ns: int) -> int:
+    def add(self, position: np.ndarray, orientation: np.ndarray, stamp_ns: int,
+            verify: np.ndarray | None = None) -> int:
         if self.size == len(self._pos):
             self._grow()
         i = self.size
@@ -119,6 +132,10 @@ class DescriptorStore:
         self._sq[i] = float(np.dot(self._pos[i], self._pos[i]))
         self._orient[i] = orientation
         self._stamps[i] = stamp_ns
+        if self._verify is not None:
+            if verify is None:
+                raise ValueError("this store keeps verification records: give one")
+            self._verify[i] = verify
         self.size += 1
         return i
 
@@ -135,10 +152,17 @@ class DescriptorStore:
         return self._stamps[: self.size]
 
     @property
+    def verify(self) -> np.ndarray | None:
+        """(n, ...) complex64 verification records, or None when the store keeps none."""
+        return None if self._verify is None else self._verify[: self.size]
+
+    @property
     def nbytes(self) -> int:
         """Memory held by the stored rows (and the index, when built)."""
         n = self.size
         total = self._pos[:n].nbytes + self._sq[:n].nbytes + self._orient[:n].nbytes + 8 * n
+        if self._verify is not None:
+            total += self._verify[:n].nbytes
         if self._projection is not None:
             total += self._projection.rows.nbytes + self._projection.basis.nbytes
         return total
@@ -176,23 +200,45 @@ class DescriptorStore:
 
 
 class Localizer:
-    """Finds the best ``k`` nodes of a store for a described frame and their headings."""
+    """Finds the best ``k`` nodes of a store for a described frame and their headings.
 
-    def __init__(self, descriptor: Descriptor, store: DescriptorStore, k: int = 3) -> None:
+    With a ``verifier`` (and a store that keeps its records) the ``shortlist`` nearest nodes by
+    descriptor are re-ranked by verified distance, which is then the candidates' distance, and
+    headings come from the verifier; without one, the descriptor's distance and heading are
+    used (the papers' single-stage localization).
+    """
+
+    def __init__(self, descriptor: Descriptor, store: DescriptorStore, k: int = 3,
+                 verifier: SpectralVerifier | None = None, shortlist: int = SHORTLIST) -> None:
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         self.descriptor = descriptor
         self.store = store
         self.k = k
+        self.verifier = verifier
+        self.shortlist = max(shortlist, k, 2)
 
-    def localize(self, stamp_ns: int, position: np.ndarray,
-                 orientation: np.ndarray) -> Localization:
-        idx, dist = self.store.nearest(position, max(self.k, 2))
+    def localize(self, stamp_ns: int, position: np.ndarray, orientation: np.ndarray,
+                 verify: np.ndarray | None = None) -> Localization:
+        records = self.store.verify
+        if self.verifier is not None and records is not None and verify is not None:
+            idx, _ = self.store.nearest(position, self.shortlist)
+            dist = self.verifier.distances(verify, records[idx])
+            order = np.argsort(dist, kind="stable")
+            idx, dist = idx[order], dist[order]
+
+            def heading(node: int) -> float:
+                return self.verifier.heading_rad(verify, records[node])
+        else:
+            idx, dist = self.store.nearest(position, max(self.k, 2))
+
+            def heading(node: int) -> float:
+                return self.descriptor.heading_rad(orientation, self.store.orientation[node])
         candidates = []
         for rank, (node, d) in enumerate(zip(idx[: self.k], dist[: self.k]), start=1):
-            heading = self.descriptor.heading_rad(orientation, self.store.orientation[node])
             candidates.append(Candidate(rank, int(node), int(self.store.stamps_ns[node]),
-                                        float(d), float(math.remainder(heading, 2 * math.pi))))
+                                        float(d), float(math.remainder(heading(int(node)),
+                                                                       2 * math.pi))))
         if len(dist) >= 2 and dist[1] > 0:
             confidence = float(np.clip(1.0 - dist[0] / dist[1], 0.0, 1.0))
         else:

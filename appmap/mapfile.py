@@ -5,7 +5,9 @@ parameters) so that a query made with other parameters is refused rather than si
 compared against incompatible descriptors.
 
 Arrays added to the format later are optional, so older files of the same version still load:
-``headings`` (node headings in the map frame) reads as NaN where a file has none.
+``headings`` (node headings in the map frame) reads as NaN where a file has none.  Version 2
+added the verification records (``verify``) and changed the default filter and Fourier
+position vector, so version 1 maps are refused with a request to rebuild.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ __all__ = ["FORMAT", "VERSION", "MapData", "save_map", "load_map", "is_map_file"
            "atomic_write_bytes", "atomic_write_text"]
 
 FORMAT = "appmap-map"
-VERSION = 1
+VERSION = 2
 _REQUIRED = ("position", "orientation", "stamps_ns", "xy", "edges", "truth")
 
 
@@ -46,6 +48,8 @@ class MapData:
     state : descriptor arrays learned by fitting (rotational PCA basis), by name
     headings : (n,) float64 node headings in the map frame, rad (NaN where unknown: maps built
         without odometry, or files saved before headings were stored); None means all NaN
+    verify : (n, harmonics - 1, rows) complex64 verification records (appmap.verify), or None
+        for a map made with verification off
     """
 
     params: dict[str, Any]
@@ -57,6 +61,7 @@ class MapData:
     truth: np.ndarray
     state: dict[str, np.ndarray] = field(default_factory=dict)
     headings: np.ndarray | None = None
+    verify: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.stamps_ns)
@@ -105,6 +110,8 @@ def save_map(path: str | Path, data: MapData) -> None:
         "truth": np.asarray(data.truth, dtype=np.float64).reshape(-1, 3),
         "headings": np.asarray(data.headings, dtype=np.float64),
     }
+    if data.verify is not None:
+        arrays["verify"] = np.ascontiguousarray(data.verify, dtype=np.complex64)
     for name, value in data.state.items():
         arrays[f"state.{name}"] = np.ascontiguousarray(value)
     buf = io.BytesIO()
@@ -161,6 +168,8 @@ def load_map(path: str | Path) -> MapData:
         (arrays["edges"].ndim == 2 and arrays["edges"].shape[1] == 2, "edges"),
         ("headings" not in arrays or (arrays["headings"].shape == (n,)
                                       and arrays["headings"].dtype.kind == "f"), "headings"),
+        ("verify" not in arrays or (arrays["verify"].ndim == 3 and len(arrays["verify"]) == n
+                                    and arrays["verify"].dtype == np.complex64), "verify"),
     ]
     bad = [name for ok, name in checks if not ok]
     if bad:
@@ -168,10 +177,11 @@ def load_map(path: str | Path) -> MapData:
     edges = arrays["edges"]
     if edges.size and (edges.min() < 0 or edges.max() >= n):
         raise MapFileError(f"{path}: edges refer to nodes outside the map")
-    if not np.all(np.isfinite(arrays["position"])) or not np.all(np.isfinite(arrays["xy"])):
+    if not np.all(np.isfinite(arrays["position"])) or not np.all(np.isfinite(arrays["xy"])) \
+            or ("verify" in arrays and not np.all(np.isfinite(arrays["verify"]))):
         raise MapFileError(f"{path}: the map holds non-finite descriptors or positions")
     state = {k.removeprefix("state."): v for k, v in arrays.items() if k.startswith("state.")}
     return MapData(params=header.get("params", {}), position=arrays["position"],
                    orientation=arrays["orientation"], stamps_ns=arrays["stamps_ns"],
                    xy=arrays["xy"], edges=edges, truth=arrays["truth"], state=state,
-                   headings=arrays.get("headings"))
+                   headings=arrays.get("headings"), verify=arrays.get("verify"))

@@ -19,13 +19,14 @@ import numpy as np
 from appmap.camera import CameraModel
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
-from appmap.homomorphic import PRESETS, HomomorphicFilter
+from appmap.filters import make_filter
 from appmap.localize import DescriptorStore, Localizer
 from appmap.mapfile import MapData
 from appmap.records import Frame, Pose2D
 from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
 from appmap.topomap import TopologicalMap
 from appmap.unwarp import Unwarper
+from appmap.verify import SpectralVerifier
 
 __all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]
 
@@ -40,8 +41,8 @@ class Preprocessor:
 
     def __init__(self, config: ProcessConfig, camera: CameraModel) -> None:
         self.unwarp = Unwarper(camera, config.working)
-        self.filter = HomomorphicFilter(PRESETS[config.filter],
-                                        (config.working.rows, config.working.cols))
+        self.filter = make_filter(config.filter, (config.working.rows, config.working.cols),
+                                  camera.elevation_max_deg - camera.elevation_min_deg)
 
     def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         panorama = self.unwarp(image)
@@ -131,11 +132,12 @@ class Pipeline:
         self.descriptor = descriptor
         self.sink = sink or NullSink()
         self.prepare = Preprocessor(config, camera)
+        self.verifier = SpectralVerifier() if config.verify else None
         self.reference = reference
         self.map: TopologicalMap | None = None
         if reference is not None:
             self.store = DescriptorStore.from_arrays(reference.position, reference.orientation,
-                                                     reference.stamps_ns)
+                                                     reference.stamps_ns, reference.verify)
             self.truths = _Truths(np.asarray(reference.truth, dtype=np.float64))
         else:
             self.store = None  # made at the first frame, when the descriptor's shape is known
@@ -156,15 +158,19 @@ class Pipeline:
         t2 = time.perf_counter()
         batch = self.descriptor.describe(filtered[None])
         position, orientation = batch.position[0], batch.orientation[0]
+        record = (self.verifier.records(filtered[None])[0] if self.verifier is not None
+                  else None)
         t3 = time.perf_counter()
         timings.update(unwarp=t1 - t0, filter=t2 - t1, describe=t3 - t2)
 
         if self.store is None:
             self.store = DescriptorStore(position.shape[0], orientation.shape,
-                                         orientation.dtype)
+                                         orientation.dtype,
+                                         verify_shape=None if record is None else record.shape)
         if self.localizer is None:
-            self.localizer = Localizer(self.descriptor, self.store, self.config.k)
-        localization = (self.localizer.localize(frame.stamp_ns, position, orientation)
+            self.localizer = Localizer(self.descriptor, self.store, self.config.k,
+                                       verifier=self.verifier)
+        localization = (self.localizer.localize(frame.stamp_ns, position, orientation, record)
                         if self.store.size else None)
         t4 = time.perf_counter()
         timings["localize"] = t4 - t3
@@ -185,7 +191,7 @@ class Pipeline:
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
             update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw)
-            self.store.add(position, orientation, frame.stamp_ns)
+            self.store.add(position, orientation, frame.stamp_ns, record)
             self.truths.add(frame.truth)
             self._edges.remove(update.removed)
             self._edges.add(update.springs.i, update.springs.j)
@@ -244,4 +250,5 @@ class Pipeline:
                        orientation=self.store.orientation.copy(),
                        stamps_ns=self.store.stamps_ns.copy(), xy=self.node_xy(),
                        edges=self.node_edges(), truth=self.node_truth(),
-                       state=self.descriptor.state(), headings=self.node_headings())
+                       state=self.descriptor.state(), headings=self.node_headings(),
+                       verify=None if self.store.verify is None else self.store.verify.copy())

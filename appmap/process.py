@@ -154,7 +154,7 @@ def localization_stats(results: list[tuple[float, float | None]],
 def _nearest_truth_recall(query_truth: np.ndarray, node_truth: np.ndarray,
                           ranked_nodes: list[list[int]], ks=(1, 2, 3)) -> dict[int, float]:
     """Share of queries whose truly nearest map node is among their first k candidates
-    (ties within 1 cm count)."""
+    (ties within 1 mm count, as the devsets scorer counts them)."""
     ok = {k: 0 for k in ks}
     valid = ~np.isnan(node_truth[:, 0])
     n = 0
@@ -166,7 +166,7 @@ def _nearest_truth_recall(query_truth: np.ndarray, node_truth: np.ndarray,
         best = d.min()
         n += 1
         for k in ks:
-            if any(d[node] <= best + 0.01 for node in nodes[:k]):
+            if any(d[node] <= best + 1e-3 for node in nodes[:k]):
                 ok[k] += 1
     return {k: ok[k] / n for k in ks} if n else {}
 

@@ -104,7 +104,10 @@ def test_small_evaluation_numbers_are_sane(small_run):
         assert 0 < b["recall"][0] <= b["recall"][1] <= b["recall"][2] <= 1
         assert b["precision"][0] >= b["recall"][0] - 1e-12  # ties make precision@1 larger
         assert all(0 < p <= 1 for p in b["precision"])
-        assert a["memory_bytes"] == 48 * 28 * int(rec["params"]["coefficients"]) * 12
+        # position: square-rooted moduli of k = 1 .. K-1 (float32); orientation: k = 0 .. K-1
+        # (complex64), per row and node
+        k = int(rec["params"]["coefficients"])
+        assert a["memory_bytes"] == 48 * 28 * ((k - 1) * 4 + k * 8)
     night = [r for r in doc["descriptors"] if r["variant"] == "night"]
     assert {r["study"] for r in night} == {"fourier-8", "gist-4x1"}
     assert all(r["rotations"] == 4 for r in night)

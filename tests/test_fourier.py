@@ -37,14 +37,23 @@ def fourier_rotate(image: np.ndarray, shift_cols: float) -> np.ndarray:
 
 def test_matches_rfft() -> None:
     pano = smooth_panoramas(3)
-    batch = FourierSignature(FourierParams(coefficients=10)).describe(pano)
     expected = np.fft.rfft(pano.astype(np.float64), axis=-1)[..., :10]
-    assert batch.orientation.shape == (3, ROWS, 10)
-    assert batch.orientation.dtype == np.complex64
-    assert batch.position.shape == (3, ROWS * 10)
-    assert batch.position.dtype == np.float32
+    # the seeds' position vector: the raw moduli of k = 0 .. K-1
+    paper = FourierSignature(FourierParams(coefficients=10, paper=True)).describe(pano)
+    assert paper.orientation.shape == (3, ROWS, 10)
+    assert paper.orientation.dtype == np.complex64
+    assert paper.position.shape == (3, ROWS * 10)
+    assert paper.position.dtype == np.float32
+    np.testing.assert_allclose(paper.orientation, expected, atol=1e-3)
+    np.testing.assert_allclose(paper.position, np.abs(expected).reshape(3, -1), atol=1e-3)
+    # the default: square-rooted moduli of k = 1 .. K-1, the vector at unit norm
+    batch = FourierSignature(FourierParams(coefficients=10)).describe(pano)
     np.testing.assert_allclose(batch.orientation, expected, atol=1e-3)
-    np.testing.assert_allclose(batch.position, np.abs(expected).reshape(3, -1), atol=1e-3)
+    assert batch.position.shape == (3, ROWS * 9) and batch.position.dtype == np.float32
+    root = np.sqrt(np.abs(expected[..., 1:])).reshape(3, -1)
+    root /= np.linalg.norm(root, axis=1, keepdims=True)
+    np.testing.assert_allclose(batch.position, root, atol=1e-4)  # sqrt of float32 noise
+    np.testing.assert_allclose(np.linalg.norm(batch.position, axis=1), 1.0, atol=1e-5)
 
 
 @pytest.mark.parametrize("shift", [1, 5, -7, 20, 31, 32])

@@ -123,9 +123,10 @@ def test_map_file_validation(tmp_path: Path) -> None:
         load_map(tmp_path / "pickled.npz")
 
 
-def _old_map_file(path: Path, n: int) -> None:
-    """A map file as appmap wrote it before node headings were stored (format version 1)."""
-    header = {"format": "appmap-map", "version": 1, "params": {"descriptor": "fourier"},
+def _old_map_file(path: Path, n: int, version: int = 2) -> None:
+    """A map file without the optional arrays (node headings, verification records), as
+    appmap wrote it before they were stored."""
+    header = {"format": "appmap-map", "version": version, "params": {"descriptor": "fourier"},
               "nodes": n}
     with path.open("wb") as fh:  # a file object: savez would add .npz to the name
         np.savez_compressed(
@@ -157,7 +158,12 @@ def test_map_file_node_headings(tmp_path: Path) -> None:
     _old_map_file(tmp_path / "old.map", n)
     old = load_map(tmp_path / "old.map")
     assert len(old) == n and old.headings.shape == (n,) and np.all(np.isnan(old.headings))
+    assert old.verify is None
     np.testing.assert_array_equal(old.position, data.position)
+    # a version-1 file (another default filter and position vector) is refused: rebuild it
+    _old_map_file(tmp_path / "v1.map", n, version=1)
+    with pytest.raises(MapFileError, match="version 1.*rebuild the map"):
+        load_map(tmp_path / "v1.map")
     # headings that do not match the nodes are refused
     with np.load(tmp_path / "new.map") as archive:
         arrays = dict(archive)

@@ -4,6 +4,12 @@ Rotating the robot shifts the panorama's columns, which multiplies every row's `
 coefficient by a phase ``exp(j k theta)`` and leaves its modulus alone: the moduli are the
 rotation-invariant *position* vector, the complex coefficients the *orientation* record.
 
+The position vector, by default: the moduli of ``k = 1 .. K-1`` (the row means, ``k = 0``,
+carry exposure, vignetting and lamp brightness rather than place), each square-rooted (a
+variance-stabilising compression: the strong low harmonics no longer outweigh the rest), the
+vector scaled to unit norm (a global gain drops out).  Measured in docs/generalization.md;
+``paper = true`` gives the seed's vector, the raw moduli of ``k = 0 .. K-1``.
+
 Heading convention (CONVENTIONS): if the robot turns counter-clockwise by ``theta`` a fixed world
 feature moves to lower column indices, ``query[:, c] = reference[:, c + s]`` with
 ``s = theta * cols / (2 pi)``.  Then ``Q_k = R_k exp(+j 2 pi k s / cols) = R_k exp(+j k theta)``,
@@ -157,11 +163,15 @@ class FourierParams:
         Points of the coarse heading search over a full turn (the zero-padded FFT length).
     newton_steps : int
         Newton refinements of the heading after the coarse search.
+    paper : bool
+        True: the position vector of the seeds (raw moduli of ``k = 0 .. K-1``); False (the
+        default): square-rooted moduli of ``k = 1 .. K-1`` scaled to unit norm.
     """
 
     coefficients: int = 16
     heading_grid: int = 2048
     newton_steps: int = 4
+    paper: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.coefficients, int) or self.coefficients < 1:
@@ -170,6 +180,11 @@ class FourierParams:
             raise ConfigError(f"fourier heading_grid must be an int >= 8, got {self.heading_grid!r}")
         if not isinstance(self.newton_steps, int) or self.newton_steps < 0:
             raise ConfigError(f"fourier newton_steps must be an int >= 0, got {self.newton_steps!r}")
+        if not isinstance(self.paper, bool):
+            raise ConfigError(f"fourier paper must be true or false, got {self.paper!r}")
+        if not self.paper and self.coefficients < 2:
+            raise ConfigError("fourier coefficients must be >= 2 (k = 0 is not used unless "
+                              "paper = true)")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> FourierParams:
@@ -180,7 +195,8 @@ class FourierParams:
 class FourierSignature:
     """Fourier Signature descriptor (name ``"fourier"``).
 
-    ``describe`` gives ``position`` (n, rows*K) float32 (coefficient moduli, row-major) and
+    ``describe`` gives ``position`` (n, rows*(K-1)) float32 (square-rooted moduli of
+    ``k = 1 .. K-1``, row-major, unit norm; with ``paper``: (n, rows*K), the raw moduli) and
     ``orientation`` (n, rows, K) complex64 (the coefficients, unnormalised DFT of pixel values).
 
     The DFT of the first ``K`` bins is one matrix product with a precomputed float32
@@ -246,7 +262,13 @@ class FourierSignature:
             mod += out[:, 1::2] * out[:, 1::2]
             np.sqrt(mod, out=mod)
         orientation = coeffs.view(np.complex64).reshape(n, rows, k)
-        return DescriptorBatch(position=moduli.reshape(n, rows * k), orientation=orientation)
+        if self.params.paper:
+            return DescriptorBatch(position=moduli.reshape(n, rows * k), orientation=orientation)
+        position = np.sqrt(moduli.reshape(n, rows, k)[:, :, 1:]).reshape(n, rows * (k - 1))
+        norm = np.sqrt(np.einsum("ij,ij->i", position, position))
+        norm[norm == 0] = 1.0
+        position /= norm[:, None]
+        return DescriptorBatch(position=position, orientation=orientation)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw from two orientation records.

@@ -50,7 +50,7 @@ from typing import Any
 
 from appmap.descriptors.registry import DESCRIPTORS, descriptor_params
 from appmap.errors import ConfigError
-from appmap.homomorphic import DEFAULT_PRESET, PRESETS
+from appmap.filters import DEFAULT_FILTER, FILTERS
 from recorders.sim.scene import LIGHTINGS
 from recorders.sim.sets import SET_NAMES, SUBGRID_LETTERS, get_set
 
@@ -274,7 +274,7 @@ class DescriptorStudy:
     rotations: int = 16
     rows: int = 41
     cols: int = 256
-    filter: str = DEFAULT_PRESET
+    filter: str = DEFAULT_FILTER
     neighbours: int = 3
     heading_bins_deg: tuple[float, ...] = HEADING_BINS_DEG
     query_stride: int = 1
@@ -327,7 +327,7 @@ class MappingStudy:
     coefficients: int = 16
     rows: int = 56
     cols: int = 256
-    filter: str = DEFAULT_PRESET
+    filter: str = DEFAULT_FILTER
     sizes: int = 6
     s_tot: int = 1000
     place_steps: int = 200
@@ -441,8 +441,8 @@ def _descriptor_study(data: dict[str, Any], logs: dict[str, Path]) -> Descriptor
     if cols % rotations:
         raise ConfigError(f"descriptors.rotations {rotations} must divide cols {cols}")
     filter_name = data.get("filter", defaults.filter)
-    if filter_name not in PRESETS:
-        raise ConfigError(f"descriptors.filter {filter_name!r} unknown; valid: {sorted(PRESETS)}")
+    if filter_name not in FILTERS:
+        raise ConfigError(f"descriptors.filter {filter_name!r} unknown; valid: {list(FILTERS)}")
     bins = data.get("heading_bins_deg", list(defaults.heading_bins_deg))
     if (not isinstance(bins, list) or not bins
             or any(not isinstance(b, (int, float)) or b <= 0 for b in bins)
@@ -509,8 +509,8 @@ def _mapping_study(data: dict[str, Any], logs: dict[str, Path]) -> MappingStudy:
     if not isinstance(xi, list) or any(not isinstance(v, (int, float)) or v <= 0 for v in xi):
         raise ConfigError(f"mapping.xi must be a list of positive numbers, got {xi!r}")
     filter_name = data.get("filter", d.filter)
-    if filter_name not in PRESETS:
-        raise ConfigError(f"mapping.filter {filter_name!r} unknown; valid: {sorted(PRESETS)}")
+    if filter_name not in FILTERS:
+        raise ConfigError(f"mapping.filter {filter_name!r} unknown; valid: {list(FILTERS)}")
     from appmap.topomap import MapParams
     known_map = {f.name for f in fields(MapParams)}
     incremental = _table("mapping.incremental", data.get("incremental", dict(d.incremental)))
