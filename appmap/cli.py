@@ -526,11 +526,18 @@ def evaluate(config_path: str, output: str, scheduler: str | None, workers: int 
     check_writable(rrd, "recording")
     if not Path(config_path).is_file():
         raise AppmapError(f"no such evaluation config: {config_path} (see evaluations/*.toml)")
-    from appmap.evaluation import evaluate as run_evaluation
+    from appmap.evaluation.generalization import is_generalization_config, run_generalization
     bar = Progress("evaluate", progress, unit="tasks")
     try:
-        summary = run_evaluation(config_path, output, scheduler=scheduler, workers=workers,
-                                 rrd=rrd, progress=bar)
+        if is_generalization_config(config_path):
+            if scheduler or rrd:
+                raise click.UsageError("--scheduler and --rrd are for the papers' studies, not "
+                                       "[generalization]")
+            summary = run_generalization(config_path, output, workers=workers, progress=bar)
+        else:
+            from appmap.evaluation import evaluate as run_evaluation
+            summary = run_evaluation(config_path, output, scheduler=scheduler,
+                                     workers=workers, rrd=rrd, progress=bar)
     finally:
         bar.close()
     for line in summary.lines:

@@ -59,6 +59,7 @@ class SimOptions:
     occluders: int = 0
     offset: tuple[float, float] = (0.0, 0.0)
     odometry: OdometryNoise = OdometryNoise()
+    camera_height_m: float = sim_render.CAMERA_HEIGHT_M
 
 
 def _grid_drive(image_set, heading: str, rng: np.random.Generator,
@@ -176,13 +177,13 @@ def record_sim(options: SimOptions, output: str | Path) -> str:
                 image = renderer.render_panorama(
                     pose, camera.rows, camera.cols, camera.elevation_min_deg,
                     camera.elevation_max_deg, noise_std=options.noise, rng=noise_rng,
-                    occluders=occluders)
+                    occluders=occluders, camera_height_m=options.camera_height_m)
             else:
                 image = renderer.render_catadioptric(
                     pose, camera.width, camera.height, camera.center_x, camera.center_y,
                     camera.radius_inner, camera.radius_outer, camera.elevation_min_deg,
                     camera.elevation_max_deg, noise_std=options.noise, rng=noise_rng,
-                    occluders=occluders)
+                    occluders=occluders, camera_height_m=options.camera_height_m)
             if options.compressed == "none":
                 writer.write_image(stamp, image)
             else:
