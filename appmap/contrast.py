@@ -17,10 +17,16 @@ docs/generalization.md):
 * **It works on the intensities, not their logarithm**: the log of dark, noisy pixels dominates
   a log-domain filter (measured: taking the log drops recall in the devsets' rooms).
 * **Its scale is an angle**, so panoramas of any resolution or elevation span are normalised
-  alike (``sigma_deg = 11.25``: 8 columns of the 256-column working panorama).  Below that scale
+  alike (``sigma_deg = 8.44``: 6 columns of the 256-column working panorama, chosen on the
+  simulator between 4 and 12 columns).  Below that scale
   detail is kept (it is what tells neighbouring places apart); above it the illumination goes.
-* ``eps`` (1 % of full scale, about the sensor noise) keeps flat regions (ceiling, sky) from
-  being amplified into noise.
+* ``eps`` (10 % of full scale) is a contrast floor: regions whose local contrast is above it are
+  normalised to unit contrast, regions below it keep their own (scaled by ``1 / eps``).  It sets
+  where the filter sits between the raw image (``eps`` large: everything a camera or lamp
+  changes is kept, and so is the detail of unchanged scenes) and full normalisation (``eps``
+  small: amplified noise and dim shading in flat regions).  Measured on the simulator
+  (docs/generalization.md): 0.01 localizes best under other lamps, 0.1 is the smallest floor at
+  which no simulated condition falls below the raw-image reference; 0.1 was taken.
 
 Plain functions on arrays; :class:`LocalContrast` precomputes the kernels for one shape.
 """
@@ -35,9 +41,9 @@ import numpy as np
 __all__ = ["LocalContrast", "local_contrast", "SIGMA_DEG", "EPS"]
 
 #: Width of the neighbourhood, degrees of view (both axes).
-SIGMA_DEG = 11.25
-#: Contrast floor, in intensity units of [0, 1] images (about the sensor noise).
-EPS = 0.01
+SIGMA_DEG = 6 * 360.0 / 256
+#: Contrast floor, in intensity units of [0, 1] images.
+EPS = 0.1
 
 
 def _kernel(sigma_px: float) -> np.ndarray:

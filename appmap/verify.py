@@ -8,20 +8,19 @@ the distance between the query and each node's panorama *after rotating the quer
 node*, which uses the phases as well as the moduli.
 
 The record of a panorama (after the illumination filter) is its azimuthal DFT, harmonics
-``k = 1 .. HARMONICS - 1`` of every row, each coefficient's modulus compressed to its square
-root (phase kept), the whole scaled to unit norm.  For records ``q`` and ``r``,
+``k = 1 .. HARMONICS - 1`` of every row, scaled to unit norm.  For records ``q`` and ``r``,
 
     c(theta) = sum_rows sum_k Re(q_k conj(r_k) exp(-j k theta))
 
-is the correlation of the two (band-limited, compressed) panoramas with the query rotated by
-``theta``; the verified distance is ``2 - 2 max_theta c(theta)`` (the squared distance of the
-unit records at the best rotation, in [0, 4]).  Why these choices (docs/generalization.md):
+is the correlation of the two band-limited panoramas with the query rotated by ``theta``; the
+verified distance is ``2 - 2 max_theta c(theta)``: the squared distance of the two unit
+panoramas at the best rotation, in [0, 4].  Why these choices (docs/generalization.md):
 
 * *no DC*: the row means carry exposure, vignetting and lamp brightness, not place;
-* *square-root moduli*: a variance-stabilising compression, so that the few strong low
-  harmonics do not outweigh the rest (the detail that tells neighbouring places apart);
 * *harmonics up to 63 of 256 columns*: fine enough to tell places 10 cm apart, coarse enough
-  that two cameras' resampling and blur agree.
+  that two cameras' resampling and blur agree;
+* *moduli as they are*: a square-root compression of the moduli (measured too) weights the
+  fine detail more, which loses on coarse grids, where a query stands far from every node.
 
 The heading is the maximiser of ``c`` over the first ``HEADING_HARMONICS - 1`` harmonics only,
 refined by Newton steps: the low harmonics come from distant structure, which parallax moves
@@ -78,10 +77,6 @@ class SpectralVerifier:
             raise ValueError(f"{self.harmonics} harmonics need at least {2 * self.harmonics} "
                              f"columns, the panoramas have {cols}")
         spectrum = scipy.fft.rfft(images, axis=2)[:, :, 1:self.harmonics]
-        modulus = np.abs(spectrum)
-        scale = np.sqrt(modulus, out=modulus.copy())
-        np.divide(scale, modulus, out=scale, where=modulus > 0)
-        spectrum *= scale  # |z| -> sqrt|z|, phase kept
         norm = np.sqrt(np.einsum("nrk,nrk->n", spectrum.real, spectrum.real)
                        + np.einsum("nrk,nrk->n", spectrum.imag, spectrum.imag))
         norm[norm == 0] = 1.0
@@ -97,13 +92,25 @@ class SpectralVerifier:
         return np.matmul(np.conj(c), q[:, :, None])[:, :, 0].T
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate."""
+        """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:
+        the best of a coarse grid of rotations, refined by two Newton steps on ``c``."""
         cross = self.cross(query, candidates)
         spectrum = np.zeros((len(cross), _GRID), dtype=np.complex64)
         spectrum[:, 1:cross.shape[1] + 1] = cross
         # fft gives sum_k X_k exp(-j 2 pi k m / G) = c(theta_m) at theta_m = 2 pi m / G
-        best = scipy.fft.fft(spectrum, axis=1).real.max(axis=1)
-        return np.maximum(2.0 - 2.0 * best.astype(np.float64), 0.0)
+        values = scipy.fft.fft(spectrum, axis=1).real
+        theta = 2.0 * np.pi * np.argmax(values, axis=1) / _GRID
+        best = values.max(axis=1).astype(np.float64)
+        k = np.arange(1, cross.shape[1] + 1, dtype=np.float64)
+        c = cross.astype(np.complex128)
+        for _ in range(2):
+            phasor = c * np.exp(-1j * np.outer(theta, k))
+            first = (phasor * (-1j * k)).real.sum(axis=1)
+            second = (phasor * -(k * k)).real.sum(axis=1)
+            step = np.where(second < 0, -first / np.where(second < 0, second, -1.0), 0.0)
+            theta = theta + np.clip(step, -np.pi / _GRID, np.pi / _GRID)
+        refined = (c * np.exp(-1j * np.outer(theta, k))).real.sum(axis=1)
+        return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw, radians in (-pi, pi], from two records."""

@@ -361,10 +361,21 @@ def score_rank1(node_truth: np.ndarray, query_truth: np.ndarray, rank1: np.ndarr
     return Score(int(scored.sum()), int(correct.sum()), int(good.sum()), by_label)
 
 
+def _code_digest() -> str:
+    """A digest of the library's source: a map built by other code is built again."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        if "evaluation" not in path.parts:
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 def _map_file(map_log: Path, cache: Path) -> Path:
     from appmap.config import load_config
     config = load_config(None)
-    digest = hashlib.sha1((_digest(map_log) + config.to_json()).encode()).hexdigest()[:12]
+    key = _digest(map_log) + config.to_json() + _code_digest()
+    digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return cache / "maps" / f"{map_log.stem}-{digest}.map"
 
 
@@ -471,7 +482,7 @@ def run_generalization(config_path: str | Path, out_dir: str | Path, workers: in
         missing = [str(p) for p in (case.map, case.query, case.labels)
                    if case.group == "logs" and p is not None and not p.exists()]
         if missing:
-            skipped.append(f"{case.condition}: {', '.join(missing)} not found")
+            skipped.append(f"{case.scene} ({case.condition}): {', '.join(missing)} not found")
         else:
             kept.append(case)
     total = len(sims) + len(perturbed) + len(kept) * 2
