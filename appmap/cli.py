@@ -295,9 +295,17 @@ def record() -> None:
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
 @click.option("--lighting", default="day", show_default=True, help="Lighting variant.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Scene and noise seed.")
-@click.option("--trajectory", type=click.Choice(["grid", "random"]), default="grid",
-              show_default=True, help="Serpentine grid drive or a free trajectory.")
-@click.option("--frames", type=click.IntRange(1), help="Frames of a random trajectory.")
+@click.option("--trajectory", type=click.Choice(["grid", "random", "route", "loop"]),
+              default="grid", show_default=True,
+              help="Serpentine grid drive, a free random walk, a smooth wiggly route across "
+              "the room (heading along travel), or such a loop driven 1.5 times (revisits).")
+@click.option("--frames", type=click.IntRange(1),
+              help="Frames of a random, route or loop trajectory (route/loop default: steps "
+              "of a third of the set's grid step).")
+@click.option("--odometry-drift", "drift", type=click.Choice(["bias", "walk", "scale", "slip"]),
+              default="bias", show_default=True,
+              help="Odometry drift model: 1 deg/m yaw bias (with 0.3 deg/step noise), heading "
+              "random walk without bias (1 deg/step), 5 %% scale error, or wheel-slip bursts.")
 @click.option("--rows", type=click.IntRange(2), help="Panorama rows (default: the set's).")
 @click.option("--cols", type=click.IntRange(8), default=256, show_default=True)
 @click.option("--size", type=click.IntRange(32), default=400, show_default=True,
@@ -317,8 +325,10 @@ def record() -> None:
 def record_sim(set_name: str, projection: str, output: str, **options: Any) -> None:
     """Render a simulated image set into a log."""
     check_writable(output, "log")
-    from recorders.sim.record import SimOptions, record_sim as run_sim
-    opts = SimOptions(set_name=set_name, projection=projection, **options)
+    from recorders.sim.record import DRIFTS, SimOptions, record_sim as run_sim
+    drift = options.pop("drift")
+    opts = SimOptions(set_name=set_name, projection=projection, odometry=DRIFTS[drift],
+                      **options)
     stats = run_sim(opts, output)
     click.echo(f"wrote {output}: {stats}", err=True)
 

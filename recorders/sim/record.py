@@ -1,9 +1,11 @@
 """``appmap record sim``: drive a simulated robot through a scene and write the log.
 
-The robot visits the image set's grid as a serpentine drive (or a free random trajectory),
-the renderer draws the omnidirectional frame at each true pose, and wheel odometry is
-integrated from noisy increments (scale error, lateral slip, yaw noise and a yaw bias per
-metre) so it drifts as real odometry does. Ground truth, odometry, TF and frames are written
+The robot visits the image set's grid as a serpentine drive, a free random trajectory, or a
+smooth wiggly route (once across the room, or a loop driven one and a half times, so that it
+revisits), the renderer draws the omnidirectional frame at each true pose, and wheel odometry
+is integrated from noisy increments so it drifts as real odometry does: scale noise, lateral
+slip, yaw noise, and one of a few drift models (:data:`DRIFTS`: a yaw bias per metre, a
+heading random walk without bias, a scale error, wheel-slip bursts). Ground truth, odometry, TF and frames are written
 per CONVENTIONS section 1 with the ``appmap.camera`` record.
 """
 
@@ -24,8 +26,8 @@ from recorders.sim import render as sim_render
 from recorders.sim.scene import LIGHTINGS, build_scene, walking_people
 from recorders.sim.sets import get_set, grid_positions
 
-__all__ = ["SimOptions", "OdometryNoise", "drive_poses", "integrate_odometry", "record_sim",
-           "START_NS", "FRAME_PERIOD_NS", "sim_camera"]
+__all__ = ["SimOptions", "OdometryNoise", "DRIFTS", "TRAJECTORIES", "drive_poses",
+           "integrate_odometry", "record_sim", "START_NS", "FRAME_PERIOD_NS", "sim_camera"]
 
 START_NS = 1_700_000_000_000_000_000
 FRAME_PERIOD_NS = 200_000_000
@@ -33,13 +35,52 @@ FRAME_PERIOD_NS = 200_000_000
 
 @dataclass(frozen=True)
 class OdometryNoise:
-    """Wheel odometry error per step: relative scale error and lateral slip (std, fraction of
-    the step), yaw noise (std, radians per step) and a yaw bias (radians per metre driven)."""
+    """Wheel odometry error per step.
+
+    Attributes
+    ----------
+    scale_std : float
+        Relative scale noise of each step (std, fraction of the step).
+    lateral_std : float
+        Lateral slip (std, fraction of the step).
+    yaw_std_rad : float
+        Yaw noise (std, radians per step): the heading's random walk.
+    yaw_bias_rad_per_m : float
+        Yaw bias, radians per metre driven.
+    scale_bias : float
+        Systematic scale error (relative: 0.05 reports every step 5 % long).
+    slip_per_m : float
+        Wheel-slip bursts per metre driven (Poisson); during a burst of ``slip_steps`` steps
+        the wheels spin: the odometry reports ``1 + slip_gain`` times the true forward motion
+        and a yaw error of ``slip_yaw_rad`` (a random sign per burst) spread over the burst.
+    slip_steps, slip_gain, slip_yaw_rad : int, float, float
+        See ``slip_per_m``.
+    """
 
     scale_std: float = 0.02
     lateral_std: float = 0.01
     yaw_std_rad: float = math.radians(0.3)
     yaw_bias_rad_per_m: float = math.radians(1.0)
+    scale_bias: float = 0.0
+    slip_per_m: float = 0.0
+    slip_steps: int = 4
+    slip_gain: float = 0.5
+    slip_yaw_rad: float = math.radians(3.0)
+
+
+#: Odometry drift models of ``appmap record sim --odometry-drift``: the simulator's default
+#: (2 % scale noise, 0.3 deg per step, 1 deg/m yaw bias), a heading random walk without bias
+#: (1 deg per step), a 5 % scale error with no bias, and wheel-slip bursts (one per 2 m: four
+#: steps at 1.5x and 3 deg of yaw each) with no bias.
+DRIFTS = {
+    "bias": OdometryNoise(),
+    "walk": OdometryNoise(yaw_std_rad=math.radians(1.0), yaw_bias_rad_per_m=0.0),
+    "scale": OdometryNoise(scale_bias=0.05, yaw_bias_rad_per_m=0.0),
+    "slip": OdometryNoise(yaw_bias_rad_per_m=0.0, slip_per_m=0.5),
+}
+
+#: Trajectories of ``appmap record sim --trajectory``.
+TRAJECTORIES = ("grid", "random", "route", "loop")
 
 
 @dataclass(frozen=True)
@@ -100,6 +141,34 @@ def _random_drive(image_set, frames: int, heading: str, rng: np.random.Generator
     return poses
 
 
+def _route_drive(image_set, frames: int | None, loop: bool, rng: np.random.Generator,
+                 offset: tuple[float, float]) -> list[Pose2D]:
+    """A smooth wiggly drive with the heading along travel, steps of about a third of the
+    grid step: ``loop`` False, once across the room's long side; True, around a closed
+    wiggly loop one and a half times (the second half-lap revisits the first)."""
+    ex, ey = image_set.extent_m
+    ex, ey = max(ex, image_set.step_m), max(ey, image_set.step_m)
+    step = max(0.02, image_set.step_m / 3.0)
+    phase = rng.uniform(0, 2 * math.pi, size=2)
+    s = np.linspace(0.0, 1.0, 4000)
+    if loop:
+        a = 2 * math.pi * 1.5 * s
+        wiggle = 1.0 + 0.12 * np.sin(5 * a + phase[0])  # the same on every lap
+        x = ex / 2 + 0.4 * ex * wiggle * np.cos(a)
+        y = ey / 2 + 0.4 * ey * wiggle * np.sin(a)
+    else:
+        x = 0.05 * ex + 0.9 * ex * s
+        y = ey / 2 + 0.3 * ey * (np.sin(2 * math.pi * 2.0 * s + phase[0])
+                                 + 0.4 * np.sin(2 * math.pi * 5.0 * s + phase[1])) / 1.4
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    count = frames or int(arc[-1] / step) + 1
+    at = np.linspace(0.0, arc[-1], count)
+    px, py = np.interp(at, arc, x), np.interp(at, arc, y)
+    yaw = np.arctan2(np.gradient(py), np.gradient(px))
+    return [Pose2D(float(a + offset[0]), float(b + offset[1]), float(c))
+            for a, b, c in zip(px, py, yaw)]
+
+
 def drive_poses(options: SimOptions) -> list[Pose2D]:
     """The true poses of the drive, in the map frame."""
     image_set = get_set(options.set_name)
@@ -109,7 +178,11 @@ def drive_poses(options: SimOptions) -> list[Pose2D]:
     if options.trajectory == "random":
         frames = options.frames or len(image_set)
         return _random_drive(image_set, frames, options.heading, rng, options.offset)
-    raise AppmapError(f"unknown trajectory {options.trajectory!r}; use grid or random")
+    if options.trajectory in ("route", "loop"):
+        return _route_drive(image_set, options.frames, options.trajectory == "loop", rng,
+                            options.offset)
+    raise AppmapError(f"unknown trajectory {options.trajectory!r}; use one of "
+                      f"{', '.join(TRAJECTORIES)}")
 
 
 def integrate_odometry(truth: list[Pose2D], noise: OdometryNoise,
@@ -117,20 +190,33 @@ def integrate_odometry(truth: list[Pose2D], noise: OdometryNoise,
     """Odometry poses (frame ``odom``, starting at the origin) from noisy true increments."""
     odom = [Pose2D(0.0, 0.0, 0.0)]
     x = y = yaw = 0.0
+    burst, burst_yaw = 0, 0.0
     for a, b in zip(truth[:-1], truth[1:]):
         c, s = math.cos(a.yaw_rad), math.sin(a.yaw_rad)
         dx, dy = b.x - a.x, b.y - a.y
         fwd, lat = c * dx + s * dy, -s * dx + c * dy
         dyaw = math.remainder(b.yaw_rad - a.yaw_rad, 2 * math.pi)
         dist = math.hypot(fwd, lat)
-        fwd *= 1.0 + rng.normal(0.0, noise.scale_std)
+        fwd *= 1.0 + noise.scale_bias + rng.normal(0.0, noise.scale_std)
         lat += rng.normal(0.0, noise.lateral_std) * dist
         dyaw += rng.normal(0.0, noise.yaw_std_rad) + noise.yaw_bias_rad_per_m * dist
+        if burst == 0 and noise.slip_per_m > 0 and rng.random() < noise.slip_per_m * dist:
+            burst = max(1, noise.slip_steps)
+            burst_yaw = float(rng.choice([-1.0, 1.0])) * noise.slip_yaw_rad / burst
+        if burst > 0:
+            fwd *= 1.0 + noise.slip_gain
+            dyaw += burst_yaw
+            burst -= 1
         x += math.cos(yaw) * fwd - math.sin(yaw) * lat
         y += math.sin(yaw) * fwd + math.cos(yaw) * lat
         yaw = math.remainder(yaw + dyaw, 2 * math.pi)
         odom.append(Pose2D(x, y, yaw))
     return odom
+
+
+def _describe(noise: OdometryNoise) -> str:
+    names = [name for name, value in DRIFTS.items() if value == noise]
+    return names[0] if names else repr(noise)
 
 
 def sim_camera(options: SimOptions) -> CameraModel:
@@ -168,6 +254,7 @@ def record_sim(options: SimOptions, output: str | Path) -> str:
             "trajectory": options.trajectory, "heading": options.heading,
             "offset_m": f"{options.offset[0]},{options.offset[1]}",
             "occluders": options.occluders, "noise": options.noise,
+            "odometry": _describe(options.odometry),
         })
         for i, (pose, odo) in enumerate(zip(truth, odom)):
             stamp = START_NS + i * FRAME_PERIOD_NS
