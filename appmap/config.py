@@ -17,7 +17,7 @@ Example file (every key optional)::
     [localize]
     k = 3
 
-    [map]                    # keys of appmap.topomap.MapParams
+    [map]                    # keys of appmap.mapping.MapParams; sections [map.appearance], [map.odometry], [map.seed]
     use_odometry = true
 
     [input]
@@ -37,7 +37,7 @@ from typing import Any
 
 from appmap.errors import ConfigError
 from appmap.homomorphic import DEFAULT_PRESET
-from appmap.topomap import MapParams
+from appmap.mapping.params import MapParams
 from appmap.unwarp import WorkingSize
 
 __all__ = ["ProcessConfig", "load_config", "DEFAULT_FILTER"]

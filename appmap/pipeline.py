@@ -24,7 +24,7 @@ from appmap.localize import DescriptorStore, Localizer
 from appmap.mapfile import MapData
 from appmap.records import Frame, Pose2D
 from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
-from appmap.topomap import TopologicalMap
+from appmap.mapping import TopologicalMap
 from appmap.unwarp import Unwarper
 
 __all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]
@@ -140,7 +140,7 @@ class Pipeline:
         else:
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
-            self.map = TopologicalMap(config.map)
+            self.map = TopologicalMap(config.map, heading=self._heading_to)
         self._edges = _EdgeSet()
         self.localizer: Localizer | None = None
         self.sink.camera(camera.image_shape)
@@ -184,7 +184,7 @@ class Pipeline:
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
-            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw)
+            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw, orientation)
             self.store.add(position, orientation, frame.stamp_ns)
             self.truths.add(frame.truth)
             self._edges.remove(update.removed)
@@ -210,6 +210,11 @@ class Pipeline:
                              heading_error_deg=head_err, map_heading_rad=map_heading)
         self.sink.frame(result)
         return result
+
+    def _heading_to(self, orientation: np.ndarray, node: int) -> float:
+        """The frame's yaw less map node ``node``'s, as the descriptor measures it (for the
+        map's loop closures)."""
+        return float(self.descriptor.heading_rad(orientation, self.store.orientation[node]))
 
     def finish(self) -> None:
         """End of the log: let the map run its last global pass (``TopologicalMap.finish``)."""

@@ -5,6 +5,8 @@ The CLI is thin glue over :func:`run`; tests and the evaluation call it directly
 
 from __future__ import annotations
 
+import dataclasses
+
 import csv
 import logging
 import math
@@ -85,6 +87,16 @@ def _open(log_path: str | Path, config: ProcessConfig, camera: CameraModel | Non
     return Replay(log_path, camera, image_topic=topics.image, odom_topic=topics.odom,
                   truth_topic=topics.truth, tolerance_ns=int(config.pose_tolerance_s * 1e9),
                   use_odometry=config.use_odometry)
+
+
+def without_missing_odometry(config: ProcessConfig, replay: Replay) -> ProcessConfig:
+    """``config`` with ``use_odometry`` off when the log has no odometry: such a log (every
+    import, every camera recording without ``--odometry``) maps, and is summarised, exactly
+    as with ``--no-odometry``."""
+    if config.use_odometry and (replay.odometry is None or len(replay.odometry) == 0):
+        return dataclasses.replace(config, map=dataclasses.replace(config.map,
+                                                                   use_odometry=False))
+    return config
 
 
 def make_fitted_descriptor(config: ProcessConfig, replay: Replay | None = None,
@@ -209,6 +221,7 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     """
     sink = sink or NullSink()
     replay = _open(log_path, config, camera, topics)
+    config = without_missing_odometry(config, replay)
     if descriptor is None:
         descriptor = make_fitted_descriptor(
             config, replay if reference is None else None,

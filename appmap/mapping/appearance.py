@@ -1,0 +1,228 @@
+"""The appearance graph: who looks like whom, and the appearance-only layout (the seeds' map).
+
+Descriptor distances are only locally linear in metric distance (they saturate beyond a step
+or two; the first seed's Fig. 4), so, as in Isomap, only each node's closest looking nodes say
+how far apart they are and longer distances are measured along chains of short ones.
+
+- :class:`NeighbourIndex` keeps each node's ``max_k`` nearest nodes in descriptor space up to
+  date as nodes come (one matrix-vector product per insertion, plus the earlier nodes that now
+  count the new one among theirs).
+- :func:`neighbour_graph` picks the neighbourhood from the data: the smallest ``k`` (at least
+  ``min_k``) whose symmetric k-nearest-neighbour graph is connected, rather than a fixed ``k``
+  (four neighbours suit a grid, where they are the four grid neighbours, and cut a route into
+  pieces; eight suit a route). With ``order_prior`` a frame and the one before it join the
+  graph when their stamps are consecutive and they look at least as alike as the frame and
+  its ``max_k``-th nearest: a drive is one chain whatever else looks alike. An unordered image
+  set has no such pairs beyond chance, so the prior costs it nothing.
+- :func:`isomap_layout` lays the graph out by classical MDS of its shortest-path lengths
+  (Isomap), exactly up to ``EXACT_LIMIT`` nodes and by landmark MDS
+  (:mod:`appmap.mapping.landmarks`) beyond.
+
+The layout is in descriptor units (spring length = descriptor distance, as in the seed): a
+similarity transform from metres, which is all an appearance-only map can know.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import sparse
+from scipy.linalg import eigh
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from appmap.mapping.landmarks import farthest_landmarks, landmark_mds
+from appmap.mapping.seed import grow
+
+__all__ = ["NeighbourIndex", "neighbour_graph", "isomap_layout", "EXACT_LIMIT", "LANDMARKS"]
+
+EXACT_LIMIT = 1500  #: up to this many nodes the layout is Isomap exactly (all shortest paths)
+LANDMARKS = 64  #: landmarks of the landmark-MDS layout beyond EXACT_LIMIT
+
+
+class NeighbourIndex:
+    """Descriptors and each node's ``size`` nearest other nodes, kept up to date.
+
+    Parameters
+    ----------
+    size : int
+        Neighbours kept per node.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = int(size)
+        self.n = 0
+        self._desc = np.zeros((0, 0), np.float32)
+        self._sq = np.zeros(0, np.float32)
+        self._ids = np.zeros((0, self.size), np.int64)  # nearest first, -1: none
+        self._dist = np.zeros((0, self.size))  # inf: none
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(n, d) float32 view."""
+        return self._desc[: self.n]
+
+    def neighbours(self, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(n, k) ids (-1: none) and descriptor distances (inf: none), nearest first."""
+        k = self.size if k is None else k
+        return self._ids[: self.n, :k], self._dist[: self.n, :k]
+
+    def add(self, descriptor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Insert a descriptor; returns its nearest earlier nodes and their distances (at
+        most ``size``, nearest first)."""
+        q = np.asarray(descriptor, dtype=np.float32).reshape(-1)
+        if self.n == 0:
+            self._desc = np.zeros((0, q.shape[0]), np.float32)
+        if q.shape[0] != self._desc.shape[1]:
+            raise ValueError(f"descriptor has {q.shape[0]} values, the map's have "
+                             f"{self._desc.shape[1]}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("descriptor has non-finite values")
+        t = self.n
+        for name in ("_desc", "_sq", "_ids", "_dist"):
+            setattr(self, name, grow(getattr(self, name), t + 1))
+        q64 = q.astype(np.float64)
+        self._desc[t] = q
+        self._sq[t] = float(q64 @ q64)
+        self._ids[t] = -1
+        self._dist[t] = math.inf
+        self.n = t + 1
+        if t == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        approx = self._sq[:t] - 2.0 * (self._desc[:t] @ q)  # squared distance less |q|^2
+        count = min(t, self.size + 8)
+        cand = np.argpartition(approx, count - 1)[:count] if count < t else np.arange(t)
+        exact = np.linalg.norm(self._desc[cand].astype(np.float64) - q64, axis=1)
+        order = np.argsort(exact, kind="stable")[: self.size]
+        near, near_d = cand[order].astype(np.int64), exact[order]
+        self._ids[t, : near.shape[0]] = near
+        self._dist[t, : near.shape[0]] = near_d
+        # earlier nodes that now count t among their nearest (float32 error far below 10 %)
+        kth = self._dist[:t, -1]
+        rev = np.flatnonzero(approx + float(q64 @ q64) <= 1.1 * kth * kth)
+        if rev.size:
+            d = np.linalg.norm(self._desc[rev].astype(np.float64) - q64, axis=1)
+            ok = d < kth[rev]
+            for j, dj in zip(rev[ok], d[ok]):
+                at = int(np.searchsorted(self._dist[j], dj, side="right"))
+                self._dist[j, at + 1:] = self._dist[j, at:-1].copy()
+                self._ids[j, at + 1:] = self._ids[j, at:-1].copy()
+                self._dist[j, at], self._ids[j, at] = dj, t
+        return near, near_d
+
+
+def _graph(n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> sparse.csr_matrix:
+    """Upper-triangular graph of the pairs (each pair once, its shortest length)."""
+    a, b = np.minimum(i, j).astype(np.int64), np.maximum(i, j).astype(np.int64)
+    keep = a != b
+    a, b, w = a[keep], b[keep], np.asarray(w, dtype=np.float64)[keep]
+    order = np.lexsort((w, b, a))
+    a, b, w = a[order], b[order], w[order]
+    first = np.ones(a.shape[0], bool)
+    first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
+    a, b, w = a[first], b[first], w[first]
+    # a zero length would drop the edge from the sparse matrix
+    floor = 1e-9 * max(float(w.max(initial=0.0)), 1e-300)
+    return sparse.csr_matrix((np.maximum(w, floor), (a, b)), shape=(n, n))
+
+
+def neighbour_graph(index: NeighbourIndex, min_k: int, max_k: int,
+                    order_pairs: np.ndarray | None = None) -> tuple[sparse.csr_matrix, int]:
+    """The appearance graph: edge lengths = descriptor distances.
+
+    Parameters
+    ----------
+    index : NeighbourIndex
+    min_k, max_k : int
+        Range of the neighbourhood; the smallest connected ``k`` in it is used.
+    order_pairs : (m, 2) int or None
+        Pairs of consecutive frames of one drive to join as well (see the module text).
+
+    Returns
+    -------
+    graph : (n, n) csr_matrix, upper triangular
+        Still disconnected at ``max_k``: each smaller component is joined to the rest by its
+        shortest edge to another component.
+    k : int
+    """
+    n = index.n
+    ids, dist = index.neighbours()
+    extra_i = extra_j = np.zeros(0, np.int64)
+    extra_w = np.zeros(0)
+    if order_pairs is not None and len(order_pairs):
+        pairs = np.asarray(order_pairs, dtype=np.int64).reshape(-1, 2)
+        desc = index.descriptors
+        extra_w = np.linalg.norm(desc[pairs[:, 0]].astype(np.float64)
+                                 - desc[pairs[:, 1]].astype(np.float64), axis=1)
+        extra_i, extra_j = pairs[:, 0], pairs[:, 1]
+    rows = np.repeat(np.arange(n), ids.shape[1]).reshape(n, -1)
+    k_top = min(max_k, ids.shape[1])
+    graph = None
+    chosen = k_top
+    for k in range(min(min_k, k_top), k_top + 1):
+        sel = ids[:, :k] >= 0
+        i = np.concatenate([rows[:, :k][sel], extra_i])
+        j = np.concatenate([ids[:, :k][sel], extra_j])
+        w = np.concatenate([dist[:, :k][sel], extra_w])
+        graph = _graph(n, i, j, w)
+        if connected_components(graph, directed=False)[0] <= 1:
+            chosen = k
+            break
+    count, label = connected_components(graph, directed=False)
+    if count > 1:
+        graph = _join_components(index, graph, label, count)
+    return graph, chosen
+
+
+def _join_components(index: NeighbourIndex, graph: sparse.csr_matrix, label: np.ndarray,
+                     count: int) -> sparse.csr_matrix:
+    """Join every component but the largest to the rest by its shortest edge out."""
+    desc = index.descriptors.astype(np.float64)
+    coo = graph.tocoo()
+    i, j, w = list(coo.row), list(coo.col), list(coo.data)
+    biggest = int(np.argmax(np.bincount(label)))
+    for c in range(count):
+        if c == biggest:
+            continue
+        inside = np.flatnonzero(label == c)
+        outside = np.flatnonzero(label != c)
+        d = np.linalg.norm(desc[inside][:, None, :] - desc[outside][None, :, :], axis=2) \
+            if inside.size * outside.size <= 4_000_000 else None
+        if d is None:  # large: from the component's first node only
+            d = np.linalg.norm(desc[outside] - desc[inside[0]], axis=1)[None, :]
+            inside = inside[:1]
+        a, b = np.unravel_index(int(np.argmin(d)), d.shape)
+        i.append(int(inside[a]))
+        j.append(int(outside[b]))
+        w.append(float(d[a, b]))
+    return _graph(graph.shape[0], np.asarray(i), np.asarray(j), np.asarray(w, dtype=float))
+
+
+def isomap_layout(graph: sparse.csr_matrix, landmarks: int = LANDMARKS) -> np.ndarray:
+    """Classical MDS of the graph's shortest-path lengths (Isomap); landmark MDS beyond
+    ``EXACT_LIMIT`` nodes.
+
+    Parameters
+    ----------
+    graph : (n, n) sparse, connected
+    landmarks : int
+
+    Returns
+    -------
+    (n, 2) float64, in the units of the edge lengths
+    """
+    n = graph.shape[0]
+    if n < 3:
+        return np.column_stack([np.arange(n, dtype=float), np.zeros(n)])
+    if n <= EXACT_LIMIT:
+        d = dijkstra(graph, directed=False)
+        d[~np.isfinite(d)] = np.nanmax(np.where(np.isfinite(d), d, np.nan))
+        d2 = d * d
+        b = -0.5 * (d2 - d2.mean(axis=0)[None, :] - d2.mean(axis=1)[:, None] + d2.mean())
+        values, vectors = eigh(b, subset_by_index=[n - 2, n - 1])
+        return vectors[:, ::-1] * np.sqrt(np.maximum(values[::-1], 0.0))
+    marks = farthest_landmarks(graph, landmarks)
+    layout = landmark_mds(marks)
+    if layout is None:
+        raise ValueError("the appearance graph has no two-dimensional layout")
+    return layout
