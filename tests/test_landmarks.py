@@ -7,7 +7,7 @@ import pytest
 from scipy import sparse
 from scipy.spatial import procrustes
 
-from appmap.landmarks import Landmarks, farthest_landmarks, landmark_mds
+from appmap.mapping.landmarks import Landmarks, farthest_landmarks, landmark_mds
 
 
 def _complete(points: np.ndarray) -> sparse.csr_matrix:

@@ -8,7 +8,7 @@ from scipy.spatial import procrustes
 from scipy.spatial.distance import pdist, squareform
 
 from appmap.errors import ConfigError
-from appmap.spring import (
+from appmap.mapping.spring import (
     SpringParams,
     Springs,
     StiffnessLaw,

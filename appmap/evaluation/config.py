@@ -314,9 +314,9 @@ class MappingStudy:
     damping : float
         The seed's relative damping ``kappa``.
     incremental : dict
-        Further :class:`appmap.topomap.MapParams` keys of the incremental map.
+        Further :class:`appmap.mapping.SeedParams` keys of the seed's incremental map.
     batch : dict
-        Further :class:`appmap.topomap.MapParams` keys of the batch map.
+        Further :class:`appmap.mapping.SeedParams` keys of the batch map.
     """
 
     enabled: bool = True
@@ -511,8 +511,8 @@ def _mapping_study(data: dict[str, Any], logs: dict[str, Path]) -> MappingStudy:
     filter_name = data.get("filter", d.filter)
     if filter_name not in PRESETS:
         raise ConfigError(f"mapping.filter {filter_name!r} unknown; valid: {sorted(PRESETS)}")
-    from appmap.topomap import MapParams
-    known_map = {f.name for f in fields(MapParams)}
+    from appmap.mapping import SeedParams
+    known_map = {f.name for f in fields(SeedParams)}
     incremental = _table("mapping.incremental", data.get("incremental", dict(d.incremental)))
     batch = _table("mapping.batch", data.get("batch", dict(d.batch)))
     for where, values in (("mapping.incremental", incremental), ("mapping.batch", batch)):

@@ -1,6 +1,6 @@
 """The mapping comparison of the first seed: the batch mass-spring-damper map
-(:func:`appmap.topomap.build_batch`, all images at once from a random start) against the
-incremental one (:meth:`appmap.topomap.TopologicalMap.update` per image, appearance only), at
+(:func:`appmap.mapping.build_batch`, all images at once from a random start) against the
+incremental one (:class:`appmap.mapping.seed.SeedMap`, the seed's incremental map), at
 several step constants ``xi``; build time against the number of images, map shape against
 the true grid, and false minima.
 
@@ -8,7 +8,8 @@ Both maps use the Fourier signature of the filtered working panoramas. With ``xi
 relaxations follow the seed's eqs. 4-5 as they stand (relative damping ``kappa`` only, no
 particle drag and no cap on the step; a divergence is recovered by halving ``xi``); with
 ``xi = None`` they use this project's default relaxation (a step capped at the stability bound,
-particle drag), for comparison.
+particle drag) for the batch map, and the incremental map is this project's appearance-only
+map (:class:`appmap.mapping.TopologicalMap`), for comparison.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ import numpy as np
 from appmap.descriptors.registry import make_descriptor
 from appmap.evaluation.datasets import load_panoramas, typical_step
 from appmap.mapmetrics import align_similarity, evaluate_map
-from appmap.spring import SpringParams, detect_folds
-from appmap.topomap import MapParams, TopologicalMap, appearance_springs, build_batch
+from appmap.mapping import MapParams, SeedParams, TopologicalMap, appearance_springs, build_batch
+from appmap.mapping.batch import PROJECT_RELAXATION
+from appmap.mapping.spring import SpringParams, detect_folds
 
 __all__ = ["MappingTask", "MethodResult", "MappingResult", "run_mapping_task", "prefix_sizes"]
 
@@ -57,7 +59,7 @@ class MappingTask:
     s_tot, place_steps, local_steps : int
     damping : float
     incremental, batch : tuple of (str, value)
-        Further MapParams keys.
+        Further :class:`appmap.mapping.SeedParams` keys.
     cost : float
         Rough relative cost (the pool starts expensive tasks first).
     """
@@ -100,7 +102,7 @@ class MethodResult:
     rmse_m : float
         RMS error after the best similarity transform (reflection allowed), metres.
     folded : bool
-        :func:`appmap.spring.detect_folds` verdict: a false minimum.
+        :func:`appmap.mapping.spring.detect_folds` verdict: a false minimum.
     fold_fraction : float
         Share of particles it found inconsistent.
     sizes : tuple of int
@@ -151,18 +153,22 @@ def _paper(xi: float, steps: int, damping: float) -> SpringParams:
     return SpringParams(xi=xi, s_tot=steps, damping=damping, drag=0.0)
 
 
-def _params(task: MappingTask) -> tuple[MapParams, MapParams]:
+def _params(task: MappingTask) -> tuple[SeedParams, MapParams]:
     """(batch, incremental) map parameters."""
-    base = {"use_odometry": False}
+    def seed(extra: dict, **stages) -> SeedParams:
+        try:
+            return SeedParams(**{**stages, **extra})
+        except TypeError as exc:
+            raise ValueError(f"mapping task {task.key}: {exc}") from None
     if task.xi is None:
-        return (MapParams.from_dict({**base, **dict(task.batch)}),
-                MapParams.from_dict({**base, **dict(task.incremental)}))
+        return (seed(dict(task.batch), whole=PROJECT_RELAXATION),
+                MapParams(use_odometry=False))
     whole = _paper(task.xi, task.s_tot, task.damping)
-    batch = MapParams.from_dict({**base, "whole": whole, **dict(task.batch)})
-    incremental = MapParams.from_dict({
-        **base, "whole": whole, "place": _paper(task.xi, task.place_steps, task.damping),
-        "local": _paper(task.xi, task.local_steps, task.damping), **dict(task.incremental)})
-    return batch, incremental
+    batch = seed(dict(task.batch), whole=whole)
+    incremental = seed(dict(task.incremental), whole=whole,
+                       place=_paper(task.xi, task.place_steps, task.damping),
+                       local=_paper(task.xi, task.local_steps, task.damping))
+    return batch, MapParams(use_odometry=False, method="seed", seed=incremental)
 
 
 def _quality(method: str, layout: np.ndarray, truth: np.ndarray, springs, step: float,

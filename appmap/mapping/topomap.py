@@ -64,7 +64,8 @@ class TopologicalMap:
         self._edges = np.zeros(0, np.int64)  # sorted codes i << 32 | j of the current edges
         self._pending: list[np.ndarray] = []  # codes of edges added since the latest pass
         self._stamps: list[int] = []
-        self._order_pairs: list[tuple[int, int]] = []
+        self._order_pairs: list[tuple[int, int]] = []  # consecutive frames of one drive
+        self._order_d: list[float] = []  # and their descriptor distances
         self._period = RunningMedian()
         self._last_orientation: np.ndarray | None = None
         self._since_global = 0
@@ -247,9 +248,9 @@ class TopologicalMap:
     def _insert_appearance(self, t: int, prev_d: float | None, near: np.ndarray,
                            near_d: np.ndarray) -> list[tuple[int, int]]:
         p = self.params.appearance
-        if (p.order_prior and t > 0 and prev_d is not None and self._consecutive(t)
-                and (near_d.size < self._index.size or prev_d <= near_d[-1])):
+        if p.order_prior and t > 0 and prev_d is not None and self._consecutive(t):
             self._order_pairs.append((t - 1, t))
+            self._order_d.append(prev_d)
         if self._xy.shape[0] <= t:
             grown = np.zeros((max(2 * self._xy.shape[0], t + 1), 2))
             grown[: self._xy.shape[0]] = self._xy
@@ -279,6 +280,10 @@ class TopologicalMap:
         else:
             p = self.params.appearance
             order = np.asarray(self._order_pairs, dtype=np.int64).reshape(-1, 2)
+            # a consecutive pair joins when it looks at least as alike as the later frame
+            # and its max_k-th nearest do (with the neighbour lists as they are now)
+            kth = self._index.neighbours(p.max_k)[1][:, -1]
+            order = order[np.asarray(self._order_d).reshape(-1) <= kth[order[:, 1]]]
             graph, _ = neighbour_graph(self._index, p.min_k, p.max_k, order)
             layout = isomap_layout(graph)
             n = len(self)
