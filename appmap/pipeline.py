@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+
 import numpy as np
 
 from appmap.camera import CameraModel
@@ -22,9 +23,9 @@ from appmap.descriptors.base import Descriptor
 from appmap.homomorphic import PRESETS, HomomorphicFilter
 from appmap.localize import DescriptorStore, Localizer
 from appmap.mapfile import MapData
+from appmap.mapping import TopologicalMap
 from appmap.records import Frame, Pose2D
 from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
-from appmap.mapping import TopologicalMap
 from appmap.unwarp import Unwarper
 
 __all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]

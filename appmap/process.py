@@ -5,9 +5,8 @@ The CLI is thin glue over :func:`run`; tests and the evaluation call it directly
 
 from __future__ import annotations
 
-import dataclasses
-
 import csv
+import dataclasses
 import logging
 import math
 import os
@@ -28,9 +27,19 @@ from appmap.pipeline import Pipeline, Preprocessor
 from appmap.replay import Replay
 from appmap.sinks import FrameResult, NullSink, Sink, Summary
 
-__all__ = ["Topics", "RunResult", "run", "reference_map", "make_fitted_descriptor",
-           "MATCHES_HEADER", "NODES_HEADER", "CsvOut", "localization_stats", "write_nodes",
-           "check_compatible"]
+__all__ = [
+    "MATCHES_HEADER",
+    "NODES_HEADER",
+    "CsvOut",
+    "RunResult",
+    "Topics",
+    "check_compatible",
+    "localization_stats",
+    "make_fitted_descriptor",
+    "reference_map",
+    "run",
+    "write_nodes",
+]
 
 log = logging.getLogger(__name__)
 

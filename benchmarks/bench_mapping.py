@@ -1,13 +1,13 @@
-"""Mapping benchmarks: insertion cost against map size, batch against incremental (the first
-seed's Fig. 6), and other layout methods on the same descriptors.
+"""Mapping benchmarks: insertion cost against map size, and the map on real logs beside dead
+reckoning and scikit-learn's Isomap (k = 8) on the same descriptors (docs/mapping.md).
 
 Run from the repository root::
 
-    python benchmarks/bench_mapping.py                 # everything (a few minutes)
-    python benchmarks/bench_mapping.py --only insert --nodes 10000
-    python benchmarks/bench_mapping.py --only fig6
-    python benchmarks/bench_mapping.py --only compare
+    python benchmarks/bench_mapping.py --only insert --nodes 10000 [--no-odometry]
     python benchmarks/bench_mapping.py --only real --logs data/office.mcap /tmp/hall.mcap
+
+(The first seed's batch against incremental maps, its Fig. 6, is ``appmap evaluate
+evaluations/papers.toml``.)
 
 Insertion timings are wall-clock per ``update``; on a shared machine run with
 ``OPENBLAS_NUM_THREADS=1`` (a multi-threaded BLAS matrix-vector product stalls under load).
@@ -26,24 +26,14 @@ import math
 import os
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from appmap.mapmetrics import evaluate_map  # noqa: E402
-from appmap.spring import SpringParams, relax  # noqa: E402
-from appmap.topomap import (  # noqa: E402
-    InitLayout,
-    MapParams,
-    TopologicalMap,
-    appearance_springs,
-    build_batch,
-    refine,
-)
-
+from appmap.mapmetrics import evaluate_map
+from appmap.mapping import MapParams, TopologicalMap
 
 # -- synthetic data --------------------------------------------------------------------------
 
@@ -86,9 +76,10 @@ def descriptors(xy: np.ndarray, d: int = 896, sigma_m: float = 1.0, noise: float
     return out
 
 
-def odometry(xy: np.ndarray, length_noise: float = 0.03, heading_noise_deg: float = 1.0,
-             heading_bias_deg_per_m: float = 3.0, seed: int = 1) -> np.ndarray:
-    """(n, 2) dead-reckoned positions: true step lengths and turns with noise and bias."""
+def odometry(xy: np.ndarray, length_noise: float = 0.02, heading_noise_deg: float = 0.5,
+             heading_bias_deg_per_m: float = 1.0, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Dead reckoning of the drive: (n, 2) positions and (n,) yaw, from the true step lengths
+    and turns with noise and bias; and the true yaw along the drive."""
     rng = np.random.default_rng(seed)
     z = xy[:, 0] + 1j * xy[:, 1]
     dz = np.diff(z)
@@ -100,7 +91,9 @@ def odometry(xy: np.ndarray, length_noise: float = 0.03, heading_noise_deg: floa
     psi = heading[0] + np.cumsum(noisy)
     steps = length * (1 + length_noise * rng.normal(size=dz.shape)) * np.exp(1j * psi)
     out = np.concatenate([[z[0]], z[0] + np.cumsum(steps)])
-    return np.column_stack([out.real, out.imag])
+    yaw = np.concatenate([[heading[0]], psi])
+    true_yaw = np.concatenate([heading, heading[-1:]])
+    return np.column_stack([out.real, out.imag]), yaw, true_yaw
 
 
 # -- benchmarks ------------------------------------------------------------------------------
@@ -113,16 +106,19 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
     else:
         xy = random_walk(n_nodes, 0.5, 0.5 * math.sqrt(n_nodes) / 2)
     desc = descriptors(xy)
-    odom = odometry(xy, length_noise=0.02, heading_noise_deg=heading_noise_deg,
-                    heading_bias_deg_per_m=bias_deg_per_m)
-    tmap = TopologicalMap(MapParams(use_odometry=use_odometry))
+    odom, yaw, true_yaw = odometry(xy, length_noise=0.02, heading_noise_deg=heading_noise_deg,
+                                   heading_bias_deg_per_m=bias_deg_per_m)
+    rng = np.random.default_rng(7)
+    # loop closures measure the true relative heading with 0.5 deg of noise
+    tmap = TopologicalMap(MapParams(use_odometry=use_odometry), heading=lambda q, j: float(
+        true_yaw[int(q)] - true_yaw[j] + math.radians(0.5) * rng.normal()))
     times = np.zeros(n_nodes)
     cpu = np.zeros(n_nodes)  # process CPU time: less sensitive to other load on the machine
     global_at = np.zeros(n_nodes, bool)
     start = time.perf_counter()
     for t in range(n_nodes):
         t0, c0 = time.perf_counter(), time.process_time()
-        update = tmap.update(desc[t], odom[t], t * 100_000_000)
+        update = tmap.update(desc[t], odom[t], t * 100_000_000, yaw[t], np.array(t))
         times[t] = time.perf_counter() - t0
         cpu[t] = time.process_time() - c0
         global_at[t] = update.global_pass
@@ -166,180 +162,65 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
     print(line)
 
 
-def _grid_case(nx: int, ny: int, seed: int = 0):
-    xy = serpentine(nx, ny, 0.5)
-    return xy, descriptors(xy, seed=seed)
-
-
-def bench_fig6(sizes: list[tuple[int, int]], xis: list[float]) -> None:
-    """Batch against incremental build time and quality for the seed's three xi (Fig. 6).
-
-    Both use the seed's eqs. 4-5 as they stand: relative damping only, no step cap
-    (divergence is recovered by halving xi), s_tot = 1000.
-    """
-    print("\n== batch vs incremental (seed Fig. 6): appearance only, grid at 0.5 m, d = 896 ==")
-    print(f"{'xi':>5} {'images':>7} {'batch s':>8} {'incr s':>8} {'batch disp':>11} "
-          f"{'incr disp':>10} {'batch nb':>9} {'incr nb':>8} {'batch retries':>14}")
-    for xi in xis:
-        paper = SpringParams(xi=xi, s_tot=1000, damping=1.0, drag=0.0)
-        for nx, ny in sizes:
-            xy, desc = _grid_case(nx, ny)
-            params = MapParams(use_odometry=False, whole=paper)
-            t0 = time.perf_counter()
-            springs = appearance_springs(desc, params)
-            rng = np.random.default_rng(0)
-            spacing = float(np.median(springs.rest))
-            startpos = rng.uniform(0, spacing * math.sqrt(len(xy)), (len(xy), 2))
-            result = relax(startpos, springs, paper)
-            t_batch = time.perf_counter() - t0
-            place = SpringParams(xi=xi, s_tot=200, damping=1.0)
-            local = SpringParams(xi=xi, s_tot=300, damping=1.0)
-            incr = MapParams(use_odometry=False, place=place, local=local, whole=paper,
-                             global_period=0)
-            t0 = time.perf_counter()
-            tmap = TopologicalMap(incr)
-            for t in range(len(xy)):
-                tmap.update(desc[t], None, t)
-            tmap.finish()
-            t_incr = time.perf_counter() - t0
-            qb = evaluate_map(result.positions, xy, step=0.5)
-            qi = evaluate_map(tmap.positions, xy, step=0.5)
-            print(f"{xi:>5} {len(xy):>7} {t_batch:>8.2f} {t_incr:>8.2f} {qb.disparity:>11.4f} "
-                  f"{qi.disparity:>10.4f} {qb.neighbours:>9.3f} {qi.neighbours:>8.3f} "
-                  f"{result.retries:>14}")
-
-
-def bench_compare(nx: int, ny: int, seeds: int) -> None:
-    """This project's maps against Isomap, MDS and dead reckoning on the same data."""
-    try:
-        from sklearn.manifold import MDS, Isomap
-    except ImportError:
-        MDS = Isomap = None
-    print(f"\n== layout methods, {nx}x{ny} grid at 0.5 m, serpentine, d = 896, odometry with 3% "
-          f"length noise, 1 deg/step heading noise, 3 deg/m heading bias, mean over "
-          f"{seeds} seeds (disparity / 4-neighbour preservation / seconds) ==")
-    rows: dict[str, list[tuple[float, float, float]]] = {}
-
-    def add(name: str, est: np.ndarray, xy: np.ndarray, seconds: float) -> None:
-        q = evaluate_map(est, xy, step=0.5)
-        rows.setdefault(name, []).append((q.disparity, q.neighbours, seconds))
-
-    for seed in range(seeds):
-        xy = serpentine(nx, ny, 0.5)
-        desc = descriptors(xy, seed=seed)
-        odom = odometry(xy, seed=seed + 100)
-        add("dead reckoning", odom, xy, 0.0)
-        for name, use_odom, extra in (("incremental + odometry", True, {}),
-                                      ("incremental, appearance only", False, {}),
-                                      ("incremental + odometry + refine", True,
-                                       {"refine": True})):
-            t0 = time.perf_counter()
-            tmap = TopologicalMap(MapParams(use_odometry=use_odom, global_period=16, **extra))
-            for t in range(len(xy)):
-                tmap.update(desc[t], odom[t], t)
-            tmap.finish()
-            add(name, tmap.positions, xy, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        pos = build_batch(desc, MapParams(), init=InitLayout.RANDOM, seed=seed)
-        add("batch, random start", pos, xy, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        pos = build_batch(desc, MapParams(), init=InitLayout.PCA)
-        add("batch, PCA start", pos, xy, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        springs = appearance_springs(desc, MapParams())
-        add("batch PCA + refine", refine(pos, springs), xy,
-            time.perf_counter() - t0 + rows["batch, PCA start"][-1][2])
-        if Isomap is not None:
-            t0 = time.perf_counter()
-            emb = Isomap(n_neighbors=8, n_components=2).fit_transform(desc.astype(np.float64))
-            add("sklearn Isomap (k=8)", emb, xy, time.perf_counter() - t0)
-            dist = np.linalg.norm(desc[:, None, :].astype(np.float64) - desc[None], axis=2)
-            t0 = time.perf_counter()
-            with warnings.catch_warnings():  # parameter renames across scikit-learn versions
-                warnings.simplefilter("ignore", FutureWarning)
-                emb = MDS(n_components=2, dissimilarity="precomputed", random_state=seed,
-                          n_init=4).fit_transform(dist)
-            add("sklearn metric MDS", emb, xy, time.perf_counter() - t0)
-    if Isomap is None:
-        print("sklearn Isomap / MDS: skipped (scikit-learn not installed)")
-    print(f"{'method':<34} {'disparity':>10} {'worst':>8} {'neighbours':>11} {'seconds':>8}")
-    for name, values in rows.items():
-        v = np.asarray(values)
-        print(f"{name:<34} {v[:, 0].mean():>10.4f} {v[:, 0].max():>8.4f} {v[:, 1].mean():>11.3f} "
-              f"{v[:, 2].mean():>8.3f}")
-
-
 def bench_real(logs: list[str]) -> None:
     """Per log (real pipeline, ground truth): the map with odometry, appearance only, dead
-    reckoning, and scikit-learn Isomap / metric MDS on the same descriptors (disparity /
-    4-neighbour preservation)."""
+    reckoning, and scikit-learn Isomap k = 8 on the same descriptors (disparity / 4-neighbour
+    preservation). scikit-learn is needed here only; the library never imports it."""
     from appmap.config import load_config
-    from appmap.process import _open, make_fitted_descriptor, run, truth_step, Topics
-    from appmap.pipeline import Preprocessor
+    from appmap.process import run, truth_step
     try:
-        from sklearn.manifold import MDS, Isomap
+        from sklearn.manifold import Isomap
     except ImportError:
-        MDS = Isomap = None
+        Isomap = None
     print("\n== real logs: disparity / 4-neighbour preservation ==")
-    print(f"{'log':<22} {'odometry':>13} {'appearance':>13} {'dead reck.':>13} "
-          f"{'Isomap k=4':>13} {'Isomap k=8':>13} {'MDS':>13}")
+    print(f"{'log':<26} {'odometry':>13} {'dead reck.':>13} {'appearance':>13} "
+          f"{'Isomap k=8':>13}")
     for log in logs:
         cells = []
         truth = None
+        result = None
         for use_odometry in (True, False):
-            summary = run(log, load_config(None, use_odometry=use_odometry)).summary
+            result = run(log, load_config(None, use_odometry=use_odometry))
+            summary = result.summary
             truth = np.asarray(summary.truth_xy)
+            metric = use_odometry and result.pipeline.map.mode == "posegraph"
             q = evaluate_map(summary.node_xy, truth, step=truth_step(truth),
-                             allow_reflection=not use_odometry)
-            cells.append((q.disparity, q.neighbours))
-        config = load_config(None)
-        replay = _open(log, config, None, Topics())
-        descriptor = make_fitted_descriptor(config, replay)
-        prepare = Preprocessor(config, replay.camera)
-        desc, odom = [], []
-        for frame in replay:
-            desc.append(descriptor.describe(prepare(frame.image)[1][None]).position[0])
-            odom.append(frame.odom.xy)
-        desc = np.asarray(desc, np.float64)
-        step = truth_step(truth)
-        q = evaluate_map(np.asarray(odom), truth, step=step, allow_reflection=False)
-        cells.append((q.disparity, q.neighbours))
+                             allow_reflection=not metric)
+            cells.append((q.disparity, q.neighbours) if metric or not use_odometry
+                         else (math.nan, math.nan))
+            if use_odometry:
+                odom = [f.odom.xy for f in result.replay] if metric else None
+                if odom is not None:
+                    q = evaluate_map(np.asarray(odom), truth, step=truth_step(truth),
+                                     allow_reflection=False)
+                    cells.append((q.disparity, q.neighbours))
+                else:
+                    cells.append((math.nan, math.nan))
+        desc = np.asarray(result.pipeline.store.position, np.float64)
         if Isomap is not None:
-            for k in (4, 8):
-                emb = Isomap(n_neighbors=k, n_components=2).fit_transform(desc)
-                q = evaluate_map(emb, truth, step=step)
-                cells.append((q.disparity, q.neighbours))
-            dist = np.linalg.norm(desc[:, None, :] - desc[None], axis=2)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                emb = MDS(n_components=2, dissimilarity="precomputed", random_state=0,
-                          n_init=4).fit_transform(dist)
-            q = evaluate_map(emb, truth, step=step)
+            emb = Isomap(n_neighbors=8, n_components=2).fit_transform(desc)
+            q = evaluate_map(emb, truth, step=truth_step(truth))
             cells.append((q.disparity, q.neighbours))
-        print(f"{Path(log).stem:<22} " + " ".join(f"{d:>6.4f}/{n:.3f}" for d, n in cells))
+        print(f"{Path(log).stem:<26} " + " ".join(
+            f"{d:>6.4f}/{n:.3f}" if math.isfinite(d) else f"{'-':>13}" for d, n in cells),
+            flush=True)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=["insert", "fig6", "compare", "real"],
-                        action="append")
+    parser.add_argument("--only", choices=["insert", "real"], action="append")
     parser.add_argument("--logs", nargs="*", default=["data/office.mcap"],
                         help="logs with ground truth for --only real")
     parser.add_argument("--nodes", type=int, default=10_000)
     parser.add_argument("--trajectory", choices=["serpentine", "walk"], default="serpentine")
     parser.add_argument("--no-odometry", action="store_true")
-    parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--bias", type=float, default=1.0, help="odometry heading bias, deg/m")
     parser.add_argument("--heading-noise", type=float, default=0.5, help="deg per step")
     args = parser.parse_args(argv)
-    only = set(args.only or ["insert", "fig6", "compare"])
+    only = set(args.only or ["insert"])
     if "insert" in only:
         bench_insert(args.nodes, not args.no_odometry, args.trajectory, args.bias,
                      args.heading_noise)
-    if "fig6" in only:
-        bench_fig6([(3, 3), (4, 4), (5, 5), (6, 6), (6, 8), (8, 10)], [0.5, 0.1, 0.01])
-    if "compare" in only:
-        bench_compare(6, 8, args.seeds)
     if "real" in only:
         bench_real(args.logs)
 

@@ -41,7 +41,7 @@ def per_node_bytes(position: np.ndarray, orientation: np.ndarray, map_nodes: int
                    ) -> tuple[float, float]:
     """(descriptor store bytes per node, topological map bytes per node), traced."""
     from appmap.localize import DescriptorStore
-    from appmap.topomap import MapParams, TopologicalMap
+    from appmap.mapping import MapParams, TopologicalMap
 
     n = len(position)
     tracemalloc.start()

@@ -115,8 +115,8 @@ def test_the_seeds_own_map_is_one_config_file_away(hall_log):
     well behind the default map (measured 0.15 / 0.72 against 0.042 / 0.90)."""
     seed_file = Path(__file__).resolve().parents[1] / "configs" / "seed_map.toml"
     config = load_config(seed_file)
-    assert not config.map.knn_graph and config.map.landmarks == 0 and config.map.k == 8
-    assert config.map.global_period == 0 and config.map.local.damping == 1.0
+    assert config.map.method == "seed" and config.map.seed.k == 8
+    assert config.map.seed.global_period == 0 and config.map.seed.local.damping == 1.0
     summary = run(hall_log, config).summary
     truth = np.asarray(summary.truth_xy)
     seed = evaluate_map(np.asarray(summary.node_xy), truth, step=truth_step(truth))

@@ -26,11 +26,17 @@ import numpy as np
 from appmap.descriptors.registry import make_descriptor
 from appmap.evaluation.datasets import load_panoramas, typical_step
 from appmap.mapmetrics import align_similarity, evaluate_map
-from appmap.mapping import MapParams, SeedParams, TopologicalMap, appearance_springs, build_batch
+from appmap.mapping import (
+    MapParams,
+    SeedParams,
+    TopologicalMap,
+    appearance_springs,
+    build_batch,
+)
 from appmap.mapping.batch import PROJECT_RELAXATION
 from appmap.mapping.spring import SpringParams, detect_folds
 
-__all__ = ["MappingTask", "MethodResult", "MappingResult", "run_mapping_task", "prefix_sizes"]
+__all__ = ["MappingResult", "MappingTask", "MethodResult", "prefix_sizes", "run_mapping_task"]
 
 log = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from appmap.mapping.landmarks import farthest_landmarks, landmark_mds
 from appmap.mapping.seed import grow
 
-__all__ = ["NeighbourIndex", "neighbour_graph", "isomap_layout", "EXACT_LIMIT", "LANDMARKS"]
+__all__ = ["EXACT_LIMIT", "LANDMARKS", "NeighbourIndex", "isomap_layout", "neighbour_graph"]
 
 EXACT_LIMIT = 1500  #: up to this many nodes the layout is Isomap exactly (all shortest paths)
 LANDMARKS = 64  #: landmarks of the landmark-MDS layout beyond EXACT_LIMIT

@@ -11,7 +11,7 @@ import numpy as np
 from appmap.mapping.params import SeedParams
 from appmap.mapping.spring import SpringParams, Springs, relax, stiffness
 
-__all__ = ["InitLayout", "PROJECT_RELAXATION", "appearance_springs", "build_batch"]
+__all__ = ["PROJECT_RELAXATION", "InitLayout", "appearance_springs", "build_batch"]
 
 #: This project's relaxation (a step capped at the stability bound, light relative damping,
 #: particle drag near critical for the slow modes) for comparison with the seed's dynamics.

@@ -15,7 +15,7 @@ from typing import Any
 from appmap.errors import ConfigError
 from appmap.mapping.spring import SpringParams, StiffnessLaw
 
-__all__ = ["AppearanceParams", "OdometryParams", "SeedParams", "MapParams", "METHODS"]
+__all__ = ["METHODS", "AppearanceParams", "MapParams", "OdometryParams", "SeedParams"]
 
 #: ``MapParams.method``: this project's map, or the first seed's incremental map as published.
 METHODS = ("project", "seed")

@@ -48,7 +48,7 @@ from scipy.stats import chi2
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 
-__all__ = ["PoseGraph", "MIN_RANGE_SIGMA", "EXCLUDE"]
+__all__ = ["EXCLUDE", "MIN_RANGE_SIGMA", "PoseGraph"]
 
 MIN_RANGE_SIGMA = 0.3  #: floor of a range closure's std, typical odometry steps
 EXCLUDE = 5  #: no closure to the last EXCLUDE frames of the node's own chain

@@ -24,7 +24,7 @@ from appmap.mapping.spring import SpringParams, Springs, detect_folds, relax, st
 from appmap.mapping.update import MapUpdate
 from appmap.records import readonly
 
-__all__ = ["SeedMap", "RunningMedian", "grow"]
+__all__ = ["RunningMedian", "SeedMap", "grow"]
 
 _MIN_SCALE_SAMPLES = 3  # insertions before the running scale is trusted
 _SCALE_WINDOW = 256  # insertions the running median looks at
@@ -33,7 +33,7 @@ _SCALE_WINDOW = 256  # insertions the running median looks at
 class RunningMedian:
     """The median of the last ``size`` values of a stream."""
 
-    __slots__ = ("values", "count")
+    __slots__ = ("count", "values")
 
     def __init__(self, size: int = _SCALE_WINDOW) -> None:
         self.values = np.zeros(size)

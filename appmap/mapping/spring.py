@@ -40,17 +40,17 @@ from appmap.errors import ConfigError
 from appmap.records import readonly
 
 __all__ = [
-    "StiffnessLaw",
-    "stiffness",
+    "FoldReport",
+    "RelaxResult",
     "SpringParams",
     "Springs",
-    "RelaxResult",
-    "relax",
-    "energy",
-    "stable_step",
-    "FoldReport",
-    "fold_scores",
+    "StiffnessLaw",
     "detect_folds",
+    "energy",
+    "fold_scores",
+    "relax",
+    "stable_step",
+    "stiffness",
 ]
 
 
@@ -390,8 +390,22 @@ _RE_IM = np.array([0, 1])
 class _System:
     """Spring arrays prepared once for the time loop (complex layout, scatter indices)."""
 
-    __slots__ = ("n", "si", "sj", "k", "l0", "d", "kd", "has_rest", "has_offset", "to_j",
-                 "to_i", "free", "kappa", "drag")
+    __slots__ = (
+        "d",
+        "drag",
+        "free",
+        "has_offset",
+        "has_rest",
+        "k",
+        "kappa",
+        "kd",
+        "l0",
+        "n",
+        "si",
+        "sj",
+        "to_i",
+        "to_j",
+    )
 
     def __init__(self, springs: Springs, n: int, free: np.ndarray | None, params: SpringParams):
         self.n = n

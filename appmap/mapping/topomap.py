@@ -21,7 +21,7 @@ nodes (appearance).
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,7 +33,7 @@ from appmap.mapping.spring import Springs, detect_folds
 from appmap.mapping.update import MapUpdate
 from appmap.records import readonly
 
-__all__ = ["TopologicalMap", "GLOBAL_PERIOD"]
+__all__ = ["GLOBAL_PERIOD", "TopologicalMap"]
 
 GLOBAL_PERIOD = 16  #: a global pass every max(GLOBAL_PERIOD, n / 4) insertions
 
