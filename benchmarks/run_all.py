@@ -227,7 +227,7 @@ NOTES = """## Reading the numbers
 * A missed target says what bounds it in the details below: the Fourier signature is one
   single-precision matrix product (56 x 256 by 256 x 32 per panorama) and the
   *DFT sgemm alone* row bounds it; insertion cost is the topological map's
-  (`appmap/topomap.py`, `appmap/spring.py`); both slow down with the machine's load.
+  (`appmap/mapping/`); both slow down with the machine's load.
 """
 
 SECTIONS = ("descriptors", "localize", "mapping", "pca", "replay", "memory")

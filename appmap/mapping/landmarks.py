@@ -8,9 +8,8 @@ landmarks only (``L`` Dijkstra runs, ``O(L n log n)``): the landmarks are embedd
 MDS and every other node is placed by distance-based triangulation from its distances to them.
 Landmarks are picked by farthest-point sampling, so they spread over the graph.
 
-The map (:mod:`appmap.topomap`) uses this at its global passes, both as a start layout that
-escapes the false minima of an incrementally built spring system and as the rest lengths of
-springs to the landmarks.
+The appearance-only map (:mod:`appmap.mapping.appearance`) lays out maps beyond its exact
+Isomap limit with it.
 """
 
 from __future__ import annotations
