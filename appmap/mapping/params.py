@@ -8,7 +8,6 @@ so the map works in any descriptor's units.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -56,34 +55,20 @@ class AppearanceParams:
 class OdometryParams:
     """The pose graph of a map with odometry (:mod:`appmap.mapping.posegraph`).
 
+    The noise of every factor (the odometry's heading drift, the heading measurement's
+    parallax and noise, the range's scale and scatter) is learnt from the log
+    (:mod:`appmap.mapping.noise`); nothing here sets it.
+
     Attributes
     ----------
-    translation_noise : float
-        Std of each odometry step's translation, a fraction of its length.
-    heading_noise_deg : float
-        Std of the odometry heading's random walk, degrees per square root of metre driven.
     closures : int
-        Loop-closure candidates per new node: its nearest earlier nodes in descriptor space.
-    gate : float
-        A closure is accepted when its heading and range agree with the graph within ``gate``
-        standard deviations (the odometry's uncertainty between the two nodes plus the
-        measurement's), and kept when it still does after the solve.
-    range_closures : bool
-        Closures carry the descriptor distance calibrated to metres as a range factor (False:
-        the relative heading alone).
+        Loop-closure candidates per new node: its nearest earlier nodes in descriptor space
+        (0: dead reckoning).
     """
 
-    translation_noise: float = 0.03
-    heading_noise_deg: float = 1.0
     closures: int = 4
-    gate: float = 3.0
-    range_closures: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("translation_noise", "heading_noise_deg", "gate"):
-            value = getattr(self, name)
-            if not (value > 0 and math.isfinite(value)):
-                raise ConfigError(f"map.odometry.{name} must be > 0, got {value}")
         if self.closures < 0:
             raise ConfigError(f"map.odometry.closures must be >= 0, got {self.closures}")
 

@@ -1,40 +1,45 @@
 """The map with odometry: a pose graph over (x, y, heading), solved with GTSAM.
 
-Factors:
+Nodes are the frames' poses; factors:
 
-- *odometry*: a between-factor per odometry step, translation std ``translation_noise`` times
-  the step length, heading std ``heading_noise_deg`` times the square root of it (a random
-  walk); a frame without odometry starts a new chain, tied to the last pose by a loose prior;
-- *loop closures*, from the node's ``closures`` nearest earlier nodes in descriptor space
-  (not the last frames of its own chain, which the odometry holds better): the relative
-  heading the descriptor measures (the Fourier signature's phase; a between-factor on the
-  heading alone) and, with ``range_closures``, a range factor: the descriptor distance in
-  metres by a calibration learnt online from the odometry steps (the median ratio of metres
-  to descriptor distance over one step; only closures that look at most one step apart carry
-  a range, as beyond that descriptor distances saturate). Both behind Cauchy kernels.
+- *odometry*: a between-factor per odometry step (translation std a few percent of the step,
+  heading the learnt random walk; :mod:`appmap.mapping.noise`) behind a Cauchy kernel, so a
+  burst of wheel slip that the closures contradict is taken as the outlier it is; a frame
+  without odometry starts a new chain, tied to the last pose by a loose prior;
+- *loop closures*: pairs of nodes the appearance graph joins (each new node and its
+  ``closures`` nearest earlier nodes in descriptor space, within 1.5 one-step descriptor
+  distances), carrying the relative heading the Fourier phase measures (a between-factor on
+  the heading alone, the learnt parallax ``w . Delta`` taken off) and, within one step's
+  descriptor distance, the descriptor distance in metres (a range factor), behind Cauchy
+  kernels.
 
-Every noise of a closure is learnt from the data, so any descriptor's units work: the range's
-from the spread of the one-step calibration pairs (at least ``MIN_RANGE_SIGMA`` of a step),
-the heading's from the residuals of the accepted heading closures after each solve (a
-variance-component estimate, starting from the spread of the headings measured between
-consecutive frames against the odometry's).
+Which pairs are closures is decided by information, not by a frame count: a pair is a closure
+for its heading when the odometry's heading drift over the travel between the two nodes has
+a larger variance than the heading measurement at their separation (``q L > s0^2 + (c d)^2``),
+and for its range when the odometry's position variance over it exceeds the range's. Every
+other pair (a short travel, which the odometry knows better) calibrates the measurements
+(:func:`appmap.mapping.noise.fit_noise`): so the noise of every factor is learnt from the
+log, and a closure between nodes far apart in space carries little weight by its own
+parallax, while one after a long travel carries much.
 
 Verification, so that the map is one the odometry can have driven:
 
-1. *gating* at insertion: a closure is accepted only when its heading and its range agree
-   with the current estimate within ``gate`` standard deviations of the odometry's
-   uncertainty between the two nodes (from the noise model and the travel between them) plus
-   the measurement's;
-2. *the robust kernel* in every solve, and after it every closure whose residual is beyond
-   ``gate`` standard deviations is dropped and the graph solved again;
-3. *the final check*: the solution must keep the odometry factors within their noise model
-   (chi-square of all odometry residuals below its 99.9 % quantile); otherwise the closures
-   with the largest residuals go, in halves, down to the odometry alone.
+1. *the odometry-only prediction*: at every solve each closure's heading and range are tested
+   against the odometry alone between its two nodes, with the odometry's covariance over that
+   travel plus the measurement's (chi-square, one degree of freedom, 99 %); a closure that
+   fails is not in the graph;
+2. *the robust kernels* in every solve, and after it every closure whose residual is beyond
+   three standard deviations of its measurement is dropped for good and the graph solved again;
+3. *the final check* (:meth:`PoseGraph.solve` with ``final``): the solution's odometry
+   residuals, whitened by the learnt odometry noise, must be a plausible draw of it (their
+   chi-square below its 99.9 % quantile); otherwise the closures with the largest residuals
+   go, in halves, down to dead reckoning. This is a test of the solution against the
+   odometry's noise model (a wrong closure bends the odometry beyond it), not a tuning.
 
 Solver: GTSAM's Levenberg-Marquardt over the whole graph at each global pass (the schedule of
-the appearance map: every ``max(16, n / 4)`` insertions, and at :meth:`PoseGraph.finish`);
-between passes a new pose is the last one composed with the odometry step. docs/mapping.md
-says why batch rather than iSAM2 (measured).
+the appearance map: every ``max(16, n / 4)`` insertions, and at :meth:`PoseGraph.solve` with
+``final``); between passes a new pose is the last one composed with the odometry step.
+docs/mapping.md gives the measurement against iSAM2.
 """
 
 from __future__ import annotations
@@ -45,23 +50,18 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
+from appmap.mapping.noise import REVISIT, NoiseModel, fit_noise
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 
-__all__ = ["EXCLUDE", "MIN_RANGE_SIGMA", "PoseGraph"]
+__all__ = ["GATE", "PoseGraph"]
 
-MIN_RANGE_SIGMA = 0.3  #: floor of a range closure's std, typical odometry steps
-EXCLUDE = 5  #: no closure to the last EXCLUDE frames of the node's own chain
-_MIN_HEADING_SIGMA = math.radians(0.2)
-_LOOSE = 1e3  # std of what a factor does not constrain (m, rad)
+GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+VERIFY = 3.0  #: a closure is dropped beyond this many standard deviations after a solve
+CAUCHY = 2.3849  #: Cauchy kernel scale (95 % efficiency on normal errors)
+LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descriptor distances
+_LOOSE = 1e3  # std of what a factor does not constrain (m)
 _CHAIN_PRIOR = (10.0, 10.0, math.pi)  # a new chain's prior at the last pose (m, m, rad)
-
-
-def _mad(values: np.ndarray) -> float:
-    values = np.asarray(values, dtype=np.float64)
-    if values.size == 0:
-        return 0.0
-    return 1.4826 * float(np.median(np.abs(values - np.median(values))))
 
 
 class PoseGraph:
@@ -79,15 +79,20 @@ class PoseGraph:
         self._odom = np.zeros((0, 3))  # odometry pose as given (NaN: none)
         self._chain = np.zeros(0, np.int64)  # first node of the node's odometry chain
         self._travel = np.zeros(0)  # odometry path length from the start of the chain
-        # closures: (i, j, range m or NaN, heading rad or NaN, descriptor distance)
-        self._closures: list[tuple[int, int, float, float]] = []
-        self._alive: list[bool] = []
+        # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
+        self._pj = np.zeros(0, np.int64)
+        self._pt = np.zeros(0, np.int64)
+        self._phi = np.zeros(0)
+        self._dist = np.zeros(0)
+        self._rejected = np.zeros(0, bool)  # dropped by verification, for good
+        self._m = 0
+        self._heading_on = np.zeros(0, bool)  # in the graph after the latest solve
+        self._range_on = np.zeros(0, bool)
         self._d_step = RunningMedian()
         self._m_step = RunningMedian()
-        self._ratio = RunningMedian()  # metres per descriptor unit over one step
-        self._resid = RunningMedian()  # |metres - ratio * distance| of one-step pairs
-        self._phi_step = RunningMedian()  # |measured heading - odometry heading| of one step
-        self._phi_sigma: float | None = None  # from the closure residuals of the latest solve
+        self._ratio = RunningMedian()
+        self.noise: NoiseModel | None = None
+        self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
         self.check_failed = False  # the latest final check fell back (see module text)
 
     # -- reading
@@ -97,34 +102,15 @@ class PoseGraph:
         return self._pose[: self.n]
 
     def closure_pairs(self) -> np.ndarray:
-        """(c, 2) int64 accepted loop closures (i < j)."""
-        pairs = [(i, j) for (i, j, _, _), ok in zip(self._closures, self._alive) if ok]
-        return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        """(c, 2) int64 loop closures in the graph (j < t)."""
+        on = self._heading_on[: self._m] | self._range_on[: self._m]
+        return np.stack([self._pj[: self._m][on], self._pt[: self._m][on]], axis=1)
 
     def odometry_pairs(self) -> np.ndarray:
         """(m, 2) int64 odometry steps (t - 1, t)."""
         t = np.arange(1, self.n)
         linked = self._chain[1: self.n] != t
         return np.stack([t[linked] - 1, t[linked]], axis=1)
-
-    # -- the noise model
-    def _step_sigmas(self, step_m: float) -> tuple[float, float]:
-        p = self.params
-        return (p.translation_noise * step_m + 1e-4,
-                math.radians(p.heading_noise_deg) * math.sqrt(max(step_m, 1e-4)))
-
-    def _typical(self) -> tuple[float, float] | None:
-        """(descriptor distance, metres) of a typical odometry step, None while unknown."""
-        d, m = self._d_step.scale(), self._m_step.scale()
-        return None if d is None or m is None else (d, m)
-
-    def _range_sigma(self, step_m: float) -> float:
-        spread = 1.4826 * self._resid.median() if self._resid.count else 0.0
-        return max(spread, MIN_RANGE_SIGMA * step_m)
-
-    def _heading_sigma(self) -> float:
-        floor = 1.4826 * self._phi_step.median() if self._phi_step.count else 0.0
-        return max(floor, self._phi_sigma or 0.0, _MIN_HEADING_SIGMA)
 
     # -- insertion
     def add(self, odom: tuple[float, float, float] | None, distance_prev: float | None,
@@ -149,7 +135,7 @@ class PoseGraph:
         Returns
         -------
         list of (i, j)
-            Edges added: the odometry step and the accepted closures.
+            Edges added: the odometry step and the closures the current model accepts.
         """
         t = self.n
         for name in ("_pose", "_odom", "_chain", "_travel"):
@@ -160,97 +146,161 @@ class PoseGraph:
         linked = t > 0 and odom is not None and not math.isnan(self._odom[t - 1, 0])
         edges: list[tuple[int, int]] = []
         if linked:
-            rel = self._relative(t - 1, t)
+            rel = _between(self._odom[t - 1], self._odom[t])
             step = math.hypot(rel[0], rel[1])
             self._chain[t] = self._chain[t - 1]
             self._travel[t] = self._travel[t - 1] + step
             self._pose[t] = _compose(self._pose[t - 1], rel)
             edges.append((t - 1, t))
-            if distance_prev is not None and distance_prev > 0 and step > 1e-6:
+            if distance_prev is not None and distance_prev > 0 and step > 1e-9:
                 self._d_step.push(distance_prev)
                 self._m_step.push(step)
                 self._ratio.push(step / distance_prev)
-                self._resid.push(abs(step - self._ratio.median() * distance_prev))
-                if heading_prev is not None:
-                    self._phi_step.push(abs(math.remainder(heading_prev - rel[2], 2 * math.pi)))
+                if heading_prev is not None and math.isfinite(heading_prev):
+                    self._add_pair(t - 1, t, heading_prev, distance_prev)
         else:
             self._chain[t] = t
             self._travel[t] = 0.0
             self._pose[t] = self._pose[t - 1] if t > 0 else (o if odom is not None else 0.0)
-        typical = self._typical()
-        if typical is None or self.params.closures == 0 or heading_to is None:
+        d1 = self._d_step.scale()
+        if d1 is None or self.params.closures == 0 or heading_to is None:
             return edges
-        d1, m1 = typical
-        ratio = self._ratio.median()
-        h = math.radians(self.params.heading_noise_deg)
-        s_phi = self._heading_sigma()
-        s_r = self._range_sigma(m1)
-        gate2 = self.params.gate ** 2
+        if self.noise is None:
+            self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
         taken = 0
         for j, dj in zip(np.asarray(near).tolist(), np.asarray(near_d).tolist()):
             if taken >= self.params.closures:
                 break
-            if self._chain[j] == self._chain[t] and t - j <= EXCLUDE:
-                continue
-            if dj > 1.5 * d1:  # beyond the locally linear range: not the same place
+            if j == t - 1 or dj > LINEAR_RANGE * d1:
                 continue
             taken += 1
             phi = heading_to(j)
             if phi is None or not math.isfinite(phi):
                 continue
-            same_chain = self._chain[j] == self._chain[t]
-            travel = (self._travel[t] - self._travel[j]) if same_chain else math.inf
-            s_th = h * math.sqrt(travel) if math.isfinite(travel) else math.pi
-            s_xy = (self.params.translation_noise * math.sqrt(travel * m1)
-                    + s_th * travel / math.sqrt(3.0)) if math.isfinite(travel) else math.inf
-            e_h = math.remainder(self._pose[t, 2] - self._pose[j, 2] - phi, 2 * math.pi)
-            if e_h * e_h > gate2 * (s_th * s_th + s_phi * s_phi):
-                continue
-            rng = math.nan
-            if self.params.range_closures and dj <= d1:
-                rng = min(dj * ratio, m1)
-                length = math.hypot(*(self._pose[t, :2] - self._pose[j, :2]))
-                if math.isfinite(s_xy) and (length - rng) ** 2 > gate2 * (s_xy ** 2 + s_r ** 2):
-                    continue
-            self._closures.append((int(j), t, rng, phi))
-            self._alive.append(True)
-            edges.append((int(j), t))
+            k = self._add_pair(int(j), t, float(phi), float(dj))
+            heading, ranged = self._decide(np.array([k]))
+            if heading[0] or ranged[0]:
+                edges.append((int(j), t))
+                self._heading_on[k], self._range_on[k] = heading[0], ranged[0]
+                self.cost += self._pair_cost(k)
         return edges
 
-    def _relative(self, i: int, j: int) -> np.ndarray:
-        """Odometry pose of ``j`` in the frame of ``i``'s: (dx, dy, dyaw)."""
-        a, b = self._odom[i], self._odom[j]
-        c, s = math.cos(a[2]), math.sin(a[2])
-        dx, dy = b[0] - a[0], b[1] - a[1]
-        return np.array([c * dx + s * dy, -s * dx + c * dy,
-                         math.remainder(b[2] - a[2], 2 * math.pi)])
+    def _add_pair(self, j: int, t: int, phi: float, dist: float) -> int:
+        k = self._m
+        for name in ("_pj", "_pt", "_phi", "_dist", "_rejected", "_heading_on", "_range_on"):
+            setattr(self, name, grow(getattr(self, name), k + 1))
+        self._pj[k], self._pt[k], self._phi[k], self._dist[k] = j, t, phi, dist
+        self._rejected[k] = self._heading_on[k] = self._range_on[k] = False
+        self._m = k + 1
+        return k
+
+    # -- the pairs as the odometry and the current estimate see them
+    def _pair_data(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        j, t = self._pj[idx], self._pt[idx]
+        same = self._chain[j] == self._chain[t]
+        rel = _between_many(self._odom[j], self._odom[t])
+        heading_j = self._pose[j, 2]
+        c, s = np.cos(heading_j), np.sin(heading_j)
+        # the odometry's displacement, turned into the map frame at node j's estimate
+        delta = np.stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]], axis=1)
+        est = self._pose[t, :2] - self._pose[j, :2]
+        d1 = self._d_step.scale() or 1.0
+        return {"same": same, "rel": rel, "delta": np.where(same[:, None], delta, est),
+                "est": est, "travel": np.where(same, self._travel[t] - self._travel[j], np.inf),
+                "e": _wrap(self._phi[idx] - rel[:, 2]), "dist": self._dist[idx],
+                "odo_m": np.hypot(rel[:, 0], rel[:, 1]), "ranged": self._dist[idx] <= d1,
+                "consecutive": t - j == 1}
+
+    def _decide(self, idx: np.ndarray, data: dict | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Which of the pairs ``idx`` are closures for their heading and for their range,
+        under the current noise model: more informative than the odometry, and agreeing with
+        the odometry alone within its covariance plus the measurement's."""
+        nm = self.noise
+        data = self._pair_data(idx) if data is None else data
+        consecutive = data["consecutive"]
+        same, travel = data["same"], data["travel"]
+        sep = np.hypot(data["est"][:, 0], data["est"][:, 1])
+        h_var = nm.heading_var(sep)
+        drift = np.where(same, nm.drift_var(np.where(same, travel, 0.0)), math.inf)
+        pos = np.where(same, nm.position_var(np.where(same, travel, 0.0)), math.inf)
+        r_var = nm.sigma_r ** 2
+        ok = ~self._rejected[idx] & ~consecutive
+        # the odometry-only prediction (other chains: the current estimate, loosely)
+        e_h = _wrap(self._phi[idx] - data["delta"] @ nm.w
+                    - np.where(same, data["rel"][:, 2] + nm.bias * np.where(same, travel, 0.0),
+                               self._pose[self._pt[idx], 2] - self._pose[self._pj[idx], 2]))
+        with np.errstate(invalid="ignore"):
+            agree_h = np.where(same, e_h ** 2 <= GATE * (h_var + drift), True)
+            length = np.where(same, data["odo_m"], sep)
+            e_r = length - nm.ratio * data["dist"]
+            agree_r = np.where(same, e_r ** 2 <= GATE * (r_var + 2.0 * pos), True)
+        agree = agree_h & np.where(data["ranged"], agree_r, True)
+        revisit = travel >= REVISIT * sep  # (other chains: inf)
+        heading = ok & agree & revisit & (drift > h_var)
+        ranged = ok & agree & data["ranged"] & (pos > r_var)
+        return heading, ranged
+
+    def _pair_cost(self, k: int) -> float:
+        nm = self.noise
+        cost = 0.0
+        i, t = self._pj[k], self._pt[k]
+        d = self._pose[t, :2] - self._pose[i, :2]
+        if self._heading_on[k]:
+            e = _wrap(self._pose[t, 2] - self._pose[i, 2] - self._phi[k] + d @ nm.w)
+            cost += _cauchy(e * e / nm.heading_var(math.hypot(*d)))
+        if self._range_on[k]:
+            e = math.hypot(*d) - nm.ratio * self._dist[k]
+            cost += _cauchy(e * e / nm.sigma_r ** 2)
+        return float(cost)
 
     # -- solving
-    def _graph(self, closures: list[int]) -> gtsam.NonlinearFactorGraph:
+    def _learn(self) -> None:
+        """Refit the noise model on every pair of one chain not dropped by verification."""
+        if self._m == 0 or self._d_step.scale() is None:
+            return
+        if self.noise is None:
+            self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
+        idx = np.arange(self._m)
+        data = self._pair_data(idx)
+        keep = data["same"] & ~self._rejected[idx]
+        sub = {key: value[keep] for key, value in data.items()}
+        self.noise = fit_noise(NoiseModel(**{**_fields(self.noise),
+                                             "step_m": self._m_step.scale()}), sub)
+
+    def _graph(self, heading: np.ndarray, ranged: np.ndarray) -> gtsam.NonlinearFactorGraph:
+        nm = self.noise or NoiseModel.nominal(self._m_step.scale() or 1.0,
+                                              self._ratio.median() or 1.0)
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self._pose[0]),
                                          gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e-3, 1e-4])))
         loose = gtsam.noiseModel.Diagonal.Sigmas(list(_CHAIN_PRIOR))
+        cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
         for t in range(1, self.n):
             if self._chain[t] == t:
                 graph.add(gtsam.PriorFactorPose2(t, gtsam.Pose2(*self._pose[t]), loose))
                 continue
-            rel = self._relative(t - 1, t)
-            sx, sth = self._step_sigmas(math.hypot(rel[0], rel[1]))
-            graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(*rel),
-                                               gtsam.noiseModel.Diagonal.Sigmas([sx, sx, sth])))
-        typical = self._typical()
-        m1 = typical[1] if typical else 1.0
-        cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(1.0)
-        heading_model = gtsam.noiseModel.Robust.Create(cauchy, gtsam.noiseModel.Diagonal.Sigmas(
-            [_LOOSE, _LOOSE, self._heading_sigma()]))
+            rel = _between(self._odom[t - 1], self._odom[t])
+            length = math.hypot(rel[0], rel[1])
+            rel[2] += nm.bias * length
+            sx, sth = nm.step_sigmas(length)
+            model = gtsam.noiseModel.Robust.Create(
+                cauchy, gtsam.noiseModel.Diagonal.Sigmas([sx, sx, sth]))
+            graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(*rel), model))
         range_model = gtsam.noiseModel.Robust.Create(
-            cauchy, gtsam.noiseModel.Isotropic.Sigma(1, self._range_sigma(m1)))
-        for c in closures:
-            i, j, rng, phi = self._closures[c]
-            graph.add(gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(0.0, 0.0, phi), heading_model))
-            if math.isfinite(rng):
-                graph.add(gtsam.RangeFactorPose2(i, j, rng, range_model))
+            cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
+        for k in np.flatnonzero(heading | ranged).tolist():
+            i, t = int(self._pj[k]), int(self._pt[k])
+            d = self._pose[t, :2] - self._pose[i, :2]
+            if heading[k]:
+                sigma = math.sqrt(nm.heading_var(math.hypot(*d)))
+                model = gtsam.noiseModel.Robust.Create(
+                    cauchy, gtsam.noiseModel.Diagonal.Sigmas([_LOOSE, _LOOSE, sigma]))
+                graph.add(gtsam.BetweenFactorPose2(
+                    i, t, gtsam.Pose2(0.0, 0.0, float(self._phi[k] - d @ nm.w)), model))
+            if ranged[k]:
+                graph.add(gtsam.RangeFactorPose2(i, t, float(nm.ratio * self._dist[k]),
+                                                 range_model))
         return graph
 
     def _values(self, poses: np.ndarray) -> gtsam.Values:
@@ -259,98 +309,113 @@ class PoseGraph:
             values.insert(t, gtsam.Pose2(*poses[t]))
         return values
 
-    def _solve(self, closures: list[int], start: np.ndarray) -> tuple[np.ndarray, int]:
+    def _solve(self, heading: np.ndarray, ranged: np.ndarray, start: np.ndarray
+               ) -> tuple[np.ndarray, int, float]:
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(50)
-        optimizer = gtsam.LevenbergMarquardtOptimizer(self._graph(closures), self._values(start),
-                                                      params)
+        graph = self._graph(heading, ranged)
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, self._values(start), params)
         result = optimizer.optimize()
         out = np.array([[p.x(), p.y(), p.theta()] for p in
-                         (result.atPose2(t) for t in range(self.n))])
-        return out, int(optimizer.iterations())
+                        (result.atPose2(t) for t in range(self.n))])
+        return out, int(optimizer.iterations()), float(graph.error(result))
 
-    def _residuals(self, poses: np.ndarray, closures: list[int]) -> np.ndarray:
-        """(c,) the larger of each closure's heading and range residual, in its std."""
-        typical = self._typical()
-        s_r = self._range_sigma(typical[1] if typical else 1.0)
-        s_phi = self._heading_sigma()
-        out = np.zeros(len(closures))
-        for k, c in enumerate(closures):
-            i, j, rng, phi = self._closures[c]
-            e = abs(math.remainder(poses[j, 2] - poses[i, 2] - phi, 2 * math.pi)) / s_phi
-            if math.isfinite(rng):
-                e = max(e, abs(math.hypot(*(poses[j, :2] - poses[i, :2])) - rng) / s_r)
-            out[k] = e
-        return out
+    def _residuals(self, poses: np.ndarray, heading: np.ndarray, ranged: np.ndarray
+                   ) -> np.ndarray:
+        """(m,) the larger of each closure's heading and range residual, in its measurement's
+        standard deviation (0 for pairs that are no closure)."""
+        nm = self.noise
+        j, t = self._pj[: self._m], self._pt[: self._m]
+        d = poses[t, :2] - poses[j, :2]
+        sep = np.hypot(d[:, 0], d[:, 1])
+        e_h = np.abs(_wrap(poses[t, 2] - poses[j, 2] - self._phi[: self._m] + d @ nm.w))
+        e_h = e_h / np.sqrt(nm.heading_var(sep))
+        e_r = np.abs(sep - nm.ratio * self._dist[: self._m]) / nm.sigma_r
+        return np.maximum(np.where(heading, e_h, 0.0), np.where(ranged, e_r, 0.0))
 
     def _odometry_chi2(self, poses: np.ndarray) -> tuple[float, int]:
-        total, count = 0.0, 0
-        for t in range(1, self.n):
-            if self._chain[t] == t:
-                continue
-            rel = self._relative(t - 1, t)
-            sx, sth = self._step_sigmas(math.hypot(rel[0], rel[1]))
-            got = _between(poses[t - 1], poses[t])
-            e = got - rel
-            e[2] = math.remainder(e[2], 2 * math.pi)
-            total += (e[0] / sx) ** 2 + (e[1] / sx) ** 2 + (e[2] / sth) ** 2
-            count += 3
-        return total, count
+        nm = self.noise
+        t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
+        if t.size == 0:
+            return 0.0, 0
+        rel = _between_many(self._odom[t - 1], self._odom[t])
+        rel[:, 2] += nm.bias * np.hypot(rel[:, 0], rel[:, 1])
+        got = _between_many(poses[t - 1], poses[t])
+        e = got - rel
+        e[:, 2] = _wrap(e[:, 2])
+        sig = np.array([nm.step_sigmas(s) for s in np.hypot(rel[:, 0], rel[:, 1])])
+        total = float(np.sum((e[:, :2] / sig[:, :1]) ** 2) + np.sum((e[:, 2] / sig[:, 1]) ** 2))
+        return total, 3 * t.size
 
     def solve(self, final: bool = False) -> int:
-        """Solve the whole graph, verify the closures (and, when ``final``, check the
-        solution against the odometry); returns the solver iterations."""
+        """Learn the noise model, solve the whole graph, verify the closures (and, when
+        ``final``, check the solution against the odometry); returns the solver iterations."""
         if self.n < 2:
             return 0
-        live = [c for c, ok in enumerate(self._alive) if ok]
-        poses, iterations = self._solve(live, self._pose[: self.n])
-        if live:
-            bad = self._residuals(poses, live) > self.params.gate
+        self._learn()
+        m = self._m
+        if self.noise is not None and m:
+            heading, ranged = self._decide(np.arange(m))
+        else:
+            heading = ranged = np.zeros(m, bool)
+        poses, iterations, cost = self._solve(heading, ranged, self._pose[: self.n])
+        if heading.any() or ranged.any():
+            bad = self._residuals(poses, heading, ranged) > VERIFY
             if bad.any():
-                for c, b in zip(live, bad):
-                    if b:
-                        self._alive[c] = False
-                live = [c for c, b in zip(live, bad) if not b]
-                poses, more = self._solve(live, poses)
+                self._rejected[: m] |= bad
+                heading, ranged = heading & ~bad, ranged & ~bad
+                poses, more, cost = self._solve(heading, ranged, poses)
                 iterations += more
-            heading = [math.remainder(poses[self._closures[c][1], 2]
-                                      - poses[self._closures[c][0], 2]
-                                      - self._closures[c][3], 2 * math.pi) for c in live]
-            if len(heading) >= 8:
-                self._phi_sigma = _mad(np.asarray(heading))
         if final:
-            poses, more = self._final_check(poses, live)
+            poses, more, cost, heading, ranged = self._final_check(poses, heading, ranged, cost)
             iterations += more
         self._pose[: self.n] = poses
+        self._heading_on[: m], self._range_on[: m] = heading, ranged
+        self.cost = cost
         return iterations
 
-    def _final_check(self, poses: np.ndarray, live: list[int]) -> tuple[np.ndarray, int]:
+    def _final_check(self, poses, heading, ranged, cost):
         """Keep the closures only as far as the solution stays within the odometry's noise
         model (see the module text)."""
         self.check_failed = False
         iterations = 0
-        while live:
+        while heading.any() or ranged.any():
             total, dof = self._odometry_chi2(poses)
             if dof == 0 or total <= chi2.ppf(0.999, dof):
-                return poses, iterations
+                return poses, iterations, cost, heading, ranged
             self.check_failed = True
-            worst = np.argsort(-self._residuals(poses, live))
-            keep = sorted(live[int(k)] for k in worst[len(live) // 2:])
-            for c in set(live) - set(keep):
-                self._alive[c] = False
-            live = keep
-            start = self._odometry_layout() if not live else poses
-            poses, more = self._solve(live, start)
+            live = np.flatnonzero(heading | ranged)
+            worst = live[np.argsort(-self._residuals(poses, heading, ranged)[live])]
+            drop = worst[: max(1, (len(live) + 1) // 2)]
+            heading, ranged = heading.copy(), ranged.copy()
+            heading[drop] = ranged[drop] = False
+            if not (heading.any() or ranged.any()):  # the odometry as given, no bias taken
+                poses = self._odometry_layout()
+                cost = float(self._graph(heading, ranged).error(self._values(poses)))
+                break
+            poses, more, cost = self._solve(heading, ranged, poses)
             iterations += more
-        return poses if live else self._odometry_layout(), iterations
+        return poses, iterations, cost, heading, ranged
 
     def _odometry_layout(self) -> np.ndarray:
         """Dead reckoning: every chain composed from its first pose's current estimate."""
         out = self._pose[: self.n].copy()
         for t in range(1, self.n):
             if self._chain[t] != t:
-                out[t] = _compose(out[t - 1], self._relative(t - 1, t))
+                out[t] = _compose(out[t - 1], _between(self._odom[t - 1], self._odom[t]))
         return out
+
+
+def _fields(model: NoiseModel) -> dict:
+    return {name: getattr(model, name) for name in NoiseModel.__slots__}
+
+
+def _cauchy(z2: float) -> float:
+    return 0.5 * CAUCHY ** 2 * math.log1p(z2 / CAUCHY ** 2)
+
+
+def _wrap(a):
+    return np.remainder(np.asarray(a, dtype=np.float64) + math.pi, 2 * math.pi) - math.pi
 
 
 def _compose(a: np.ndarray, rel: np.ndarray) -> np.ndarray:
@@ -363,3 +428,10 @@ def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     c, s = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
     return np.array([c * dx + s * dy, -s * dx + c * dy, math.remainder(b[2] - a[2], 2 * math.pi)])
+
+
+def _between_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(m, 3) pose of each ``b`` in the frame of its ``a``."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[:, 2] - a[:, 2])], axis=1)

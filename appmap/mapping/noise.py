@@ -1,0 +1,202 @@
+"""The pose graph's noise model, learnt from the log itself (no user settings).
+
+Every pair of nodes the appearance graph joins in one odometry chain is seen twice: by the
+odometry (its relative pose over the travel between them) and by the descriptors (the
+relative heading the Fourier phase measures, the descriptor distance). Where the odometry
+knows the pair better than the descriptors do (a short travel), the pair *calibrates* the
+descriptors' measurement; where it knows it worse, the pair is a loop closure
+(:mod:`appmap.mapping.posegraph`). From these pairs, at every global pass:
+
+- **parallax of the heading measurement.** The relative heading the Fourier phase measures
+  between two panoramas ``Delta`` apart is the true one plus the change of the scene's apparent
+  phase ``psi(p)`` between the two places; to first order ``grad psi . Delta``: a systematic
+  error that grows with the separation (on the simulator's hall about 2 deg a step apart,
+  always of one sign, so no number of closures averages it away). Its map-wide mean gradient
+  ``w`` (rad/m, map frame) is fitted robustly on the calibration pairs (Huber IRLS, a weak
+  ridge) and taken off every closure; what remains is noise of variance
+  ``s0^2 + (c d)^2`` (``d`` the separation, metres), fitted in quantile bins of ``d`` on the
+  calibration pairs with the odometry's own share over their travel subtracted.
+- **odometry heading drift.** A random walk of ``q`` rad^2 per metre driven: the value at
+  which the heading innovations of all pairs against the odometry alone
+  (``phi - w . Delta - dtheta_odo``, variance ``s0^2 + (c d)^2 + q L`` over a travel ``L``)
+  have the median of a chi-square with one degree of freedom (a median, so up to half of
+  the pairs may be wrong matches).
+- **range of a closure.** Metres per descriptor unit: the median ratio over calibration pairs
+  within one step's descriptor distance; its scatter ``sigma_r`` likewise from the median of
+  the range innovations of those pairs against the odometry.
+
+The translation noise of the odometry is the one constant (:data:`TRANSLATION_NOISE`, a
+fraction of each step): with no external position reference it cannot be separated from the
+range measurement's own scatter, and wheel odometry's translation noise is a few percent.
+Bursts beyond it (wheel slip) are taken by the robust kernel on the odometry factors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import nnls
+
+__all__ = ["NoiseModel", "REVISIT", "TRANSLATION_NOISE", "fit_noise"]
+
+TRANSLATION_NOISE = 0.03  #: odometry translation std, fraction of each step
+_MAD = 1.4826  # std of a normal distribution per median absolute value
+_MIN_HEADING = math.radians(0.05)
+_W_PRIOR = 1.0  # std of the parallax gradient's ridge, rad/m (57 deg/m: nearby walls)
+_BIAS_PRIOR = math.radians(10.0)  # std of the odometry heading bias's ridge, rad/m
+_MIN_PAIRS = 8
+REVISIT = 2.0  #: a pair is a revisit when the travel between the two is twice their separation
+_EM_ROUNDS = 30
+_MIN_Q = math.radians(0.05) ** 2  # rad^2/m: below anything a heading measurement resolves
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseModel:
+    """What the graph knows about its measurements (all learnt, see the module text).
+
+    Attributes
+    ----------
+    q : float
+        Odometry heading random walk, rad^2 per metre driven.
+    s0, c : float
+        Heading measurement noise ``sqrt(s0^2 + (c d)^2)``: rad, rad per metre of separation.
+    w : (2,) float64
+        Mean parallax gradient of the heading measurement, rad per metre (map frame).
+    bias : float
+        The odometry's heading bias, rad per metre driven: the true heading change of a
+        step is the odometry's plus ``bias`` times its length.
+    ratio : float
+        Metres per descriptor unit (one step's scale).
+    sigma_r : float
+        Range measurement std, metres.
+    step_m : float
+        Typical odometry step, metres.
+    """
+
+    q: float
+    s0: float
+    c: float
+    w: np.ndarray
+    bias: float
+    ratio: float
+    sigma_r: float
+    step_m: float
+
+    @classmethod
+    def nominal(cls, step_m: float, ratio: float) -> NoiseModel:
+        """Before anything is learnt: 1 deg per square-root metre of heading drift, a
+        1 deg heading measurement, ranges to a third of a step."""
+        step_m = max(step_m, 1e-6)
+        return cls(q=math.radians(1.0) ** 2, s0=math.radians(1.0), c=0.0, w=np.zeros(2),
+                   bias=0.0, ratio=ratio, sigma_r=step_m / 3.0, step_m=step_m)
+
+    def heading_var(self, d_m: np.ndarray) -> np.ndarray:
+        """Variance of the heading measurement at a separation of ``d_m`` metres, rad^2."""
+        return self.s0 ** 2 + (self.c * np.asarray(d_m, dtype=np.float64)) ** 2
+
+    def drift_var(self, travel_m: np.ndarray) -> np.ndarray:
+        """Odometry heading variance over a travel, rad^2."""
+        return self.q * np.asarray(travel_m, dtype=np.float64)
+
+    def position_var(self, travel_m: np.ndarray) -> np.ndarray:
+        """Odometry position variance (one axis) over a travel, m^2: the translation noise
+        of the steps plus the heading drift swept over the travel."""
+        L = np.asarray(travel_m, dtype=np.float64)
+        return TRANSLATION_NOISE ** 2 * L * self.step_m + self.q * L ** 3 / 3.0
+
+    def step_sigmas(self, step_m: float) -> tuple[float, float]:
+        """(translation std m, heading std rad) of one odometry step."""
+        floor = 0.25 * self.step_m
+        return (TRANSLATION_NOISE * step_m + 1e-3 * self.step_m,
+                math.sqrt(self.q * max(step_m, floor)))
+
+
+def _nnls_step(r2: np.ndarray, design: np.ndarray, known: np.ndarray, var: np.ndarray,
+               weight: np.ndarray) -> np.ndarray:
+    """One relative least-squares step for ``theta >= 0`` in ``var = known + design @ theta``
+    (each pair weighted by ``weight / var^2``, as for a chi-square)."""
+    sw = np.sqrt(weight) / var
+    theta, _ = nnls(design * sw[:, None], (r2 - known) * sw)
+    return theta
+
+
+def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
+    """Learn the noise model from node pairs of one odometry chain.
+
+    Parameters
+    ----------
+    prior : NoiseModel
+        The current model (its ``step_m`` is kept; its values start the fits).
+    pairs : dict of (m,) arrays
+        ``e`` heading innovation against the odometry, ``phi - dtheta_odo`` (rad);
+        ``delta`` (m, 2) displacement by the odometry, map frame (m); ``travel`` (m);
+        ``dist`` descriptor distance; ``odo_m`` odometry distance between the two (m);
+        ``ranged`` (bool) within one step's descriptor distance.
+
+    Returns
+    -------
+    NoiseModel
+        ``w``, ``s0``, ``c`` and ``q`` fitted together (each pair weighted by its variance
+        ``s0^2 + (c d)^2 + q L``, so that a pair after a long travel says little about the
+        measurement and much about the drift); the range's ``ratio`` and ``sigma_r`` from the
+        pairs within one step's descriptor distance whose travel is at most two typical
+        steps (the odometry's share of their variance subtracted).
+    """
+    e, delta, travel = pairs["e"], pairs["delta"], pairs["travel"]
+    if e.size < _MIN_PAIRS:
+        return prior
+    sep = np.hypot(delta[:, 0], delta[:, 1])
+    revisit = travel >= REVISIT * sep
+    # the drift of one step is at most what its comparison with the heading measurement
+    # shows (that comparison's variance is the drift's plus the measurement's)
+    one = pairs["consecutive"]
+    one_var = (_MAD * float(np.median(np.abs(e[one])))) ** 2 if one.sum() >= _MIN_PAIRS \
+        else math.inf
+    one_len = float(np.median(np.maximum(travel[one], 1e-9))) if one.any() else 1.0
+    design = np.stack([np.ones_like(sep), sep * sep], axis=1)
+    theta = np.array([prior.s0 ** 2, prior.c ** 2])
+    q, w, bias = prior.q, prior.w, prior.bias
+    # the mean of the innovations: the parallax (every pair) and the odometry's heading bias
+    # per metre (from revisits only: along a drive it cannot be told from the parallax)
+    trend = np.column_stack([delta, np.where(revisit, travel, 0.0)])
+    ridge = np.diag([_W_PRIOR ** -2, _W_PRIOR ** -2, _BIAS_PRIOR ** -2])
+    outlier = 0.1  # share of wrong matches, uniform over the circle
+    for _ in range(_EM_ROUNDS):
+        beta = np.array([w[0], w[1], bias])
+        r = np.remainder(e - trend @ beta + math.pi, 2 * math.pi) - math.pi
+        h_var = np.maximum(design @ theta, _MIN_HEADING ** 2)
+        var = h_var + q * travel
+        inlier = (1.0 - outlier) * np.exp(-0.5 * r * r / var) / np.sqrt(2 * math.pi * var)
+        gamma = inlier / (inlier + outlier / (2 * math.pi))
+        outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
+        wt = gamma / var
+        beta = np.linalg.solve((trend * wt[:, None]).T @ trend + ridge,
+                               (trend * wt[:, None]).T @ (r + trend @ beta))
+        w, bias = beta[:2], float(beta[2])
+        r = np.remainder(e - trend @ beta + math.pi, 2 * math.pi) - math.pi
+        # the measurement's noise from every pair, the odometry's share over its travel out;
+        # the drift only from revisits (at the separation of a step, parallax and drift
+        # grow alike and cannot be told apart), at most what one step's pairs allow
+        theta = _nnls_step(r * r, design, q * travel, var, gamma)
+        h_var = np.maximum(design @ theta, _MIN_HEADING ** 2)
+        if revisit.sum() >= _MIN_PAIRS:
+            v = h_var[revisit] + q * travel[revisit]
+            q = float(_nnls_step(r[revisit] ** 2, travel[revisit, None], h_var[revisit], v,
+                                 gamma[revisit])[0])
+        q = float(np.clip(q, _MIN_Q, one_var / one_len))
+    s0 = max(math.sqrt(theta[0]), _MIN_HEADING)
+    c = math.sqrt(theta[1])
+    model = NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=prior.ratio,
+                       sigma_r=prior.sigma_r, step_m=prior.step_m)
+    rm = pairs["ranged"] & (pairs["dist"] > 0) & (travel <= 2.0 * prior.step_m * 1.001)
+    ratio, sigma_r = prior.ratio, prior.sigma_r
+    if rm.sum() >= _MIN_PAIRS:
+        ratio = float(np.median(pairs["odo_m"][rm] / pairs["dist"][rm]))
+        er = pairs["odo_m"][rm] - ratio * pairs["dist"][rm]
+        excess = (_MAD * float(np.median(np.abs(er)))) ** 2 \
+            - float(np.median(model.position_var(travel[rm])))
+        sigma_r = math.sqrt(max(excess, (0.01 * prior.step_m) ** 2))
+    return NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=ratio, sigma_r=sigma_r,
+                      step_m=prior.step_m)
