@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-__all__ = ["NoiseModel", "REVISIT", "TRANSLATION_NOISE", "fit_noise"]
+__all__ = ["NoiseModel", "REVISIT", "TRANSLATION_NOISE", "fit_noise", "fit_range"]
 
 TRANSLATION_NOISE = 0.03  #: odometry translation std, fraction of each step
 _MAD = 1.4826  # std of a normal distribution per median absolute value
@@ -47,6 +47,7 @@ _MIN_HEADING = math.radians(0.05)
 _W_PRIOR = 1.0  # std of the parallax gradient's ridge, rad/m (57 deg/m: nearby walls)
 _BIAS_PRIOR = math.radians(10.0)  # std of the odometry heading bias's ridge, rad/m
 _MIN_PAIRS = 8
+PSEUDO_PAIRS = 30.0  #: weight of the nominal model in every variance estimate, in pairs
 REVISIT = 2.0  #: a pair is a revisit when the travel between the two is twice their separation
 _EM_ROUNDS = 30
 _MIN_Q = math.radians(0.05) ** 2  # rad^2/m: below anything a heading measurement resolves
@@ -86,10 +87,12 @@ class NoiseModel:
 
     @classmethod
     def nominal(cls, step_m: float, ratio: float) -> NoiseModel:
-        """Before anything is learnt: 1 deg per square-root metre of heading drift, a
-        1 deg heading measurement, ranges to a third of a step."""
+        """Before anything is learnt (and the prior of every estimate): 1 deg per
+        square-root metre of heading drift, a heading measurement of 1 deg plus 1 deg per
+        step of separation, ranges to a third of a step."""
         step_m = max(step_m, 1e-6)
-        return cls(q=math.radians(1.0) ** 2, s0=math.radians(1.0), c=0.0, w=np.zeros(2),
+        return cls(q=math.radians(1.0) ** 2, s0=math.radians(1.0), c=math.radians(1.0) / step_m,
+                   w=np.zeros(2),
                    bias=0.0, ratio=ratio, sigma_r=step_m / 3.0, step_m=step_m)
 
     def heading_var(self, d_m: np.ndarray) -> np.ndarray:
@@ -120,6 +123,42 @@ def _nnls_step(r2: np.ndarray, design: np.ndarray, known: np.ndarray, var: np.nd
     sw = np.sqrt(weight) / var
     theta, _ = nnls(design * sw[:, None], (r2 - known) * sw)
     return theta
+
+
+def _shrink(theta: np.ndarray, nominal: np.ndarray, count: float) -> np.ndarray:
+    """A variance estimate from ``count`` pairs pulled towards the nominal one as if that
+    had come from ``PSEUDO_PAIRS`` pairs (the conjugate prior of a variance): a few pairs
+    cannot make the model, hundreds do."""
+    return (PSEUDO_PAIRS * nominal + count * theta) / (PSEUDO_PAIRS + count)
+
+
+def fit_range(got: np.ndarray, dist: np.ndarray, known: np.ndarray, step_m: float,
+              ratio: float, sigma_r: float) -> tuple[float, float]:
+    """Metres per descriptor unit and the range's std: distances ``got`` (metres, with
+    variance ``known``) against ``ratio`` times the descriptor distances ``dist``; a
+    mixture of normal errors and wrong matches (uniform up to the longest distance), fitted
+    by EM, the variance pulled towards the nominal third of a step."""
+    m = dist > 0
+    if m.sum() < _MIN_PAIRS:
+        return ratio, sigma_r
+    got, dist, known = got[m], dist[m], np.asarray(known, dtype=np.float64)[m]
+    span = max(float(got.max()), 1e-9)
+    outlier = 0.1
+    floor = (0.01 * step_m) ** 2
+    nominal = NoiseModel.nominal(step_m, ratio).sigma_r ** 2
+    for _ in range(_EM_ROUNDS):
+        var = sigma_r ** 2 + known
+        e = got - ratio * dist
+        inlier = (1.0 - outlier) * np.exp(-0.5 * e * e / var) / np.sqrt(2 * math.pi * var)
+        gamma = inlier / (inlier + outlier / span)
+        outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
+        wt = gamma / var
+        ratio = float(np.sum(wt * got * dist) / np.sum(wt * dist * dist))
+        e = got - ratio * dist
+        theta = _nnls_step(e * e, np.ones((e.size, 1)), known, var, gamma)
+        theta = _shrink(theta, np.array([nominal]), float(gamma.sum()))
+        sigma_r = math.sqrt(max(float(theta[0]), floor))
+    return ratio, sigma_r
 
 
 def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
@@ -163,6 +202,8 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
     trend = np.column_stack([delta, np.where(revisit, travel, 0.0)])
     ridge = np.diag([_W_PRIOR ** -2, _W_PRIOR ** -2, _BIAS_PRIOR ** -2])
     outlier = 0.1  # share of wrong matches, uniform over the circle
+    start = NoiseModel.nominal(prior.step_m, prior.ratio)
+    nominal = np.array([start.s0 ** 2, start.c ** 2, start.q])
     for _ in range(_EM_ROUNDS):
         beta = np.array([w[0], w[1], bias])
         r = np.remainder(e - trend @ beta + math.pi, 2 * math.pi) - math.pi
@@ -172,31 +213,31 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
         gamma = inlier / (inlier + outlier / (2 * math.pi))
         outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
         wt = gamma / var
-        beta = np.linalg.solve((trend * wt[:, None]).T @ trend + ridge,
-                               (trend * wt[:, None]).T @ (r + trend @ beta))
+        normal = (trend * wt[:, None]).T @ trend + ridge
+        beta = np.linalg.solve(normal, (trend * wt[:, None]).T @ (r + trend @ beta))
         w, bias = beta[:2], float(beta[2])
         r = np.remainder(e - trend @ beta + math.pi, 2 * math.pi) - math.pi
         # the measurement's noise from every pair, the odometry's share over its travel out;
         # the drift only from revisits (at the separation of a step, parallax and drift
         # grow alike and cannot be told apart), at most what one step's pairs allow
-        theta = _nnls_step(r * r, design, q * travel, var, gamma)
+        theta = _shrink(_nnls_step(r * r, design, q * travel, var, gamma), nominal[:2],
+                        float(gamma.sum()))
         h_var = np.maximum(design @ theta, _MIN_HEADING ** 2)
         if revisit.sum() >= _MIN_PAIRS:
             v = h_var[revisit] + q * travel[revisit]
-            q = float(_nnls_step(r[revisit] ** 2, travel[revisit, None], h_var[revisit], v,
-                                 gamma[revisit])[0])
+            got = _nnls_step(r[revisit] ** 2, travel[revisit, None], h_var[revisit], v,
+                             gamma[revisit])
+            q = float(_shrink(got, nominal[2:], float(gamma[revisit].sum()))[0])
         q = float(np.clip(q, _MIN_Q, one_var / one_len))
+    global LAST_SE
+    LAST_SE = np.sqrt(np.diag(np.linalg.inv(normal)))
     s0 = max(math.sqrt(theta[0]), _MIN_HEADING)
     c = math.sqrt(theta[1])
     model = NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=prior.ratio,
                        sigma_r=prior.sigma_r, step_m=prior.step_m)
-    rm = pairs["ranged"] & (pairs["dist"] > 0) & (travel <= 2.0 * prior.step_m * 1.001)
-    ratio, sigma_r = prior.ratio, prior.sigma_r
-    if rm.sum() >= _MIN_PAIRS:
-        ratio = float(np.median(pairs["odo_m"][rm] / pairs["dist"][rm]))
-        er = pairs["odo_m"][rm] - ratio * pairs["dist"][rm]
-        excess = (_MAD * float(np.median(np.abs(er)))) ** 2 \
-            - float(np.median(model.position_var(travel[rm])))
-        sigma_r = math.sqrt(max(excess, (0.01 * prior.step_m) ** 2))
+    m = pairs["ranged"]
+    ratio, sigma_r = fit_range(pairs["odo_m"][m], pairs["dist"][m],
+                               model.position_var(travel[m]), prior.step_m, prior.ratio,
+                               prior.sigma_r)
     return NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=ratio, sigma_r=sigma_r,
                       step_m=prior.step_m)

@@ -50,13 +50,15 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-from appmap.mapping.noise import REVISIT, NoiseModel, fit_noise
+from appmap.mapping.noise import REVISIT, TRANSLATION_NOISE, NoiseModel, fit_noise, fit_range
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 
 __all__ = ["GATE", "PoseGraph"]
 
 GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+BIAS_ROUNDS = 3  #: re-solves with the odometry's heading bias updated, per global pass
+BIAS_PRIOR = math.radians(10.0)  #: std of the odometry's heading bias, rad/m
 VERIFY = 3.0  #: a closure is dropped beyond this many standard deviations after a solve
 CAUCHY = 2.3849  #: Cauchy kernel scale (95 % efficiency on normal errors)
 LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descriptor distances
@@ -92,6 +94,7 @@ class PoseGraph:
         self._m_step = RunningMedian()
         self._ratio = RunningMedian()
         self.noise: NoiseModel | None = None
+        self.bias = 0.0  # the odometry's heading bias, rad/m, as the latest solution shows it
         self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
         self.check_failed = False  # the latest final check fell back (see module text)
 
@@ -228,7 +231,7 @@ class PoseGraph:
         ok = ~self._rejected[idx] & ~consecutive
         # the odometry-only prediction (other chains: the current estimate, loosely)
         e_h = _wrap(self._phi[idx] - data["delta"] @ nm.w
-                    - np.where(same, data["rel"][:, 2] + nm.bias * np.where(same, travel, 0.0),
+                    - np.where(same, data["rel"][:, 2] + self.bias * np.where(same, travel, 0.0),
                                self._pose[self._pt[idx], 2] - self._pose[self._pj[idx], 2]))
         with np.errstate(invalid="ignore"):
             agree_h = np.where(same, e_h ** 2 <= GATE * (h_var + drift), True)
@@ -282,7 +285,7 @@ class PoseGraph:
                 continue
             rel = _between(self._odom[t - 1], self._odom[t])
             length = math.hypot(rel[0], rel[1])
-            rel[2] += nm.bias * length
+            rel[2] += self.bias * length
             sx, sth = nm.step_sigmas(length)
             model = gtsam.noiseModel.Robust.Create(
                 cauchy, gtsam.noiseModel.Diagonal.Sigmas([sx, sx, sth]))
@@ -333,13 +336,55 @@ class PoseGraph:
         e_r = np.abs(sep - nm.ratio * self._dist[: self._m]) / nm.sigma_r
         return np.maximum(np.where(heading, e_h, 0.0), np.where(ranged, e_r, 0.0))
 
+    def _fit_bias(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray
+                  ) -> tuple[np.ndarray, int, float]:
+        """Solves at the bias 0 and at a second value, and at their secant's zero; the
+        best of them by the cost with the bias's prior."""
+        iterations = 0
+        tried = []
+        for k in range(3):
+            if k == 0:
+                b = 0.0
+            elif k == 1:
+                g, h = tried[0][3]
+                b = self.bias if abs(self.bias) > 0 else -g / h
+                if abs(b) * max(float(self._travel[: self.n].max()), 1e-9) < math.radians(0.05):
+                    break
+            else:
+                (b0, _, _, (g0, _)), (b1, _, _, (g1, _)) = tried[0], tried[1]
+                if g1 == g0:
+                    break
+                b = b1 - g1 * (b1 - b0) / (g1 - g0)
+            self.bias = b
+            poses, more, cost = self._solve(heading, ranged, poses)
+            iterations += more
+            tried.append((b, poses, cost + 0.5 * (b / BIAS_PRIOR) ** 2, self._bias_slope(poses)))
+        best = min(tried, key=lambda x: x[2])
+        self.bias, poses = best[0], best[1]
+        return poses, iterations, best[2] - 0.5 * (best[0] / BIAS_PRIOR) ** 2
+
+    def _bias_slope(self, poses: np.ndarray) -> tuple[float, float]:
+        """Slope of the graph's cost in the heading bias at ``poses`` (by the envelope
+        theorem, that of the cost minimised over the poses) and its curvature with the poses
+        held."""
+        nm = self.noise
+        t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
+        if t.size == 0 or nm is None:
+            return 0.0, 1.0
+        rel = _between_many(self._odom[t - 1], self._odom[t])
+        length = np.hypot(rel[:, 0], rel[:, 1])
+        var = np.array([nm.step_sigmas(x)[1] ** 2 for x in length])
+        u = _wrap(_between_many(poses[t - 1], poses[t])[:, 2] - rel[:, 2] - self.bias * length)
+        slope = -float(np.sum(u * length / var)) + self.bias / BIAS_PRIOR ** 2
+        return slope, float(np.sum(length * length / var)) + 1.0 / BIAS_PRIOR ** 2
+
     def _odometry_chi2(self, poses: np.ndarray) -> tuple[float, int]:
         nm = self.noise
         t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
         if t.size == 0:
             return 0.0, 0
         rel = _between_many(self._odom[t - 1], self._odom[t])
-        rel[:, 2] += nm.bias * np.hypot(rel[:, 0], rel[:, 1])
+        rel[:, 2] += self.bias * np.hypot(rel[:, 0], rel[:, 1])
         got = _between_many(poses[t - 1], poses[t])
         e = got - rel
         e[:, 2] = _wrap(e[:, 2])
@@ -358,14 +403,22 @@ class PoseGraph:
             heading, ranged = self._decide(np.arange(m))
         else:
             heading = ranged = np.zeros(m, bool)
-        poses, iterations, cost = self._solve(heading, ranged, self._pose[: self.n])
-        if heading.any() or ranged.any():
-            bad = self._residuals(poses, heading, ranged) > VERIFY
-            if bad.any():
-                self._rejected[: m] |= bad
-                heading, ranged = heading & ~bad, ranged & ~bad
-                poses, more, cost = self._solve(heading, ranged, poses)
-                iterations += more
+        poses, iterations = self._pose[: self.n].copy(), 0
+        if ranged.any() and heading.any():
+            # the ranges are calibrated on the map the headings and the odometry make
+            # (the closures' own geometry: descriptor distances are anisotropic and alias)
+            poses, more, cost, heading, _ = self._verified(heading, np.zeros(m, bool), poses)
+            iterations += more
+            self._calibrate_ranges(poses)
+            ranged = self._decide(np.arange(m))[1]
+        poses, more, cost, heading, ranged = self._verified(heading, ranged, poses)
+        iterations += more
+        # the odometry's heading bias with the poses: the poses are about affine in it, so
+        # the graph's cost minimised over the poses is about quadratic in it, and a secant
+        # step between two solves (slopes from the residuals, by the envelope theorem)
+        # lands on its minimum
+        poses, more, cost = self._fit_bias(heading, ranged, poses)
+        iterations += more
         if final:
             poses, more, cost, heading, ranged = self._final_check(poses, heading, ranged, cost)
             iterations += more
@@ -373,6 +426,31 @@ class PoseGraph:
         self._heading_on[: m], self._range_on[: m] = heading, ranged
         self.cost = cost
         return iterations
+
+    def _verified(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray):
+        """Solve; drop (for good) the closures beyond ``VERIFY`` standard deviations of their
+        measurement and solve again. Returns poses, iterations, cost, heading, ranged."""
+        poses, iterations, cost = self._solve(heading, ranged, poses)
+        if heading.any() or ranged.any():
+            bad = self._residuals(poses, heading, ranged) > VERIFY
+            if bad.any():
+                self._rejected[: self._m] |= bad
+                heading, ranged = heading & ~bad, ranged & ~bad
+                poses, more, cost = self._solve(heading, ranged, poses)
+                iterations += more
+        return poses, iterations, cost, heading, ranged
+
+    def _calibrate_ranges(self, poses: np.ndarray) -> None:
+        """Refit the range's scale and scatter against the distances of ``poses``."""
+        idx = np.arange(self._m)
+        data = self._pair_data(idx)
+        keep = data["same"] & ~self._rejected[idx] & data["ranged"]
+        d = poses[self._pt[idx], :2] - poses[self._pj[idx], :2]
+        nm = self.noise
+        ratio, sigma_r = fit_range(np.hypot(d[keep, 0], d[keep, 1]), data["dist"][keep],
+                                   TRANSLATION_NOISE ** 2 * data["travel"][keep] * nm.step_m,
+                                   nm.step_m, nm.ratio, nm.sigma_r)
+        self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r})
 
     def _final_check(self, poses, heading, ranged, cost):
         """Keep the closures only as far as the solution stays within the odometry's noise
@@ -390,6 +468,7 @@ class PoseGraph:
             heading, ranged = heading.copy(), ranged.copy()
             heading[drop] = ranged[drop] = False
             if not (heading.any() or ranged.any()):  # the odometry as given, no bias taken
+                self.bias = 0.0
                 poses = self._odometry_layout()
                 cost = float(self._graph(heading, ranged).error(self._values(poses)))
                 break
