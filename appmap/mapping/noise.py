@@ -47,7 +47,10 @@ _MIN_HEADING = math.radians(0.05)
 _W_PRIOR = 1.0  # std of the parallax gradient's ridge, rad/m (57 deg/m: nearby walls)
 _BIAS_PRIOR = math.radians(10.0)  # std of the odometry heading bias's ridge, rad/m
 _MIN_PAIRS = 8
-PSEUDO_PAIRS = 30.0  #: weight of the nominal model in every variance estimate, in pairs
+NOMINAL_HEADING_DEG = 1.0  #: the nominal heading measurement: this, plus this per step apart
+NOMINAL_RANGE = 1.0 / 3.0  #: the nominal range std, steps
+SHORT = 3.0  #: pairs at most this many typical steps of travel apart calibrate the measurement
+_BINS = 5
 REVISIT = 2.0  #: a pair is a revisit when the travel between the two is twice their separation
 _EM_ROUNDS = 30
 _MIN_Q = math.radians(0.05) ** 2  # rad^2/m: below anything a heading measurement resolves
@@ -72,6 +75,11 @@ class NoiseModel:
         Metres per descriptor unit (one step's scale).
     sigma_r : float
         Range measurement std, metres.
+    outlier : float
+        Share of wrong matches among the pairs (the mixture's uniform part).
+    span : float
+        Metres over which a wrong match's distance spreads (the longest odometry distance
+        of a pair within one step's descriptor distance).
     step_m : float
         Typical odometry step, metres.
     """
@@ -84,16 +92,20 @@ class NoiseModel:
     ratio: float
     sigma_r: float
     step_m: float
+    outlier: float = 0.1
+    span: float = 1.0
 
     @classmethod
     def nominal(cls, step_m: float, ratio: float) -> NoiseModel:
-        """Before anything is learnt (and the prior of every estimate): 1 deg per
-        square-root metre of heading drift, a heading measurement of 1 deg plus 1 deg per
-        step of separation, ranges to a third of a step."""
+        """Before anything is learnt, and the prior every estimate is pulled towards: a
+        measurement trusted little until the log shows otherwise (heading 3 deg plus 3 deg
+        per step of separation, range half a step), 1 deg per square-root metre of heading
+        drift."""
         step_m = max(step_m, 1e-6)
-        return cls(q=math.radians(1.0) ** 2, s0=math.radians(1.0), c=math.radians(1.0) / step_m,
-                   w=np.zeros(2),
-                   bias=0.0, ratio=ratio, sigma_r=step_m / 3.0, step_m=step_m)
+        return cls(q=math.radians(1.0) ** 2, s0=math.radians(NOMINAL_HEADING_DEG),
+                   c=math.radians(NOMINAL_HEADING_DEG) / step_m, w=np.zeros(2), bias=0.0,
+                   ratio=ratio, sigma_r=NOMINAL_RANGE * step_m, step_m=step_m,
+                   span=10.0 * step_m)
 
     def heading_var(self, d_m: np.ndarray) -> np.ndarray:
         """Variance of the heading measurement at a separation of ``d_m`` metres, rad^2."""
@@ -125,11 +137,27 @@ def _nnls_step(r2: np.ndarray, design: np.ndarray, known: np.ndarray, var: np.nd
     return theta
 
 
-def _shrink(theta: np.ndarray, nominal: np.ndarray, count: float) -> np.ndarray:
-    """A variance estimate from ``count`` pairs pulled towards the nominal one as if that
-    had come from ``PSEUDO_PAIRS`` pairs (the conjugate prior of a variance): a few pairs
-    cannot make the model, hundreds do."""
-    return (PSEUDO_PAIRS * nominal + count * theta) / (PSEUDO_PAIRS + count)
+def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
+                     ) -> np.ndarray | None:
+    """``(s0^2, c^2)`` of ``s0^2 + (c d)^2`` from residuals ``r`` at separations ``sep``:
+    the robust variance (median absolute value, so up to half of a bin may be wrong matches,
+    and heavy tails count) in quantile bins of the separation, less the median ``known``
+    share, fitted non-negatively."""
+    if r.size < _BINS * _MIN_PAIRS:
+        return None
+    edges = np.quantile(sep, np.linspace(0.0, 1.0, _BINS + 1))
+    rows, rhs = [], []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (sep >= lo) & (sep <= hi)
+        if m.sum() < _MIN_PAIRS:
+            continue
+        var = (_MAD * float(np.median(np.abs(r[m])))) ** 2 - float(np.median(known[m]))
+        rows.append([1.0, float(np.median(sep[m])) ** 2])
+        rhs.append(max(var, 0.0))
+    if len(rows) < 2:
+        return None
+    theta, _ = nnls(np.asarray(rows), np.asarray(rhs))
+    return theta
 
 
 def fit_range(got: np.ndarray, dist: np.ndarray, known: np.ndarray, step_m: float,
@@ -145,7 +173,6 @@ def fit_range(got: np.ndarray, dist: np.ndarray, known: np.ndarray, step_m: floa
     span = max(float(got.max()), 1e-9)
     outlier = 0.1
     floor = (0.01 * step_m) ** 2
-    nominal = NoiseModel.nominal(step_m, ratio).sigma_r ** 2
     for _ in range(_EM_ROUNDS):
         var = sigma_r ** 2 + known
         e = got - ratio * dist
@@ -156,7 +183,6 @@ def fit_range(got: np.ndarray, dist: np.ndarray, known: np.ndarray, step_m: floa
         ratio = float(np.sum(wt * got * dist) / np.sum(wt * dist * dist))
         e = got - ratio * dist
         theta = _nnls_step(e * e, np.ones((e.size, 1)), known, var, gamma)
-        theta = _shrink(theta, np.array([nominal]), float(gamma.sum()))
         sigma_r = math.sqrt(max(float(theta[0]), floor))
     return ratio, sigma_r
 
@@ -202,8 +228,7 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
     trend = np.column_stack([delta, np.where(revisit, travel, 0.0)])
     ridge = np.diag([_W_PRIOR ** -2, _W_PRIOR ** -2, _BIAS_PRIOR ** -2])
     outlier = 0.1  # share of wrong matches, uniform over the circle
-    start = NoiseModel.nominal(prior.step_m, prior.ratio)
-    nominal = np.array([start.s0 ** 2, start.c ** 2, start.q])
+    short = travel <= SHORT * prior.step_m * 1.001
     for _ in range(_EM_ROUNDS):
         beta = np.array([w[0], w[1], bias])
         r = np.remainder(e - trend @ beta + math.pi, 2 * math.pi) - math.pi
@@ -220,14 +245,14 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
         # the measurement's noise from every pair, the odometry's share over its travel out;
         # the drift only from revisits (at the separation of a step, parallax and drift
         # grow alike and cannot be told apart), at most what one step's pairs allow
-        theta = _shrink(_nnls_step(r * r, design, q * travel, var, gamma), nominal[:2],
-                        float(gamma.sum()))
+        got = _binned_variance(r[short], sep[short], q * travel[short])
+        if got is not None:
+            theta = got
         h_var = np.maximum(design @ theta, _MIN_HEADING ** 2)
         if revisit.sum() >= _MIN_PAIRS:
             v = h_var[revisit] + q * travel[revisit]
-            got = _nnls_step(r[revisit] ** 2, travel[revisit, None], h_var[revisit], v,
-                             gamma[revisit])
-            q = float(_shrink(got, nominal[2:], float(gamma[revisit].sum()))[0])
+            q = float(_nnls_step(r[revisit] ** 2, travel[revisit, None], h_var[revisit], v,
+                                 gamma[revisit])[0])
         q = float(np.clip(q, _MIN_Q, one_var / one_len))
     global LAST_SE
     LAST_SE = np.sqrt(np.diag(np.linalg.inv(normal)))
@@ -239,5 +264,6 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
     ratio, sigma_r = fit_range(pairs["odo_m"][m], pairs["dist"][m],
                                model.position_var(travel[m]), prior.step_m, prior.ratio,
                                prior.sigma_r)
+    span = float(pairs["odo_m"][m].max()) if m.any() else prior.span
     return NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=ratio, sigma_r=sigma_r,
-                      step_m=prior.step_m)
+                      step_m=prior.step_m, outlier=outlier, span=max(span, prior.step_m))

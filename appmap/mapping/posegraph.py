@@ -57,8 +57,9 @@ from appmap.mapping.seed import RunningMedian, grow
 __all__ = ["GATE", "PoseGraph"]
 
 GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+WRONG = 0.01  #: at most this share of wrong matches among the closures that pass the tests
 BIAS_ROUNDS = 3  #: re-solves with the odometry's heading bias updated, per global pass
-BIAS_PRIOR = math.radians(10.0)  #: std of the odometry's heading bias, rad/m
+BIAS_PRIOR = math.radians(1.0)  #: std of the odometry's heading bias, rad/m
 VERIFY = 3.0  #: a closure is dropped beyond this many standard deviations after a solve
 CAUCHY = 2.3849  #: Cauchy kernel scale (95 % efficiency on normal errors)
 LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descriptor distances
@@ -238,10 +239,19 @@ class PoseGraph:
             length = np.where(same, data["odo_m"], sep)
             e_r = length - nm.ratio * data["dist"]
             agree_r = np.where(same, e_r ** 2 <= GATE * (r_var + 2.0 * pos), True)
-        agree = agree_h & np.where(data["ranged"], agree_r, True)
+            agree = agree_h & np.where(data["ranged"], agree_r, True)
+            # verified: a wrong match (its heading uniform on the circle, its distance over
+            # the span of the matches) passes these tests so rarely that, among the pairs
+            # that pass, the share of wrong matches stays below WRONG
+            false_h = np.minimum(np.sqrt(GATE * (h_var + drift)) / math.pi, 1.0)
+            false_r = np.where(data["ranged"], np.minimum(
+                2.0 * np.sqrt(GATE * (r_var + 2.0 * pos)) / nm.span, 1.0), 1.0)
+            wrong = nm.outlier * false_h * false_r
+            verified = np.where(same, wrong <= WRONG * (wrong + (1.0 - nm.outlier) * 0.99),
+                                True)
         revisit = travel >= REVISIT * sep  # (other chains: inf)
-        heading = ok & agree & revisit & (drift > h_var)
-        ranged = ok & agree & data["ranged"] & (pos > r_var)
+        heading = ok & agree & verified & revisit & (drift > h_var)
+        ranged = ok & agree & verified & data["ranged"] & (pos > r_var)
         return heading, ranged
 
     def _pair_cost(self, k: int) -> float:
