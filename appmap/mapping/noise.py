@@ -41,7 +41,8 @@ from scipy.optimize import nnls
 
 __all__ = ["NoiseModel", "REVISIT", "TRANSLATION_NOISE", "fit_noise", "fit_range"]
 
-TRANSLATION_NOISE = 0.03  #: odometry translation std, fraction of each step
+TRANSLATION_NOISE = 0.03  #: odometry translation std before it is learnt, fraction of a step
+MIN_TRANSLATION = 0.01  #: the least translation noise a fit may give, fraction of a step
 _MAD = 1.4826  # std of a normal distribution per median absolute value
 _MIN_HEADING = math.radians(0.05)
 _W_PRIOR = 1.0  # std of the parallax gradient's ridge, rad/m (57 deg/m: nearby walls)
@@ -77,6 +78,9 @@ class NoiseModel:
         Range measurement std, metres.
     outlier : float
         Share of wrong matches among the pairs (the mixture's uniform part).
+    a : float
+        Odometry translation std, a fraction of each step (at least
+        :data:`TRANSLATION_NOISE`; grown where the solution shows more).
     span : float
         Metres over which a wrong match's distance spreads (the longest odometry distance
         of a pair within one step's descriptor distance).
@@ -94,6 +98,7 @@ class NoiseModel:
     step_m: float
     outlier: float = 0.1
     span: float = 1.0
+    a: float = TRANSLATION_NOISE
 
     @classmethod
     def nominal(cls, step_m: float, ratio: float) -> NoiseModel:
@@ -119,12 +124,12 @@ class NoiseModel:
         """Odometry position variance (one axis) over a travel, m^2: the translation noise
         of the steps plus the heading drift swept over the travel."""
         L = np.asarray(travel_m, dtype=np.float64)
-        return TRANSLATION_NOISE ** 2 * L * self.step_m + self.q * L ** 3 / 3.0
+        return self.a ** 2 * L * self.step_m + self.q * L ** 3 / 3.0
 
     def step_sigmas(self, step_m: float) -> tuple[float, float]:
         """(translation std m, heading std rad) of one odometry step."""
         floor = 0.25 * self.step_m
-        return (TRANSLATION_NOISE * step_m + 1e-3 * self.step_m,
+        return (self.a * step_m + 1e-3 * self.step_m,
                 math.sqrt(self.q * max(step_m, floor)))
 
 
@@ -160,21 +165,25 @@ def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
     return theta
 
 
-def fit_range(got: np.ndarray, dist: np.ndarray, known: np.ndarray, step_m: float,
-              ratio: float, sigma_r: float) -> tuple[float, float]:
-    """Metres per descriptor unit and the range's std: distances ``got`` (metres, with
-    variance ``known``) against ``ratio`` times the descriptor distances ``dist``; a
-    mixture of normal errors and wrong matches (uniform up to the longest distance), fitted
-    by EM, the variance pulled towards the nominal third of a step."""
+def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: float,
+              ratio: float, sigma_r: float, a: float) -> tuple[float, float, float]:
+    """Metres per descriptor unit, the range's std and the odometry's translation noise:
+    distances ``got`` (metres, measured through odometry over ``travel`` metres) against
+    ``ratio`` times the descriptor distances ``dist``, with variance
+    ``sigma_r^2 + a^2 L step``; a mixture of normal errors and wrong matches (uniform up to
+    the longest distance), fitted by EM. ``a`` only where the travels differ enough to tell
+    it from ``sigma_r`` (else kept)."""
     m = dist > 0
     if m.sum() < _MIN_PAIRS:
-        return ratio, sigma_r
-    got, dist, known = got[m], dist[m], np.asarray(known, dtype=np.float64)[m]
+        return ratio, sigma_r, a
+    got, dist, travel = got[m], dist[m], np.asarray(travel, dtype=np.float64)[m]
     span = max(float(got.max()), 1e-9)
     outlier = 0.1
     floor = (0.01 * step_m) ** 2
+    design = np.stack([np.ones_like(travel), travel * step_m], axis=1)
+    spread = travel.max() > 4.0 * max(float(np.median(travel)), step_m)
     for _ in range(_EM_ROUNDS):
-        var = sigma_r ** 2 + known
+        var = sigma_r ** 2 + a ** 2 * travel * step_m
         e = got - ratio * dist
         inlier = (1.0 - outlier) * np.exp(-0.5 * e * e / var) / np.sqrt(2 * math.pi * var)
         gamma = inlier / (inlier + outlier / span)
@@ -182,9 +191,13 @@ def fit_range(got: np.ndarray, dist: np.ndarray, known: np.ndarray, step_m: floa
         wt = gamma / var
         ratio = float(np.sum(wt * got * dist) / np.sum(wt * dist * dist))
         e = got - ratio * dist
-        theta = _nnls_step(e * e, np.ones((e.size, 1)), known, var, gamma)
+        if spread:
+            theta = _nnls_step(e * e, design, np.zeros_like(e), var, gamma)
+            a = max(math.sqrt(theta[1]), MIN_TRANSLATION)
+        else:
+            theta = _nnls_step(e * e, design[:, :1], a ** 2 * travel * step_m, var, gamma)
         sigma_r = math.sqrt(max(float(theta[0]), floor))
-    return ratio, sigma_r
+    return ratio, sigma_r, a
 
 
 def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
@@ -237,10 +250,17 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
         inlier = (1.0 - outlier) * np.exp(-0.5 * r * r / var) / np.sqrt(2 * math.pi * var)
         gamma = inlier / (inlier + outlier / (2 * math.pi))
         outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
+        # the parallax where the odometry is certain (short travels), then the bias from
+        # the revisits with the parallax taken off
         wt = gamma / var
-        normal = (trend * wt[:, None]).T @ trend + ridge
-        beta = np.linalg.solve(normal, (trend * wt[:, None]).T @ (r + trend @ beta))
-        w, bias = beta[:2], float(beta[2])
+        x = r + trend @ beta  # the innovations less the wrap, the trend put back
+        ws = wt[short]
+        a = (delta[short] * ws[:, None]).T @ delta[short] + ridge[:2, :2]
+        w = np.linalg.solve(a, (delta[short] * ws[:, None]).T @ (x[short] - bias * trend[short, 2]))
+        wr = wt[revisit]
+        bias = float(np.sum(wr * trend[revisit, 2] * (x[revisit] - delta[revisit] @ w))
+                     / (np.sum(wr * trend[revisit, 2] ** 2) + ridge[2, 2]))
+        beta = np.array([w[0], w[1], bias])
         r = np.remainder(e - trend @ beta + math.pi, 2 * math.pi) - math.pi
         # the measurement's noise from every pair, the odometry's share over its travel out;
         # the drift only from revisits (at the separation of a step, parallax and drift
@@ -254,16 +274,14 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
             q = float(_nnls_step(r[revisit] ** 2, travel[revisit, None], h_var[revisit], v,
                                  gamma[revisit])[0])
         q = float(np.clip(q, _MIN_Q, one_var / one_len))
-    global LAST_SE
-    LAST_SE = np.sqrt(np.diag(np.linalg.inv(normal)))
     s0 = max(math.sqrt(theta[0]), _MIN_HEADING)
     c = math.sqrt(theta[1])
     model = NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=prior.ratio,
-                       sigma_r=prior.sigma_r, step_m=prior.step_m)
-    m = pairs["ranged"]
-    ratio, sigma_r = fit_range(pairs["odo_m"][m], pairs["dist"][m],
-                               model.position_var(travel[m]), prior.step_m, prior.ratio,
-                               prior.sigma_r)
+                       sigma_r=prior.sigma_r, step_m=prior.step_m, a=prior.a)
+    m = pairs["ranged"] & (travel <= SHORT * prior.step_m * 1.001)
+    ratio, sigma_r, _ = fit_range(pairs["odo_m"][m], pairs["dist"][m], travel[m],
+                                  prior.step_m, prior.ratio, prior.sigma_r, prior.a)
     span = float(pairs["odo_m"][m].max()) if m.any() else prior.span
     return NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=ratio, sigma_r=sigma_r,
-                      step_m=prior.step_m, outlier=outlier, span=max(span, prior.step_m))
+                      step_m=prior.step_m, outlier=outlier, span=max(span, prior.step_m),
+                      a=prior.a)

@@ -57,6 +57,8 @@ from appmap.mapping.seed import RunningMedian, grow
 __all__ = ["GATE", "PoseGraph"]
 
 GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+INFLATE_ROUNDS = 2  #: re-solves with the closure noise grown to the residuals, per pass
+_MIN_GROUP = 8
 WRONG = 0.01  #: at most this share of wrong matches among the closures that pass the tests
 BIAS_ROUNDS = 3  #: re-solves with the odometry's heading bias updated, per global pass
 BIAS_PRIOR = math.radians(1.0)  #: std of the odometry's heading bias, rad/m
@@ -279,7 +281,8 @@ class PoseGraph:
         keep = data["same"] & ~self._rejected[idx]
         sub = {key: value[keep] for key, value in data.items()}
         self.noise = fit_noise(NoiseModel(**{**_fields(self.noise),
-                                             "step_m": self._m_step.scale()}), sub)
+                                             "step_m": self._m_step.scale(),
+                                             "a": TRANSLATION_NOISE}), sub)
 
     def _graph(self, heading: np.ndarray, ranged: np.ndarray) -> gtsam.NonlinearFactorGraph:
         nm = self.noise or NoiseModel.nominal(self._m_step.scale() or 1.0,
@@ -423,6 +426,13 @@ class PoseGraph:
             ranged = self._decide(np.arange(m))[1]
         poses, more, cost, heading, ranged = self._verified(heading, ranged, poses)
         iterations += more
+        for _ in range(INFLATE_ROUNDS):
+            # a closure group whose residuals in the solution spread wider than its
+            # calibration says is noisier on the closures' geometry: its std grows to match
+            if not self._inflate(poses, heading, ranged):
+                break
+            poses, more, cost = self._solve(heading, ranged, poses)
+            iterations += more
         # the odometry's heading bias with the poses: the poses are about affine in it, so
         # the graph's cost minimised over the poses is about quadratic in it, and a secant
         # step between two solves (slopes from the residuals, by the envelope theorem)
@@ -450,17 +460,41 @@ class PoseGraph:
                 iterations += more
         return poses, iterations, cost, heading, ranged
 
+    def _inflate(self, poses: np.ndarray, heading: np.ndarray, ranged: np.ndarray) -> bool:
+        """Scale the heading and the range noise up to the robust spread (median absolute
+        value) of their closures' normalised residuals at ``poses``, never down: the
+        calibration is the measurement at its best. True when either grew."""
+        nm = self.noise
+        j, t = self._pj[: self._m], self._pt[: self._m]
+        d = poses[t, :2] - poses[j, :2]
+        sep = np.hypot(d[:, 0], d[:, 1])
+        grown, scale_h, scale_r = False, 1.0, 1.0
+        if heading.sum() >= 2 * _MIN_GROUP:
+            z = _wrap(poses[t, 2] - poses[j, 2] - self._phi[: self._m] + d @ nm.w)[heading]
+            scale_h = max(1.0, 1.4826 * float(np.median(np.abs(z / np.sqrt(
+                nm.heading_var(sep[heading]))))))
+        if ranged.sum() >= 2 * _MIN_GROUP:
+            z = (sep - nm.ratio * self._dist[: self._m])[ranged] / nm.sigma_r
+            scale_r = max(1.0, 1.4826 * float(np.median(np.abs(z))))
+        grown = scale_h > 1.05 or scale_r > 1.05
+        if grown:
+            self.noise = NoiseModel(**{**_fields(nm), "s0": nm.s0 * scale_h,
+                                       "c": nm.c * scale_h, "sigma_r": nm.sigma_r * scale_r})
+        return grown
+
     def _calibrate_ranges(self, poses: np.ndarray) -> None:
-        """Refit the range's scale and scatter against the distances of ``poses``."""
+        """Refit the range's scale and scatter, and the odometry's translation noise,
+        against the distances of ``poses`` (the map of headings and odometry: its distance
+        between two nodes is off by the translation noise over the travel between them)."""
         idx = np.arange(self._m)
         data = self._pair_data(idx)
         keep = data["same"] & ~self._rejected[idx] & data["ranged"]
         d = poses[self._pt[idx], :2] - poses[self._pj[idx], :2]
         nm = self.noise
-        ratio, sigma_r = fit_range(np.hypot(d[keep, 0], d[keep, 1]), data["dist"][keep],
-                                   TRANSLATION_NOISE ** 2 * data["travel"][keep] * nm.step_m,
-                                   nm.step_m, nm.ratio, nm.sigma_r)
-        self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r})
+        ratio, sigma_r, a = fit_range(np.hypot(d[keep, 0], d[keep, 1]), data["dist"][keep],
+                                      data["travel"][keep], nm.step_m, nm.ratio, nm.sigma_r,
+                                      nm.a)
+        self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r, "a": a})
 
     def _final_check(self, poses, heading, ranged, cost):
         """Keep the closures only as far as the solution stays within the odometry's noise
