@@ -12,7 +12,7 @@ tree that mirrors the stages::
     map/candidates                                     the top-k nodes of the frame
     map/truth, map/truth_links                         ground truth after similarity alignment
     map/eye                                            the Map view's top-down viewpoint
-    map/energy                                         relaxation energy of each insertion
+    map/energy                                         the map's energy after each insertion (spring relaxation, pose-graph cost, layout spring energy)
     errors/position_m, errors/heading_deg              against ground truth
     timing/<stage>_ms                                  per-stage timing
     log                                                warnings and the summary
@@ -110,7 +110,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="Position error (m)", origin="errors/position_m"),
                 rrb.TimeSeriesView(name="Heading error (deg)", origin="errors/heading_deg"),
                 rrb.TimeSeriesView(name="Descriptor distance", origin="descriptor/distance"),
-                rrb.TimeSeriesView(name="Relaxation energy", origin="map/energy/final"),
+                rrb.TimeSeriesView(name="Map energy", origin="map/energy/final"),
                 rrb.TimeSeriesView(name="Stage timing (ms)", origin="timing"),
             ),
             column_shares=[2, 3, 2],

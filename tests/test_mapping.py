@@ -12,7 +12,7 @@ import pytest
 from appmap.config import load_config
 from appmap.errors import ConfigError
 from appmap.mapmetrics import evaluate_map
-from appmap.mapping import MapParams, OdometryParams, TopologicalMap
+from appmap.mapping import AppearanceParams, MapParams, OdometryParams, TopologicalMap
 from appmap.mapping.appearance import NeighbourIndex
 from appmap.mapping.posegraph import PoseGraph
 from appmap.mapping.seed import SeedMap
@@ -241,9 +241,13 @@ def test_map_sections_from_a_config_file(tmp_path):
                    "[map.appearance]\nmax_k = 10\n")
     config = load_config(cfg)
     assert config.map.odometry.closures == 2 and config.map.appearance.max_k == 10
-    assert config.map.odometry.gate == OdometryParams().gate
+    assert config.map.appearance.min_k == AppearanceParams().min_k  # unset: the default
     cfg.write_text("[map.odometry]\nnope = 1\n")
     with pytest.raises(ConfigError, match="nope"):
+        load_config(cfg)
+    # the noise of the pose graph is learnt from the log: no setting for it
+    cfg.write_text("[map.odometry]\nheading_noise_deg = 1.0\n")
+    with pytest.raises(ConfigError, match="heading_noise_deg"):
         load_config(cfg)
     cfg.write_text("[map]\nmethod = 'other'\n")
     with pytest.raises(ConfigError, match="method"):

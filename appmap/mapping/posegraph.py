@@ -349,29 +349,28 @@ class PoseGraph:
         e_r = np.abs(sep - nm.ratio * self._dist[: self._m]) / nm.sigma_r
         return np.maximum(np.where(heading, e_h, 0.0), np.where(ranged, e_r, 0.0))
 
-    def _fit_bias(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray
-                  ) -> tuple[np.ndarray, int, float]:
-        """Solves at the bias 0 and at a second value, and at their secant's zero; the
-        best of them by the cost with the bias's prior."""
+    def _fit_bias(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray,
+                  cost: float) -> tuple[np.ndarray, int, float]:
+        """From ``poses`` solved at the current bias: a Newton step with the poses held,
+        a solve there, a secant step through the two and a solve there; the best of the
+        three by the cost with the bias's prior."""
         iterations = 0
-        tried = []
-        for k in range(3):
-            if k == 0:
-                b = 0.0
-            elif k == 1:
-                g, h = tried[0][3]
-                b = self.bias if abs(self.bias) > 0 else -g / h
-                if abs(b) * max(float(self._travel[: self.n].max()), 1e-9) < math.radians(0.05):
-                    break
-            else:
-                (b0, _, _, (g0, _)), (b1, _, _, (g1, _)) = tried[0], tried[1]
-                if g1 == g0:
-                    break
-                b = b1 - g1 * (b1 - b0) / (g1 - g0)
+        tried = [(self.bias, poses, cost + 0.5 * (self.bias / BIAS_PRIOR) ** 2,
+                  self._bias_slope(poses)[0])]
+        g, h = self._bias_slope(poses)
+        span = max(float(self._travel[: self.n].max()), 1e-9)
+        b = self.bias - g / h
+        for k in range(2):
+            if abs(b - tried[-1][0]) * span < math.radians(0.05):
+                break
             self.bias = b
-            poses, more, cost = self._solve(heading, ranged, poses)
+            got, more, c = self._solve(heading, ranged, tried[-1][1])
             iterations += more
-            tried.append((b, poses, cost + 0.5 * (b / BIAS_PRIOR) ** 2, self._bias_slope(poses)))
+            tried.append((b, got, c + 0.5 * (b / BIAS_PRIOR) ** 2, self._bias_slope(got)[0]))
+            (b0, _, _, g0), (b1, _, _, g1) = tried[-2], tried[-1]
+            if g1 == g0:
+                break
+            b = b1 - g1 * (b1 - b0) / (g1 - g0)
         best = min(tried, key=lambda x: x[2])
         self.bias, poses = best[0], best[1]
         return poses, iterations, best[2] - 0.5 * (best[0] / BIAS_PRIOR) ** 2
@@ -426,7 +425,7 @@ class PoseGraph:
             ranged = self._decide(np.arange(m))[1]
         poses, more, cost, heading, ranged = self._verified(heading, ranged, poses)
         iterations += more
-        for _ in range(INFLATE_ROUNDS):
+        for _ in range(INFLATE_ROUNDS if final else 0):
             # a closure group whose residuals in the solution spread wider than its
             # calibration says is noisier on the closures' geometry: its std grows to match
             if not self._inflate(poses, heading, ranged):
@@ -437,7 +436,7 @@ class PoseGraph:
         # the graph's cost minimised over the poses is about quadratic in it, and a secant
         # step between two solves (slopes from the residuals, by the envelope theorem)
         # lands on its minimum
-        poses, more, cost = self._fit_bias(heading, ranged, poses)
+        poses, more, cost = self._fit_bias(heading, ranged, poses, cost)
         iterations += more
         if final:
             poses, more, cost, heading, ranged = self._final_check(poses, heading, ranged, cost)

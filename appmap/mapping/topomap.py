@@ -70,6 +70,7 @@ class TopologicalMap:
         self._last_orientation: np.ndarray | None = None
         self._since_global = 0
         self._folded = False
+        self._stress = 0.0  # appearance layout: spring energy of the graph's edges
 
     # -- reading
     def __len__(self) -> int:
@@ -205,6 +206,7 @@ class TopologicalMap:
         self._since_global += 1
         steps, removed = 0, np.zeros((0, 2), np.int64)
         global_pass = self._since_global >= max(GLOBAL_PERIOD, 0.25 * len(self))
+        energy = [self._cost()]
         codes = _codes(np.asarray(added, dtype=np.int64).reshape(-1, 2))
         if self._mode == "appearance":
             self._pending.append(codes)
@@ -214,12 +216,13 @@ class TopologicalMap:
             after = self._edge_codes()
             removed = _decode(np.setdiff1d(before, after))
             codes = np.union1d(codes, np.setdiff1d(after, before))
+            energy.append(self._cost())
         pairs = _decode(codes)
         xy = self.positions
         length = (np.hypot(*(xy[pairs[:, 0]] - xy[pairs[:, 1]]).T) if len(pairs)
                   else np.zeros(0))
         return MapUpdate(node=t, springs=Springs.scalar(pairs[:, 0], pairs[:, 1], length, 1.0),
-                         steps=steps, energy=np.zeros(0), global_pass=global_pass,
+                         steps=steps, energy=np.asarray(energy), global_pass=global_pass,
                          folded=self._folded, diverged=False, removed=removed)
 
     def finish(self) -> MapUpdate | None:
@@ -229,10 +232,11 @@ class TopologicalMap:
             return self._seed.finish()
         if len(self) < 2 or (self._since_global == 0 and self._mode != "posegraph"):
             return None
+        before = self._cost()
         steps = self._global_pass(final=True)
         return MapUpdate(node=len(self) - 1, springs=Springs.empty(), steps=steps,
-                         energy=np.zeros(0), global_pass=True, folded=self._folded,
-                         diverged=False)
+                         energy=np.array([before, self._cost()]), global_pass=True,
+                         folded=self._folded, diverged=False)
 
     # -- pieces
     def _insert_pose(self, t: int, odom, prev_d: float | None, near: np.ndarray,
@@ -262,6 +266,8 @@ class TopologicalMap:
         # between passes: at the mean of the nearest nodes, a little off their centre
         centre = self._xy[near[:k]].mean(axis=0)
         self._xy[t] = centre + 1e-3 * (float(near_d[0]) or 1.0) * np.array([1.0, 0.0])
+        self._stress += _stress(self._xy[:t + 1], np.full(k, t), near[:k], near_d[:k],
+                                self._nn_scale())
         return [(int(j), t) for j in near[:k]]
 
     def _consecutive(self, t: int) -> bool:
@@ -269,6 +275,20 @@ class TopologicalMap:
         median gap."""
         gap = self._stamps[t] - self._stamps[t - 1]
         return gap > 0 and gap <= 1.5 * self._period.median()
+
+    def _cost(self) -> float:
+        """The map's cost after the latest step, the per-frame energy trace: the pose
+        graph's (GTSAM's error of all factors, robust kernels included) or the appearance
+        layout's spring energy (rest length = descriptor distance, in units of the typical
+        nearest-neighbour distance)."""
+        if self._mode == "posegraph":
+            return float(self._graph.cost)
+        return float(self._stress)
+
+    def _nn_scale(self) -> float:
+        d = self._index.neighbours(1)[1][:, 0]
+        d = d[np.isfinite(d)]
+        return float(np.median(d)) if d.size and np.median(d) > 0 else 1.0
 
     def _edge_codes(self) -> np.ndarray:
         return _codes(np.asarray(self.edges))
@@ -292,6 +312,7 @@ class TopologicalMap:
             self._xy[:n] = layout
             coo = graph.tocoo()
             self._edges = np.unique((coo.row.astype(np.int64) << 32) | coo.col.astype(np.int64))
+            self._stress = _stress(self._xy[:n], coo.row, coo.col, coo.data, self._nn_scale())
             self._pending = []
             steps = 1
         if len(self) >= 4:
@@ -299,6 +320,16 @@ class TopologicalMap:
             hops = 3 if self._mode == "posegraph" else 2  # a chain plus a few closures
             self._folded = bool(detect_folds(self.positions, springs, hops=hops).folded)
         return steps
+
+
+def _stress(xy: np.ndarray, i: np.ndarray, j: np.ndarray, rest: np.ndarray,
+            scale: float) -> float:
+    """``sum (|x_i - x_j| - rest)^2 / 2``, lengths in units of ``scale``."""
+    i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+    if i.size == 0:
+        return 0.0
+    length = np.hypot(*(xy[i] - xy[j]).T)
+    return float(0.5 * np.sum(((length - np.asarray(rest, dtype=np.float64)) / scale) ** 2))
 
 
 def _codes(pairs: np.ndarray) -> np.ndarray:

@@ -25,8 +25,11 @@ class MapUpdate:
         step and accepted loop closures of a pose graph (as scalar springs of their length).
     steps : int
         Relaxation steps (spring maps) or solver iterations (pose graph) of this update.
-    energy : (s + 1,) float64
-        Energy trace of the neighbourhood relaxation (spring maps; empty otherwise).
+    energy : (s,) float64
+        Energy trace: of the neighbourhood relaxation (the seed's spring map, one value per
+        step), or the map's cost after the insertion and, on a global pass, after it (pose
+        graph: GTSAM's error of all factors; appearance map: the layout's spring energy with
+        the descriptor distances as rest lengths).
     global_pass : bool
         A global pass (whole relaxation, layout or solve) ran after the insertion.
     folded : bool
