@@ -162,6 +162,83 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
     print(line)
 
 
+def bench_solver(n_nodes: int) -> None:
+    """The pose graph's final factor graph on the synthetic serpentine (as ``insert``):
+    GTSAM's Levenberg-Marquardt on the whole graph (what a global pass runs) against iSAM2
+    fed the same factors node by node (docs/mapping.md: which solver, and why)."""
+    import gtsam
+
+    side = int(math.ceil(math.sqrt(n_nodes)))
+    xy = serpentine(side, int(math.ceil(n_nodes / side)), 0.5)[:n_nodes]
+    desc = descriptors(xy)
+    odom, yaw, true_yaw = odometry(xy)
+    rng = np.random.default_rng(7)
+    tmap = TopologicalMap(MapParams(), heading=lambda q, j: float(
+        true_yaw[int(q)] - true_yaw[j] + math.radians(0.5) * rng.normal()))
+    for t in range(n_nodes):
+        tmap.update(desc[t], odom[t], t * 100_000_000, yaw[t], np.array(t))
+    tmap.finish()
+    pg = tmap._graph
+    m = pg._m
+    heading, ranged = pg._heading_on[:m].copy(), pg._range_on[:m].copy()
+    graph = pg._graph(heading, ranged)
+    dead = pg._odometry_layout()
+    print(f"\n== solvers on the final pose graph: {n_nodes} nodes, {graph.size()} factors "
+          f"({int(heading.sum())} heading, {int(ranged.sum())} range closures) ==")
+    for name, start in (("LM from dead reckoning", dead), ("LM from the solution", pg.poses)):
+        t0 = time.perf_counter()
+        out, iterations, cost = pg._solve(heading, ranged, start)
+        dt = time.perf_counter() - t0
+        q = evaluate_map(out[:, :2], xy, step=0.5)
+        print(f"{name:<28} {dt:7.2f} s  {iterations:3d} iterations  error {cost:12.2f}  "
+              f"disparity {q.disparity:.4f}")
+    # iSAM2: the factors of each node as it comes (its odometry step and its closures)
+    by_node: dict[int, list] = {}
+    for k in range(graph.size()):
+        factor = graph.at(k)
+        by_node.setdefault(max(factor.keys()), []).append(factor)
+    params = gtsam.ISAM2Params()
+    isam = gtsam.ISAM2(params)
+    times = []
+    t0 = time.perf_counter()
+    for t in range(n_nodes):
+        new = gtsam.NonlinearFactorGraph()
+        for factor in by_node.get(t, []):
+            new.add(factor)
+        values = gtsam.Values()
+        values.insert(t, gtsam.Pose2(*(dead[t] if t == 0 else
+                                       _compose_np(isam_pose(isam, t - 1), dead, t))))
+        t1 = time.perf_counter()
+        isam.update(new, values)
+        times.append(time.perf_counter() - t1)
+    total = time.perf_counter() - t0
+    result = isam.calculateEstimate()
+    out = np.array([[result.atPose2(t).x(), result.atPose2(t).y()] for t in range(n_nodes)])
+    q = evaluate_map(out, xy, step=0.5)
+    print(f"{'iSAM2, node by node':<28} {total:7.2f} s  update median {np.median(times)*1e3:.2f} "
+          f"ms, max {np.max(times)*1e3:.0f} ms  error {graph.error(result):12.2f}  "
+          f"disparity {q.disparity:.4f}")
+    diff = np.hypot(*(out - pg.poses[:, :2]).T)
+    print(f"iSAM2 against LM: node positions differ by median {np.median(diff):.4f} m, "
+          f"max {diff.max():.4f} m")
+
+
+def isam_pose(isam, t: int) -> np.ndarray:
+    p = isam.calculateEstimatePose2(t)
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+def _compose_np(prev: np.ndarray, dead: np.ndarray, t: int) -> np.ndarray:
+    """``prev`` composed with the dead-reckoning step from ``t - 1`` to ``t``."""
+    a, b = dead[t - 1], dead[t]
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    rel = (c * dx + s * dy, -s * dx + c * dy, b[2] - a[2])
+    c, s = math.cos(prev[2]), math.sin(prev[2])
+    return np.array([prev[0] + c * rel[0] - s * rel[1], prev[1] + s * rel[0] + c * rel[1],
+                     prev[2] + rel[2]])
+
+
 def bench_real(logs: list[str]) -> None:
     """Per log (real pipeline, ground truth): the map with odometry, appearance only, dead
     reckoning, and scikit-learn Isomap k = 8 on the same descriptors (disparity / 4-neighbour
@@ -208,7 +285,7 @@ def bench_real(logs: list[str]) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=["insert", "real"], action="append")
+    parser.add_argument("--only", choices=["insert", "real", "solver"], action="append")
     parser.add_argument("--logs", nargs="*", default=["data/office.mcap"],
                         help="logs with ground truth for --only real")
     parser.add_argument("--nodes", type=int, default=10_000)
@@ -223,6 +300,8 @@ def main(argv: list[str] | None = None) -> None:
                      args.heading_noise)
     if "real" in only:
         bench_real(args.logs)
+    if "solver" in only:
+        bench_solver(args.nodes)
 
 
 if __name__ == "__main__":

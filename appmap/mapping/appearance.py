@@ -30,12 +30,15 @@ import numpy as np
 from scipy import sparse
 from scipy.linalg import eigh
 from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.linalg import cg
 
 from appmap.mapping.landmarks import farthest_landmarks, landmark_mds
 from appmap.mapping.seed import grow
 
-__all__ = ["EXACT_LIMIT", "LANDMARKS", "NeighbourIndex", "isomap_layout", "neighbour_graph"]
+__all__ = ["EXACT_LIMIT", "LANDMARKS", "NeighbourIndex", "isomap_layout", "neighbour_graph",
+           "refine_layout"]
 
+REFINE_ROUNDS = 10  #: stress-majorisation rounds of :func:`refine_layout` (see there)
 EXACT_LIMIT = 1500  #: up to this many nodes the layout is Isomap exactly (all shortest paths)
 LANDMARKS = 64  #: landmarks of the landmark-MDS layout beyond EXACT_LIMIT
 
@@ -226,3 +229,48 @@ def isomap_layout(graph: sparse.csr_matrix, landmarks: int = LANDMARKS) -> np.nd
     if layout is None:
         raise ValueError("the appearance graph has no two-dimensional layout")
     return layout
+
+
+def refine_layout(layout: np.ndarray, graph: sparse.spmatrix, rounds: int = REFINE_ROUNDS
+                  ) -> np.ndarray:
+    """The layout with the graph's own edges at their lengths: stress majorisation (SMACOF,
+    the Guttman transform solved by conjugate gradients) of
+    ``sum w (|x_i - x_j| - d_ij)^2`` over the edges, ``w = 1 / max(d_ij, median d)^2``.
+
+    Isomap places the nodes by geodesic (shortest-path) distances, which along a curved
+    drive are arc lengths: it straightens wiggles and loops. The edges themselves, each
+    within the descriptor's locally linear range, hold the local shape; weighting them by
+    their inverse square length (Sammon's choice, floored at the typical edge so that
+    near-duplicate frames do not dominate) keeps the short ones exact. Starting from the
+    Isomap layout keeps its global shape.
+
+    Parameters
+    ----------
+    layout : (n, 2) float
+    graph : (n, n) sparse, upper triangular, edge lengths
+    rounds : int
+
+    Returns
+    -------
+    (n, 2) float64
+    """
+    coo = sparse.coo_matrix(graph)
+    n = layout.shape[0]
+    keep = coo.row != coo.col
+    i, j, d = coo.row[keep], coo.col[keep], coo.data[keep].astype(np.float64)
+    if n < 3 or i.size == 0:
+        return np.asarray(layout, dtype=np.float64)
+    w = 1.0 / np.maximum(d, float(np.median(d))) ** 2
+    weights = sparse.coo_matrix((w, (i, j)), shape=(n, n))
+    weights = (weights + weights.T).tocsr()
+    lap = sparse.diags(np.asarray(weights.sum(axis=1)).ravel()) - weights
+    lap = (lap + sparse.identity(n) * 1e-9 * float(lap.diagonal().mean())).tocsr()
+    x = np.array(layout, dtype=np.float64)
+    for _ in range(rounds):
+        length = np.maximum(np.hypot(*(x[i] - x[j]).T), 1e-12 * float(np.median(d)))
+        b = sparse.coo_matrix((w * d / length, (i, j)), shape=(n, n))
+        b = (b + b.T).tocsr()
+        rhs = (sparse.diags(np.asarray(b.sum(axis=1)).ravel()) - b) @ x
+        x = np.column_stack([cg(lap, rhs[:, k], x0=x[:, k], rtol=1e-6, maxiter=200)[0]
+                             for k in range(2)])
+    return x

@@ -25,7 +25,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from appmap.mapping.appearance import NeighbourIndex, isomap_layout, neighbour_graph
+from appmap.mapping.appearance import (
+    NeighbourIndex,
+    isomap_layout,
+    neighbour_graph,
+    refine_layout,
+)
 from appmap.mapping.params import MapParams
 from appmap.mapping.posegraph import PoseGraph
 from appmap.mapping.seed import RunningMedian, SeedMap
@@ -305,7 +310,7 @@ class TopologicalMap:
             kth = self._index.neighbours(p.max_k)[1][:, -1]
             order = order[np.asarray(self._order_d).reshape(-1) <= kth[order[:, 1]]]
             graph, _ = neighbour_graph(self._index, p.min_k, p.max_k, order)
-            layout = isomap_layout(graph)
+            layout = refine_layout(isomap_layout(graph), graph)
             n = len(self)
             if n >= 3:
                 layout = _align_rigid(layout, self._xy[:n])
