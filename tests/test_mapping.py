@@ -14,6 +14,7 @@ from appmap.errors import ConfigError
 from appmap.mapmetrics import evaluate_map
 from appmap.mapping import AppearanceParams, MapParams, OdometryParams, TopologicalMap
 from appmap.mapping.appearance import NeighbourIndex
+from appmap.mapping.noise import NoiseModel, fit_noise
 from appmap.mapping.posegraph import PoseGraph
 from appmap.mapping.seed import SeedMap
 
@@ -183,6 +184,101 @@ def test_closures_that_disagree_with_the_odometry_leave_dead_reckoning():
     tmap.finish()
     dead = quality(odom[:, :2], xy, 0.1)
     assert quality(tmap.positions, xy, 0.1).disparity <= dead.disparity
+
+
+def test_the_noise_model_is_learnt_from_the_pairs():
+    """fit_noise on pairs drawn from a known model: a parallax gradient, a heading noise
+    growing with the separation, a drift over the travel, and a share of wrong matches with
+    uniform headings; it recovers each."""
+    rng = np.random.default_rng(0)
+    step = 0.1
+    w = np.radians([4.0, 15.0])  # rad/m
+    s0, c, q = math.radians(0.4), math.radians(3.0), math.radians(1.0) ** 2  # c: rad/m
+    count = 3000
+    travel = np.where(rng.random(count) < 0.5, step * rng.integers(1, 3, count),
+                      step * rng.uniform(2, 60, count))
+    angle = rng.uniform(-math.pi, math.pi, count)
+    sep = np.minimum(travel, step * rng.uniform(0.5, 1.5, count))
+    delta = sep[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    e = delta @ w + rng.normal(size=count) * np.sqrt(s0 ** 2 + (c * sep) ** 2 + q * travel)
+    wrong = rng.random(count) < 0.1
+    e[wrong] = rng.uniform(-math.pi, math.pi, wrong.sum())
+    pairs = {"e": e, "delta": delta, "travel": travel, "dist": sep, "odo_m": sep,
+             "ranged": np.zeros(count, bool), "consecutive": travel <= 1.001 * step}
+    got = fit_noise(NoiseModel.nominal(step, 1.0), pairs)
+    np.testing.assert_allclose(got.w, w, atol=math.radians(2.0))
+    assert got.q == pytest.approx(q, rel=0.3)
+    # a median absolute value, so the wrong matches widen it a little (conservative)
+    assert math.sqrt(got.heading_var(step)) == pytest.approx(
+        math.sqrt(s0 ** 2 + (c * step) ** 2), rel=0.35)
+    assert got.outlier == pytest.approx(0.1, abs=0.05)
+
+
+def test_closures_the_headings_cannot_verify_leave_dead_reckoning():
+    """A descriptor that aliases (every match but the previous frame measures a random
+    heading): no closure can be verified, the map is the odometry as it is."""
+    xy = serpentine(10, 6, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=4, walk_deg=0.5)
+    rng = np.random.default_rng(9)
+
+    def heading(orient, j):
+        t = int(orient)
+        if j == t - 1:
+            return float(yaw[t] - yaw[j] + math.radians(0.3) * rng.normal())
+        return float(rng.uniform(-math.pi, math.pi))
+    tmap = TopologicalMap(MapParams(), heading=heading)
+    for t in range(len(xy)):
+        tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
+                    orientation=np.array(t))
+    tmap.finish()
+    np.testing.assert_allclose(tmap.positions - tmap.positions[0], odom[:, :2] - odom[0, :2],
+                               atol=1e-6)
+
+
+def test_a_heading_bias_of_the_odometry_is_learnt():
+    """Odometry with a constant heading bias (1.5 deg/m) and little noise: the pose graph
+    learns the bias from its closures and ends far better than dead reckoning."""
+    xy = serpentine(12, 8, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=5, walk_deg=0.1)
+    steps = np.hypot(*np.diff(xy, axis=0).T)
+    bias = math.radians(1.5)
+    odom[:, 2] += np.concatenate([[0.0], np.cumsum(bias * steps)])
+    odom[1:, :2] = odom[0, :2] + np.cumsum(np.stack([
+        np.cos(odom[:-1, 2]) * steps, np.sin(odom[:-1, 2]) * steps], axis=1), axis=0)
+    tmap = build(fourier_features(xy), odom, yaw)
+    assert tmap._graph.bias == pytest.approx(-bias, abs=math.radians(0.4))
+    dead = quality(odom[:, :2], xy, 0.1)
+    assert quality(tmap.positions, xy, 0.1).disparity < 0.25 * dead.disparity
+
+
+def test_every_update_reports_the_maps_energy():
+    """The energy trace the viewer draws: the pose graph's cost (GTSAM's error) or the
+    appearance layout's spring energy, finite and non-empty at every insertion."""
+    xy = serpentine(8, 5, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=6)
+    for use in (True, False):
+        tmap = TopologicalMap(MapParams(use_odometry=use), heading=lambda o, j: float(
+            yaw[int(o)] - yaw[j]))
+        for t in range(len(xy)):
+            up = tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
+                             orientation=np.array(t))
+            assert up.energy.size >= 1 and np.all(np.isfinite(up.energy))
+            assert up.energy.size == (2 if up.global_pass else 1)
+        last = tmap.finish()
+        assert last is not None and last.energy.size == 2 and last.energy[-1] >= 0
+        if use:
+            assert last.energy[-1] == tmap._graph.cost  # GTSAM's error after the last solve
+        else:  # sum (|x_i - x_j| - d_ij)^2 / 2 over the graph's edges, d in NN units
+            pairs = tmap.edges
+            d = np.linalg.norm(tmap.descriptors[pairs[:, 0]].astype(float)
+                               - tmap.descriptors[pairs[:, 1]], axis=1)
+            length = np.hypot(*(tmap.positions[pairs[:, 0]] - tmap.positions[pairs[:, 1]]).T)
+            scale = np.median(tmap._index.neighbours(1)[1][:, 0])
+            assert last.energy[-1] == pytest.approx(0.5 * np.sum(((length - d) / scale) ** 2),
+                                                    rel=1e-3)
 
 
 # -- the appearance-only map ---------------------------------------------------------------------

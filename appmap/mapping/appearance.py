@@ -233,16 +233,21 @@ def isomap_layout(graph: sparse.csr_matrix, landmarks: int = LANDMARKS) -> np.nd
 
 def refine_layout(layout: np.ndarray, graph: sparse.spmatrix, rounds: int = REFINE_ROUNDS
                   ) -> np.ndarray:
-    """The layout with the graph's own edges at their lengths: stress majorisation (SMACOF,
-    the Guttman transform solved by conjugate gradients) of
+    """The layout with the graph's own edges brought towards their lengths: a few rounds of
+    stress majorisation (SMACOF, the Guttman transform solved by conjugate gradients) of
     ``sum w (|x_i - x_j| - d_ij)^2`` over the edges, ``w = 1 / max(d_ij, median d)^2``.
 
-    Isomap places the nodes by geodesic (shortest-path) distances, which along a curved
-    drive are arc lengths: it straightens wiggles and loops. The edges themselves, each
-    within the descriptor's locally linear range, hold the local shape; weighting them by
-    their inverse square length (Sammon's choice, floored at the typical edge so that
-    near-duplicate frames do not dominate) keeps the short ones exact. Starting from the
-    Isomap layout keeps its global shape.
+    Isomap places the nodes by shortest-path lengths, which are longer than the straight
+    distance they stand for wherever the graph's chains bend, and landmark MDS adds its own
+    error; each edge, within the descriptor's locally linear range, is the better local
+    measurement. Weighting by the inverse square length (Sammon's choice, floored at the
+    median edge so that near-duplicate frames do not dominate) keeps the short ones exact;
+    starting at the Isomap layout keeps its global shape. Local stress alone has no global
+    term, so run to convergence it lets the global shape drift: the rounds are few
+    (``REFINE_ROUNDS``; measured on the simulator's hall, appearance only: Isomap alone
+    0.050 / 0.81, 5 to 20 rounds 0.037-0.039 / 0.90-0.92, 50 rounds 0.044 / 0.85, 200 rounds
+    0.062 / 0.77, disparity / 4-neighbours; docs/mapping.md). It does not bring back the
+    wiggles of a drive whose graph is a chain: the chain's edges hold no curvature.
 
     Parameters
     ----------
