@@ -118,21 +118,35 @@ def test_localizing_heading_arrows_follow_the_true_yaw(tmp_path: Path, office_ma
                                                        turned_query: Path, query: str) -> None:
     """Against a saved map (built with odometry), map/heading is the frame's heading in the
     map frame: the best node's heading plus the heading relative to it. After the rotation
-    of the map onto the ground truth it is the query's true yaw within a few degrees, also
-    when the robot faces another way than when the map was made ("turned": the relative
-    heading is then large, which checks its sign)."""
+    of the map onto the ground truth it is the query's true yaw up to the node's own heading
+    error in the map, within a few degrees, also when the robot faces another way than when
+    the map was made ("turned": the relative heading is then large, which checks its
+    sign)."""
     log = OFFICE_CATA if query == "catadioptric" else turned_query
-    rrd = tmp_path / "q.rrd"
-    out = appmap("process", log, "--map", office_map, "--rrd", rrd)
+    rrd, matches = tmp_path / "q.rrd", tmp_path / "m.csv"
+    out = appmap("process", log, "--map", office_map, "--rrd", rrd, "--matches", matches)
     assert out.returncode == 0, out.stderr
     ref = load_map(office_map)
     arrows = heading_arrows(rrd)
     assert len(arrows) == 48 and all(a is not None for a in arrows.values())
     truth = {f.index: f.truth.yaw_rad for f in Replay(log)}
-    error = angle_errors_deg(arrows, truth, map_rotation(ref.xy, ref.truth[:, :2]))
-    # measured: -5.5 to +2.7 deg both ways; the map's own heading drifts by about 8 deg
-    # along the drive (the fitted odometry bias is 0.7 deg/m, the simulator's 1 deg/m)
-    assert np.abs(error).max() < 6.5 and np.median(np.abs(error)) < 3.0
+    turn = map_rotation(ref.xy, ref.truth[:, :2])
+    error = angle_errors_deg(arrows, truth, turn)
+    # the best node of each frame, and that node's heading error in the map
+    stamps = sorted({int(r["query_time_ns"]) for r in read_matches(matches)})
+    node_of = {int(r["query_time_ns"]): int(np.flatnonzero(ref.stamps_ns
+                                                            == int(r["map_time_ns"]))[0])
+               for r in read_matches(matches) if r["rank"] == "1"}
+    nodes = np.array([node_of[stamps[f]] for f in sorted(arrows)])
+    node_error = np.degrees(np.angle(np.exp(1j * (ref.headings[nodes] + turn
+                                                  - ref.truth[nodes, 2]))))
+    relative = np.degrees(np.angle(np.exp(1j * np.radians(error - node_error))))
+    # measured: within +-0.2 deg both ways (the queries stand where the map's nodes do). The
+    # nodes' own heading errors are office's dead reckoning: no closure on its 0.5 m grid can
+    # be verified (docs/mapping.md), and the odometry's heading drifts by its bias, up to
+    # 14 deg at the end of the drive; the former map fitted that bias (the simulator's own
+    # drift model) and took it out, which kept the arrows within 6.5 deg of the true yaw
+    assert np.abs(relative).max() < 6.5 and np.median(np.abs(relative)) < 3.0
     assert np.all(np.isfinite(ref.headings))  # the map file holds the nodes' headings
 
 

@@ -166,7 +166,11 @@ def test_map_is_upright_in_true_coordinates(replay) -> None:
     expected = np.asarray(result.summary.node_xy, dtype=np.float32)
     np.testing.assert_allclose(nodes[:, :2], expected, atol=1e-6)
     assert np.all(nodes[:, 2] == 0.0)
-    assert nodes[0, 1] < 0.3 and nodes[-1, 1] > 3.0  # the serpentine starts at y = 0, goes up
+    # the serpentine starts at y = 0 and goes up to y = 3.5 m (a flipped y would go down);
+    # the map with odometry is office's dead reckoning (no closure on its 0.5 m grid can be
+    # verified, docs/mapping.md), which ends at y = 2.9 m
+    truth = np.asarray(result.summary.truth_xy)
+    assert nodes[0, 1] < 0.3 and nodes[-1, 1] > 0.75 * (truth[-1, 1] - truth[0, 1])
 
     # project the nodes through the eye: camera axes (right, down, forward) in the map frame
     eye_xyz = _latest(path, "/map/eye", "Pinhole:camera_xyz")
