@@ -1,45 +1,48 @@
 """The pose graph's noise model, learnt from the log itself (no user settings).
 
 Every pair of nodes the appearance graph joins in one odometry chain is seen twice: by the
-odometry (its relative pose over the travel between them) and by the descriptors (the
-relative heading the Fourier phase measures, the descriptor distance). Where the odometry
-knows the pair better than the descriptors do (a short travel), the pair *calibrates* the
-descriptors' measurement; where it knows it worse, the pair is a loop closure
-(:mod:`appmap.mapping.posegraph`). From these pairs, at every global pass:
+odometry (its relative pose over the travel ``L`` between them) and by the descriptors (the
+relative heading the Fourier phase measures, the descriptor distance). The heading
+innovation ``e = phi - dtheta_odo`` of every pair is modelled as
 
-- **parallax of the heading measurement.** The relative heading the Fourier phase measures
-  between two panoramas ``Delta`` apart is the true one plus the change of the scene's apparent
-  phase ``psi(p)`` between the two places; to first order ``grad psi . Delta``: a systematic
-  error that grows with the separation (on the simulator's hall about 2 deg a step apart,
-  always of one sign, so no number of closures averages it away). Its map-wide mean gradient
-  ``w`` (rad/m, map frame) is fitted robustly on the calibration pairs (Huber IRLS, a weak
-  ridge) and taken off every closure; what remains is noise of variance
-  ``s0^2 + (c d)^2`` (``d`` the separation, metres), fitted in quantile bins of ``d`` on the
-  calibration pairs with the odometry's own share over their travel subtracted.
-- **odometry heading drift.** A random walk of ``q`` rad^2 per metre driven: the value at
-  which the heading innovations of all pairs against the odometry alone
-  (``phi - w . Delta - dtheta_odo``, variance ``s0^2 + (c d)^2 + q L`` over a travel ``L``)
-  have the median of a chi-square with one degree of freedom (a median, so up to half of
-  the pairs may be wrong matches).
-- **range of a closure.** Metres per descriptor unit: the median ratio over calibration pairs
-  within one step's descriptor distance; its scatter ``sigma_r`` likewise from the median of
-  the range innovations of those pairs against the odometry.
+    e = w . Delta + bias L + noise,   var(noise) = s0^2 + (c d)^2 + q L,
 
-The translation noise of the odometry is the one constant (:data:`TRANSLATION_NOISE`, a
-fraction of each step): with no external position reference it cannot be separated from the
-range measurement's own scatter, and wheel odometry's translation noise is a few percent.
-Bursts beyond it (wheel slip) are taken by the robust kernel on the odometry factors.
+a mixture with wrong matches (uniform on the circle), fitted by EM (:func:`fit_noise`):
+
+- **parallax of the heading measurement.** Between two panoramas ``Delta`` apart the phase
+  measures the true relative heading plus the change of the scene's apparent phase
+  ``psi(p)``; to first order ``grad psi . Delta``, a systematic error (on the simulator's hall
+  about 2 deg a step apart, always of one sign, so no number of closures averages it away).
+  Its map-wide mean gradient ``w`` (rad/m) is fitted on the pairs of short travel
+  (``SHORT`` steps, where the odometry is sure of the relative heading), and taken off every
+  closure. What remains, ``s0^2 + (c d)^2`` at the separation ``d``, is the robust variance
+  (median absolute value: heavy tails count, half of a bin may be wrong) in quantile bins of
+  ``d`` over the short pairs, the odometry's share subtracted.
+- **odometry heading drift** ``q`` (rad^2 per metre): from the revisits only (the travel at
+  least ``REVISIT`` times the separation: along a drive parallax and drift grow alike and
+  cannot be told apart), at most what the consecutive pairs allow (their comparison's
+  variance is the drift's plus the measurement's). The odometry's heading ``bias`` per metre
+  is a nuisance here (the pose graph fits its own with the poses).
+- **range** (:func:`fit_range`): metres per descriptor unit and the range's std, first on the
+  short pairs against the odometry, then (by the pose graph) on the map the heading closures
+  make, where ``sigma_r^2 + a^2 L step`` over the revisits also gives the odometry's
+  translation noise ``a``.
+- ``outlier``, the mixture's share of wrong matches, and ``span``, the spread of a wrong
+  match's distance, say how often a wrong match would pass the closure tests.
+
+Until enough pairs exist the model is the nominal one (:meth:`NoiseModel.nominal`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import nnls
 
-__all__ = ["NoiseModel", "REVISIT", "TRANSLATION_NOISE", "fit_noise", "fit_range"]
+__all__ = ["REVISIT", "TRANSLATION_NOISE", "NoiseModel", "fit_noise", "fit_range"]
 
 TRANSLATION_NOISE = 0.03  #: odometry translation std before it is learnt, fraction of a step
 MIN_TRANSLATION = 0.01  #: the least translation noise a fit may give, fraction of a step
@@ -82,8 +85,9 @@ class NoiseModel:
         Odometry translation std, a fraction of each step (at least
         :data:`TRANSLATION_NOISE`; grown where the solution shows more).
     span : float
-        Metres over which a wrong match's distance spreads (the longest odometry distance
-        of a pair within one step's descriptor distance).
+        Metres over which a wrong match's distance is taken to spread: the longest odometry
+        distance among the short pairs within one step's descriptor distance (short, so a
+        wrong range is taken to pass its test often: the conservative side).
     step_m : float
         Typical odometry step, metres.
     """
@@ -152,7 +156,7 @@ def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
         return None
     edges = np.quantile(sep, np.linspace(0.0, 1.0, _BINS + 1))
     rows, rhs = [], []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         m = (sep >= lo) & (sep <= hi)
         if m.sum() < _MIN_PAIRS:
             continue
@@ -276,8 +280,6 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
         q = float(np.clip(q, _MIN_Q, one_var / one_len))
     s0 = max(math.sqrt(theta[0]), _MIN_HEADING)
     c = math.sqrt(theta[1])
-    model = NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=prior.ratio,
-                       sigma_r=prior.sigma_r, step_m=prior.step_m, a=prior.a)
     m = pairs["ranged"] & (travel <= SHORT * prior.step_m * 1.001)
     ratio, sigma_r, _ = fit_range(pairs["odo_m"][m], pairs["dist"][m], travel[m],
                                   prior.step_m, prior.ratio, prior.sigma_r, prior.a)

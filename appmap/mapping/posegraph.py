@@ -2,44 +2,61 @@
 
 Nodes are the frames' poses; factors:
 
-- *odometry*: a between-factor per odometry step (translation std a few percent of the step,
-  heading the learnt random walk; :mod:`appmap.mapping.noise`) behind a Cauchy kernel, so a
-  burst of wheel slip that the closures contradict is taken as the outlier it is; a frame
-  without odometry starts a new chain, tied to the last pose by a loose prior;
+- *odometry*: a between-factor per odometry step behind a Cauchy kernel (a burst of wheel
+  slip that the closures contradict is taken as the outlier it is): translation std ``a``
+  times the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
+  step's heading corrected by the odometry's heading bias per metre, which is fitted with the
+  poses (below); a frame without odometry starts a new chain, tied to the last pose loosely;
 - *loop closures*: pairs of nodes the appearance graph joins (each new node and its
-  ``closures`` nearest earlier nodes in descriptor space, within 1.5 one-step descriptor
-  distances), carrying the relative heading the Fourier phase measures (a between-factor on
-  the heading alone, the learnt parallax ``w . Delta`` taken off) and, within one step's
-  descriptor distance, the descriptor distance in metres (a range factor), behind Cauchy
-  kernels.
+  ``closures`` nearest earlier nodes in descriptor space, within ``LINEAR_RANGE`` one-step
+  descriptor distances): the relative heading the Fourier phase measures, the learnt parallax
+  ``w . Delta`` taken off (a between-factor on the heading alone, std
+  ``sqrt(s0^2 + (c d)^2)`` at the separation ``d``), and, within one step's descriptor
+  distance, the descriptor distance in metres (a range factor), behind Cauchy kernels.
 
-Which pairs are closures is decided by information, not by a frame count: a pair is a closure
-for its heading when the odometry's heading drift over the travel between the two nodes has
-a larger variance than the heading measurement at their separation (``q L > s0^2 + (c d)^2``),
-and for its range when the odometry's position variance over it exceeds the range's. Every
-other pair (a short travel, which the odometry knows better) calibrates the measurements
-(:func:`appmap.mapping.noise.fit_noise`): so the noise of every factor is learnt from the
-log, and a closure between nodes far apart in space carries little weight by its own
-parallax, while one after a long travel carries much.
+Which pairs are closures is decided by what they can add, not by a frame count. A pair is a
+closure for its heading when it is a revisit (the travel between the two nodes is at least
+``REVISIT`` times their separation: along a drive, the parallax and the odometry's drift
+grow alike and the pair cannot tell them apart) and the odometry's heading drift over that
+travel has a larger variance than the measurement (``q L > s0^2 + (c d)^2``); for its range
+when the odometry's position variance over the travel exceeds the range's. Every pair, closure
+or not, feeds the noise model, which is refitted at every global pass.
 
 Verification, so that the map is one the odometry can have driven:
 
-1. *the odometry-only prediction*: at every solve each closure's heading and range are tested
-   against the odometry alone between its two nodes, with the odometry's covariance over that
-   travel plus the measurement's (chi-square, one degree of freedom, 99 %); a closure that
-   fails is not in the graph;
-2. *the robust kernels* in every solve, and after it every closure whose residual is beyond
-   three standard deviations of its measurement is dropped for good and the graph solved again;
-3. *the final check* (:meth:`PoseGraph.solve` with ``final``): the solution's odometry
+1. *the odometry-only prediction*: each closure's heading and range must agree with the
+   odometry alone between its two nodes, within the odometry's covariance over that travel
+   plus the measurement's (chi-square, one degree of freedom, 99 %);
+2. *verified*: a wrong match (its heading uniform on the circle, its distance spread over the
+   matches' span) must pass those tests so rarely that among the passing pairs the share of
+   wrong matches, with the mixture's estimate of how many candidates are wrong, stays below
+   ``WRONG`` (1 %). Where the heading measurement is too poor, or the drift too large, to
+   tell a wrong match from a right one, nothing is added (office's 0.5 m grid, kitchen);
+3. *the robust kernels* in every solve, and after it every closure whose residual is beyond
+   ``VERIFY`` standard deviations of its measurement is dropped for good and the graph
+   solved again;
+4. *the final check* (:meth:`PoseGraph.solve` with ``final``): the solution's odometry
    residuals, whitened by the learnt odometry noise, must be a plausible draw of it (their
    chi-square below its 99.9 % quantile); otherwise the closures with the largest residuals
-   go, in halves, down to dead reckoning. This is a test of the solution against the
-   odometry's noise model (a wrong closure bends the odometry beyond it), not a tuning.
+   go, in halves, down to dead reckoning (the odometry as given). A test of the solution
+   against the odometry's noise model (a wrong closure bends the odometry beyond it), not a
+   tuning; it cannot see a bend within that model.
 
-Solver: GTSAM's Levenberg-Marquardt over the whole graph at each global pass (the schedule of
-the appearance map: every ``max(16, n / 4)`` insertions, and at :meth:`PoseGraph.solve` with
-``final``); between passes a new pose is the last one composed with the odometry step.
-docs/mapping.md gives the measurement against iSAM2.
+Each global pass: refit the noise model; solve with the heading closures (verified), refit
+the range's scale and scatter and the odometry's translation noise on that map (the
+closures' own geometry: descriptor distances are anisotropic and alias), decide the range
+closures again and solve with all (verified); at the final pass, grow the closure noise to
+the spread of its residuals when wider (``INFLATE_ROUNDS``); then fit the odometry's heading
+bias with the poses (two solves at most, secant steps on the cost minimised over the poses,
+a prior of ``BIAS_PRIOR``). Between passes a new pose is the last one composed with its
+odometry step.
+
+Solver: GTSAM's Levenberg-Marquardt over the whole graph at every pass (the schedule of the
+appearance map: every ``max(16, n / 4)`` insertions, and at the end). iSAM2 was measured
+against it (``python benchmarks/bench_mapping.py --only solver``; docs/mapping.md): the noise
+model changes at every pass, so every factor would be removed and added again, and fed node by
+node iSAM2 took 138 s over 10,000 nodes (median 4.9 ms an update) against 1.1 s for one warm
+Levenberg-Marquardt solve of the whole graph.
 """
 
 from __future__ import annotations
@@ -50,7 +67,13 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-from appmap.mapping.noise import REVISIT, TRANSLATION_NOISE, NoiseModel, fit_noise, fit_range
+from appmap.mapping.noise import (
+    REVISIT,
+    TRANSLATION_NOISE,
+    NoiseModel,
+    fit_noise,
+    fit_range,
+)
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 
