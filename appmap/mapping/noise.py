@@ -170,7 +170,8 @@ def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
 
 
 def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: float,
-              ratio: float, sigma_r: float, a: float) -> tuple[float, float, float]:
+              ratio: float, sigma_r: float, a: float, learn_a: bool = True
+              ) -> tuple[float, float, float]:
     """Metres per descriptor unit, the range's std and the odometry's translation noise:
     distances ``got`` (metres, measured through odometry over ``travel`` metres) against
     ``ratio`` times the descriptor distances ``dist``, with variance
@@ -185,7 +186,7 @@ def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: flo
     outlier = 0.1
     floor = (0.01 * step_m) ** 2
     design = np.stack([np.ones_like(travel), travel * step_m], axis=1)
-    spread = travel.max() > 4.0 * max(float(np.median(travel)), step_m)
+    spread = learn_a and travel.max() > 4.0 * max(float(np.median(travel)), step_m)
     for _ in range(_EM_ROUNDS):
         var = sigma_r ** 2 + a ** 2 * travel * step_m
         e = got - ratio * dist

@@ -505,17 +505,24 @@ class PoseGraph:
         return grown
 
     def _calibrate_ranges(self, poses: np.ndarray) -> None:
-        """Refit the range's scale and scatter, and the odometry's translation noise,
+        """Refit the odometry's translation noise, then the range's scale and scatter,
         against the distances of ``poses`` (the map of headings and odometry: its distance
-        between two nodes is off by the translation noise over the travel between them)."""
+        between two nodes is off by the translation noise over the travel between them).
+        The noise from every pair within one step's descriptor distance (the travels must
+        differ to tell it from the range's scatter); the scale and scatter from the revisits
+        alone, the closures' own geometry (descriptor distances are anisotropic)."""
         idx = np.arange(self._m)
         data = self._pair_data(idx)
-        keep = data["same"] & ~self._rejected[idx] & data["ranged"]
         d = poses[self._pt[idx], :2] - poses[self._pj[idx], :2]
+        got = np.hypot(d[:, 0], d[:, 1])
+        keep = data["same"] & ~self._rejected[idx] & data["ranged"]
         nm = self.noise
-        ratio, sigma_r, a = fit_range(np.hypot(d[keep, 0], d[keep, 1]), data["dist"][keep],
-                                      data["travel"][keep], nm.step_m, nm.ratio, nm.sigma_r,
-                                      nm.a)
+        _, _, a = fit_range(got[keep], data["dist"][keep], data["travel"][keep], nm.step_m,
+                            nm.ratio, nm.sigma_r, nm.a)
+        revisit = keep & (data["travel"] >= REVISIT * got)
+        ratio, sigma_r, _ = fit_range(got[revisit], data["dist"][revisit],
+                                      data["travel"][revisit], nm.step_m, nm.ratio,
+                                      nm.sigma_r, a, learn_a=False)
         self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r, "a": a})
 
     def _final_check(self, poses, heading, ranged, cost):
