@@ -14,7 +14,7 @@ from appmap.errors import ConfigError
 from appmap.mapmetrics import evaluate_map
 from appmap.mapping import AppearanceParams, MapParams, OdometryParams, TopologicalMap
 from appmap.mapping.appearance import NeighbourIndex
-from appmap.mapping.noise import NoiseModel, fit_noise
+from appmap.mapping.noise import NoiseModel, fit_noise, fit_range
 from appmap.mapping.posegraph import PoseGraph
 from appmap.mapping.seed import SeedMap
 
@@ -212,6 +212,15 @@ def test_the_noise_model_is_learnt_from_the_pairs():
     assert math.sqrt(got.heading_var(step)) == pytest.approx(
         math.sqrt(s0 ** 2 + (c * step) ** 2), rel=0.35)
     assert got.outlier == pytest.approx(0.1, abs=0.05)
+
+
+def test_a_range_fit_that_nothing_fits_keeps_the_model():
+    """Distances far beyond the model (every pair a wrong match): the fit keeps the model it
+    had instead of dividing by nothing."""
+    got = np.linspace(50.0, 60.0, 40)
+    ratio, sigma_r, a = fit_range(got, np.full(40, 1.0), np.full(40, 0.1), 0.1, 0.1, 0.01,
+                                  0.03)
+    assert (ratio, sigma_r, a) == (0.1, 0.01, 0.03)
 
 
 def test_closures_the_headings_cannot_verify_leave_dead_reckoning():

@@ -192,6 +192,8 @@ def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: flo
         e = got - ratio * dist
         inlier = (1.0 - outlier) * np.exp(-0.5 * e * e / var) / np.sqrt(2 * math.pi * var)
         gamma = inlier / (inlier + outlier / span)
+        if gamma.sum() < 0.5 * _MIN_PAIRS:  # nothing fits the current model: keep it
+            break
         outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
         wt = gamma / var
         ratio = float(np.sum(wt * got * dist) / np.sum(wt * dist * dist))
@@ -254,6 +256,8 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
         var = h_var + q * travel
         inlier = (1.0 - outlier) * np.exp(-0.5 * r * r / var) / np.sqrt(2 * math.pi * var)
         gamma = inlier / (inlier + outlier / (2 * math.pi))
+        if gamma.sum() < 0.5 * _MIN_PAIRS:  # nothing fits the current model: keep it
+            break
         outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
         # the parallax where the odometry is certain (short travels), then the bias from
         # the revisits with the parallax taken off
