@@ -18,7 +18,7 @@ Example file (every key optional)::
     k = 3
     verify = true            # re-rank the descriptor's shortlist (appmap.verify)
 
-    [map]                    # keys of appmap.topomap.MapParams
+    [map]                    # keys of appmap.mapping.MapParams; sections [map.appearance], [map.odometry], [map.seed]
     use_odometry = true
 
     [input]
@@ -38,7 +38,7 @@ from typing import Any
 
 from appmap.errors import ConfigError
 from appmap.filters import DEFAULT_FILTER, FILTERS
-from appmap.topomap import MapParams
+from appmap.mapping.params import MapParams
 from appmap.unwarp import WorkingSize
 from appmap.verify import HARMONICS
 

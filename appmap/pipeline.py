@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+
 import numpy as np
 
 from appmap.camera import CameraModel
@@ -22,9 +23,9 @@ from appmap.descriptors.base import Descriptor
 from appmap.filters import make_filter
 from appmap.localize import DescriptorStore, Localizer
 from appmap.mapfile import MapData
+from appmap.mapping import TopologicalMap
 from appmap.records import Frame, Pose2D
 from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
-from appmap.topomap import TopologicalMap
 from appmap.unwarp import Unwarper
 from appmap.verify import SpectralVerifier
 
@@ -142,7 +143,7 @@ class Pipeline:
         else:
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
-            self.map = TopologicalMap(config.map)
+            self.map = TopologicalMap(config.map, heading=self._heading_to)
         self._edges = _EdgeSet()
         self.localizer: Localizer | None = None
         self.sink.camera(camera.image_shape)
@@ -190,7 +191,7 @@ class Pipeline:
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
-            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw)
+            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw, orientation)
             self.store.add(position, orientation, frame.stamp_ns, record)
             self.truths.add(frame.truth)
             self._edges.remove(update.removed)
@@ -216,6 +217,11 @@ class Pipeline:
                              heading_error_deg=head_err, map_heading_rad=map_heading)
         self.sink.frame(result)
         return result
+
+    def _heading_to(self, orientation: np.ndarray, node: int) -> float:
+        """The frame's yaw less map node ``node``'s, as the descriptor measures it (for the
+        map's loop closures)."""
+        return float(self.descriptor.heading_rad(orientation, self.store.orientation[node]))
 
     def finish(self) -> None:
         """End of the log: let the map run its last global pass (``TopologicalMap.finish``)."""

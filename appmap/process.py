@@ -6,6 +6,7 @@ The CLI is thin glue over :func:`run`; tests and the evaluation call it directly
 from __future__ import annotations
 
 import csv
+import dataclasses
 import logging
 import math
 import os
@@ -26,9 +27,19 @@ from appmap.pipeline import Pipeline, Preprocessor
 from appmap.replay import Replay
 from appmap.sinks import FrameResult, NullSink, Sink, Summary
 
-__all__ = ["Topics", "RunResult", "run", "reference_map", "make_fitted_descriptor",
-           "MATCHES_HEADER", "NODES_HEADER", "CsvOut", "localization_stats", "write_nodes",
-           "check_compatible"]
+__all__ = [
+    "MATCHES_HEADER",
+    "NODES_HEADER",
+    "CsvOut",
+    "RunResult",
+    "Topics",
+    "check_compatible",
+    "localization_stats",
+    "make_fitted_descriptor",
+    "reference_map",
+    "run",
+    "write_nodes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +96,16 @@ def _open(log_path: str | Path, config: ProcessConfig, camera: CameraModel | Non
     return Replay(log_path, camera, image_topic=topics.image, odom_topic=topics.odom,
                   truth_topic=topics.truth, tolerance_ns=int(config.pose_tolerance_s * 1e9),
                   use_odometry=config.use_odometry)
+
+
+def without_missing_odometry(config: ProcessConfig, replay: Replay) -> ProcessConfig:
+    """``config`` with ``use_odometry`` off when the log has no odometry: such a log (every
+    import, every camera recording without ``--odometry``) maps, and is summarised, exactly
+    as with ``--no-odometry``."""
+    if config.use_odometry and (replay.odometry is None or len(replay.odometry) == 0):
+        return dataclasses.replace(config, map=dataclasses.replace(config.map,
+                                                                   use_odometry=False))
+    return config
 
 
 def make_fitted_descriptor(config: ProcessConfig, replay: Replay | None = None,
@@ -209,6 +230,7 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     """
     sink = sink or NullSink()
     replay = _open(log_path, config, camera, topics)
+    config = without_missing_odometry(config, replay)
     if descriptor is None:
         descriptor = make_fitted_descriptor(
             config, replay if reference is None else None,

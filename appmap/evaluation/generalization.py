@@ -19,11 +19,16 @@ within 1 mm, as ``../shared/devsets/score.py`` counts them); the heading of a co
 good within 2 degrees.  The plain reference (:mod:`appmap.evaluation.reference`) is the first
 16 DFT moduli of every row of the raw panorama, L2-normalised, nearest neighbour.
 
+A variant of a study measures the same cases with other processing settings: a file holding
+only ``[generalization] base = "study.toml"``, ``process = "settings.toml"`` (an
+``appmap process --config`` file) and optionally ``report``.
+
 The config (every key optional but the sections one wants)::
 
     [generalization]
     cache = "~/.cache/appmap/generalization"
     report = "../docs/generalization.md"      # relative to the config file
+    process = "variant.toml"                  # optional: an `appmap process --config` file
 
     [generalization.sim]
     sets = ["office", "kitchen"]
@@ -102,6 +107,7 @@ class LogPair:
 class GeneralizationConfig:
     cache: Path
     report: Path | None
+    process: Path | None
     sim: SimSection
     perturb: PerturbSection
     logs: tuple[LogPair, ...]
@@ -131,8 +137,19 @@ def load_generalization_config(path: str | Path) -> GeneralizationConfig:
         raise ConfigError(f"{path} is not valid TOML: {exc}") from None
     _keys("top level", data, {"generalization"})
     g = dict(data["generalization"])
-    _keys("generalization", g, {"cache", "report", "sim", "perturb", "logs"})
     base = path.resolve().parent
+    if "base" in g:  # a variant: the base study's cases with other processing settings
+        _keys("generalization", g, {"base", "process", "report"})
+        study = load_generalization_config(base / g["base"])
+        if study.process is not None:
+            raise ConfigError(f"{path}: its base {g['base']} is itself a variant")
+        process = base / g["process"] if "process" in g else None
+        if process is not None:
+            from appmap.config import load_config
+            load_config(process)
+        return GeneralizationConfig(study.cache, base / g["report"] if "report" in g else None,
+                                    process, study.sim, study.perturb, study.logs)
+    _keys("generalization", g, {"cache", "report", "process", "sim", "perturb", "logs"})
     from recorders.sim.scene import LIGHTINGS
     from recorders.sim.sets import SET_NAMES
 
@@ -168,9 +185,13 @@ def load_generalization_config(path: str | Path) -> GeneralizationConfig:
         labels = entry.get("labels")
         logs.append(LogPair(str(entry.get("name", f"log pair {i}")), base / entry["map"],
                             base / entry["query"], base / labels if labels else None))
-    report = g.get("report")
+    report, process = g.get("report"), g.get("process")
+    if process is not None:
+        from appmap.config import load_config
+        load_config(base / process)  # refused now, not in a worker
     return GeneralizationConfig(cache=Path(str(g.get("cache", DEFAULT_CACHE))).expanduser(),
-                                report=base / report if report else None, sim=sim,
+                                report=base / report if report else None,
+                                process=base / process if process else None, sim=sim,
                                 perturb=perturb, logs=tuple(logs))
 
 
@@ -371,22 +392,22 @@ def _code_digest() -> str:
     return h.hexdigest()
 
 
-def _map_file(map_log: Path, cache: Path) -> Path:
+def _map_file(map_log: Path, cache: Path, process: Path | None) -> Path:
     from appmap.config import load_config
-    config = load_config(None)
+    config = load_config(process)
     key = _digest(map_log) + config.to_json() + _code_digest()
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return cache / "maps" / f"{map_log.stem}-{digest}.map"
 
 
-def _build_map(map_log: Path, cache: Path) -> Path:
+def _build_map(map_log: Path, cache: Path, process: Path | None) -> Path:
     from appmap.config import load_config
     from appmap.mapfile import save_map
     from appmap.process import Topics, reference_map
-    target = _map_file(map_log, cache)
+    target = _map_file(map_log, cache, process)
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
-        save_map(target, reference_map(map_log, load_config(None), None, Topics()))
+        save_map(target, reference_map(map_log, load_config(process), None, Topics()))
     return target
 
 
@@ -416,15 +437,15 @@ def _labels(case: Case, frames: int) -> list[str] | None:
     return [str(x) for x in labels]
 
 
-def _run_case(case: Case, cache: Path) -> CaseResult:
+def _run_case(case: Case, cache: Path, process: Path | None) -> CaseResult:
     from appmap.config import load_config
     from appmap.evaluation.reference import plain_localize
     from appmap.mapfile import load_map
     from appmap.process import run
     started = time.perf_counter()
-    reference = load_map(_build_map(case.map, cache))
+    reference = load_map(_build_map(case.map, cache, process))
     sink = _Rank1()
-    run(case.query, load_config(None), reference=reference, sink=sink)
+    run(case.query, load_config(process), reference=reference, sink=sink)
     labels = _labels(case, len(sink.truth))
     ours = score_rank1(np.asarray(reference.truth), np.array(sink.truth),
                        np.array(sink.rank1), np.array(sink.heading), labels)
@@ -442,6 +463,7 @@ class _MapTask:
     key: tuple[str, ...]
     map_log: Path
     cache: Path
+    process: Path | None
 
 
 @dataclass(frozen=True)
@@ -449,13 +471,14 @@ class _CaseTask:
     key: tuple[str, ...]
     case: Case
     cache: Path
+    process: Path | None
 
 
 def _task(task: SimLog | PerturbedLog | _MapTask | _CaseTask) -> Any:
     if isinstance(task, _MapTask):
-        return _build_map(task.map_log, task.cache)
+        return _build_map(task.map_log, task.cache, task.process)
     if isinstance(task, _CaseTask):
-        return _run_case(task.case, task.cache)
+        return _run_case(task.case, task.cache, task.process)
     return _record(task)
 
 
@@ -502,8 +525,8 @@ def run_generalization(config_path: str | Path, out_dir: str | Path, workers: in
     stage(sims)
     stage(perturbed)
     maps = sorted({c.map for c in kept})
-    stage([_MapTask(("map", str(m)), m, config.cache) for m in maps])
-    results = stage([_CaseTask(c.key, c, config.cache) for c in kept])
+    stage([_MapTask(("map", str(m)), m, config.cache, config.process) for m in maps])
+    results = stage([_CaseTask(c.key, c, config.cache, config.process) for c in kept])
     wall = time.perf_counter() - started
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

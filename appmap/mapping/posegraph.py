@@ -1,0 +1,589 @@
+"""The map with odometry: a pose graph over (x, y, heading), solved with GTSAM.
+
+Nodes are the frames' poses; factors:
+
+- *odometry*: a between-factor per odometry step behind a Cauchy kernel (a burst of wheel
+  slip that the closures contradict is taken as the outlier it is): translation std ``a``
+  times the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
+  step's heading corrected by the odometry's heading bias per metre, which is fitted with the
+  poses (below); a frame without odometry starts a new chain, tied to the last pose loosely;
+- *loop closures*: pairs of nodes the appearance graph joins (each new node and its
+  ``closures`` nearest earlier nodes in descriptor space, within ``LINEAR_RANGE`` one-step
+  descriptor distances): the relative heading the Fourier phase measures, the learnt parallax
+  ``w . Delta`` taken off (a between-factor on the heading alone, std
+  ``sqrt(s0^2 + (c d)^2)`` at the separation ``d``), and, within one step's descriptor
+  distance, the descriptor distance in metres (a range factor), behind Cauchy kernels.
+
+Which pairs are closures is decided by what they can add, not by a frame count. A pair is a
+closure for its heading when it is a revisit (the travel between the two nodes is at least
+``REVISIT`` times their separation: along a drive, the parallax and the odometry's drift
+grow alike and the pair cannot tell them apart) and the odometry's heading drift over that
+travel has a larger variance than the measurement (``q L > s0^2 + (c d)^2``); for its range
+when the odometry's position variance over the travel exceeds the range's. Every pair, closure
+or not, feeds the noise model, which is refitted at every global pass.
+
+Verification, so that the map is one the odometry can have driven:
+
+1. *the odometry-only prediction*: each closure's heading and range must agree with the
+   odometry alone between its two nodes, within the odometry's covariance over that travel
+   plus the measurement's (chi-square, one degree of freedom, 99 %);
+2. *verified*: a wrong match (its heading uniform on the circle, its distance spread over the
+   matches' span) must pass those tests so rarely that among the passing pairs the share of
+   wrong matches, with the mixture's estimate of how many candidates are wrong, stays below
+   ``WRONG`` (1 %). Where the heading measurement is too poor, or the drift too large, to
+   tell a wrong match from a right one, nothing is added (office's 0.5 m grid, kitchen);
+3. *the robust kernels* in every solve, and after it every closure whose residual is beyond
+   ``VERIFY`` standard deviations of its measurement is dropped for good and the graph
+   solved again;
+4. *the final check* (:meth:`PoseGraph.solve` with ``final``): the solution's odometry
+   residuals, whitened by the learnt odometry noise, must be a plausible draw of it (their
+   chi-square below its 99.9 % quantile); otherwise the closures with the largest residuals
+   go, in halves, down to dead reckoning (the odometry as given). A test of the solution
+   against the odometry's noise model (a wrong closure bends the odometry beyond it), not a
+   tuning; it cannot see a bend within that model.
+
+Each global pass: refit the noise model; solve with the heading closures (verified), refit
+the range's scale and scatter and the odometry's translation noise on that map (the
+closures' own geometry: descriptor distances are anisotropic and alias), decide the range
+closures again and solve with all (verified); at the final pass, grow the closure noise to
+the spread of its residuals when wider (``INFLATE_ROUNDS``); then fit the odometry's heading
+bias with the poses (two solves at most, secant steps on the cost minimised over the poses,
+a prior of ``BIAS_PRIOR``). Between passes a new pose is the last one composed with its
+odometry step.
+
+Solver: GTSAM's Levenberg-Marquardt over the whole graph at every pass (the schedule of the
+appearance map: every ``max(16, n / 4)`` insertions, and at the end). iSAM2 was measured
+against it (``python benchmarks/bench_mapping.py --only solver``; docs/mapping.md): the noise
+model changes at every pass, so every factor would be removed and added again, and fed node by
+node iSAM2 took 138 s over 10,000 nodes (median 4.9 ms an update) against 1.1 s for one warm
+Levenberg-Marquardt solve of the whole graph.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+from scipy.stats import chi2
+
+from appmap.mapping.noise import (
+    REVISIT,
+    TRANSLATION_NOISE,
+    NoiseModel,
+    fit_noise,
+    fit_range,
+)
+from appmap.mapping.params import OdometryParams
+from appmap.mapping.seed import RunningMedian, grow
+
+__all__ = ["GATE", "PoseGraph"]
+
+GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+INFLATE_ROUNDS = 2  #: re-solves with the closure noise grown to the residuals, per pass
+_MIN_GROUP = 8
+WRONG = 0.01  #: at most this share of wrong matches among the closures that pass the tests
+BIAS_ROUNDS = 3  #: re-solves with the odometry's heading bias updated, per global pass
+BIAS_PRIOR = math.radians(1.0)  #: std of the odometry's heading bias, rad/m
+VERIFY = 3.0  #: a closure is dropped beyond this many standard deviations after a solve
+CAUCHY = 2.3849  #: Cauchy kernel scale (95 % efficiency on normal errors)
+LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descriptor distances
+_LOOSE = 1e3  # std of what a factor does not constrain (m)
+_CHAIN_PRIOR = (10.0, 10.0, math.pi)  # a new chain's prior at the last pose (m, m, rad)
+
+
+class PoseGraph:
+    """Poses, odometry factors and verified loop closures.
+
+    Parameters
+    ----------
+    params : OdometryParams
+    """
+
+    def __init__(self, params: OdometryParams = OdometryParams()) -> None:
+        self.params = params
+        self.n = 0
+        self._pose = np.zeros((0, 3))  # current estimate (x, y, yaw)
+        self._odom = np.zeros((0, 3))  # odometry pose as given (NaN: none)
+        self._chain = np.zeros(0, np.int64)  # first node of the node's odometry chain
+        self._travel = np.zeros(0)  # odometry path length from the start of the chain
+        # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
+        self._pj = np.zeros(0, np.int64)
+        self._pt = np.zeros(0, np.int64)
+        self._phi = np.zeros(0)
+        self._dist = np.zeros(0)
+        self._rejected = np.zeros(0, bool)  # dropped by verification, for good
+        self._m = 0
+        self._heading_on = np.zeros(0, bool)  # in the graph after the latest solve
+        self._range_on = np.zeros(0, bool)
+        self._d_step = RunningMedian()
+        self._m_step = RunningMedian()
+        self._ratio = RunningMedian()
+        self.noise: NoiseModel | None = None
+        self.bias = 0.0  # the odometry's heading bias, rad/m, as the latest solution shows it
+        self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
+        self.check_failed = False  # the latest final check fell back (see module text)
+
+    # -- reading
+    @property
+    def poses(self) -> np.ndarray:
+        """(n, 3) float64 (x m, y m, yaw rad)."""
+        return self._pose[: self.n]
+
+    def closure_pairs(self) -> np.ndarray:
+        """(c, 2) int64 loop closures in the graph (j < t)."""
+        on = self._heading_on[: self._m] | self._range_on[: self._m]
+        return np.stack([self._pj[: self._m][on], self._pt[: self._m][on]], axis=1)
+
+    def odometry_pairs(self) -> np.ndarray:
+        """(m, 2) int64 odometry steps (t - 1, t)."""
+        t = np.arange(1, self.n)
+        linked = self._chain[1: self.n] != t
+        return np.stack([t[linked] - 1, t[linked]], axis=1)
+
+    # -- insertion
+    def add(self, odom: tuple[float, float, float] | None, distance_prev: float | None,
+            heading_prev: float | None, near: np.ndarray, near_d: np.ndarray,
+            heading_to) -> list[tuple[int, int]]:
+        """Insert the next pose.
+
+        Parameters
+        ----------
+        odom : (x m, y m, yaw rad) or None
+            The frame's odometry pose; None starts a new chain.
+        distance_prev : float or None
+            Descriptor distance to the previous frame.
+        heading_prev : float or None
+            Heading measured from the descriptors, this frame's yaw less the previous one's.
+        near, near_d : (c,) int, (c,) float
+            Nearest earlier nodes in descriptor space and their distances, nearest first.
+        heading_to : callable(int) -> float or None
+            This frame's yaw less node ``j``'s as the descriptor measures it (None: no heading
+            measurement).
+
+        Returns
+        -------
+        list of (i, j)
+            Edges added: the odometry step and the closures the current model accepts.
+        """
+        t = self.n
+        for name in ("_pose", "_odom", "_chain", "_travel"):
+            setattr(self, name, grow(getattr(self, name), t + 1))
+        self.n = t + 1
+        o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
+        self._odom[t] = o
+        linked = t > 0 and odom is not None and not math.isnan(self._odom[t - 1, 0])
+        edges: list[tuple[int, int]] = []
+        if linked:
+            rel = _between(self._odom[t - 1], self._odom[t])
+            step = math.hypot(rel[0], rel[1])
+            self._chain[t] = self._chain[t - 1]
+            self._travel[t] = self._travel[t - 1] + step
+            self._pose[t] = _compose(self._pose[t - 1], rel)
+            edges.append((t - 1, t))
+            if distance_prev is not None and distance_prev > 0 and step > 1e-9:
+                self._d_step.push(distance_prev)
+                self._m_step.push(step)
+                self._ratio.push(step / distance_prev)
+                if heading_prev is not None and math.isfinite(heading_prev):
+                    self._add_pair(t - 1, t, heading_prev, distance_prev)
+        else:
+            self._chain[t] = t
+            self._travel[t] = 0.0
+            self._pose[t] = self._pose[t - 1] if t > 0 else (o if odom is not None else 0.0)
+        d1 = self._d_step.scale()
+        if d1 is None or self.params.closures == 0 or heading_to is None:
+            return edges
+        if self.noise is None:
+            self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
+        taken = 0
+        for j, dj in zip(np.asarray(near).tolist(), np.asarray(near_d).tolist()):
+            if taken >= self.params.closures:
+                break
+            if j == t - 1 or dj > LINEAR_RANGE * d1:
+                continue
+            taken += 1
+            phi = heading_to(j)
+            if phi is None or not math.isfinite(phi):
+                continue
+            k = self._add_pair(int(j), t, float(phi), float(dj))
+            heading, ranged = self._decide(np.array([k]))
+            if heading[0] or ranged[0]:
+                edges.append((int(j), t))
+                self._heading_on[k], self._range_on[k] = heading[0], ranged[0]
+                self.cost += self._pair_cost(k)
+        return edges
+
+    def _add_pair(self, j: int, t: int, phi: float, dist: float) -> int:
+        k = self._m
+        for name in ("_pj", "_pt", "_phi", "_dist", "_rejected", "_heading_on", "_range_on"):
+            setattr(self, name, grow(getattr(self, name), k + 1))
+        self._pj[k], self._pt[k], self._phi[k], self._dist[k] = j, t, phi, dist
+        self._rejected[k] = self._heading_on[k] = self._range_on[k] = False
+        self._m = k + 1
+        return k
+
+    # -- the pairs as the odometry and the current estimate see them
+    def _pair_data(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        j, t = self._pj[idx], self._pt[idx]
+        same = self._chain[j] == self._chain[t]
+        rel = _between_many(self._odom[j], self._odom[t])
+        heading_j = self._pose[j, 2]
+        c, s = np.cos(heading_j), np.sin(heading_j)
+        # the odometry's displacement, turned into the map frame at node j's estimate
+        delta = np.stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]], axis=1)
+        est = self._pose[t, :2] - self._pose[j, :2]
+        d1 = self._d_step.scale() or 1.0
+        return {"same": same, "rel": rel, "delta": np.where(same[:, None], delta, est),
+                "est": est, "travel": np.where(same, self._travel[t] - self._travel[j], np.inf),
+                "e": _wrap(self._phi[idx] - rel[:, 2]), "dist": self._dist[idx],
+                "odo_m": np.hypot(rel[:, 0], rel[:, 1]), "ranged": self._dist[idx] <= d1,
+                "consecutive": t - j == 1}
+
+    def _decide(self, idx: np.ndarray, data: dict | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Which of the pairs ``idx`` are closures for their heading and for their range,
+        under the current noise model: more informative than the odometry, and agreeing with
+        the odometry alone within its covariance plus the measurement's."""
+        nm = self.noise
+        data = self._pair_data(idx) if data is None else data
+        consecutive = data["consecutive"]
+        same, travel = data["same"], data["travel"]
+        sep = np.hypot(data["est"][:, 0], data["est"][:, 1])
+        h_var = nm.heading_var(sep)
+        drift = np.where(same, nm.drift_var(np.where(same, travel, 0.0)), math.inf)
+        pos = np.where(same, nm.position_var(np.where(same, travel, 0.0)), math.inf)
+        r_var = nm.sigma_r ** 2
+        ok = ~self._rejected[idx] & ~consecutive
+        # the odometry-only prediction (other chains: the current estimate, loosely)
+        e_h = _wrap(self._phi[idx] - data["delta"] @ nm.w
+                    - np.where(same, data["rel"][:, 2] + self.bias * np.where(same, travel, 0.0),
+                               self._pose[self._pt[idx], 2] - self._pose[self._pj[idx], 2]))
+        with np.errstate(invalid="ignore"):
+            agree_h = np.where(same, e_h ** 2 <= GATE * (h_var + drift), True)
+            length = np.where(same, data["odo_m"], sep)
+            e_r = length - nm.ratio * data["dist"]
+            agree_r = np.where(same, e_r ** 2 <= GATE * (r_var + 2.0 * pos), True)
+            agree = agree_h & np.where(data["ranged"], agree_r, True)
+            # verified: a wrong match (its heading uniform on the circle, its distance over
+            # the span of the matches) passes these tests so rarely that, among the pairs
+            # that pass, the share of wrong matches stays below WRONG
+            false_h = np.minimum(np.sqrt(GATE * (h_var + drift)) / math.pi, 1.0)
+            false_r = np.where(data["ranged"], np.minimum(
+                2.0 * np.sqrt(GATE * (r_var + 2.0 * pos)) / nm.span, 1.0), 1.0)
+            wrong = nm.outlier * false_h * false_r
+            verified = np.where(same, wrong <= WRONG * (wrong + (1.0 - nm.outlier) * 0.99),
+                                True)
+        revisit = travel >= REVISIT * sep  # (other chains: inf)
+        heading = ok & agree & verified & revisit & (drift > h_var)
+        ranged = ok & agree & verified & data["ranged"] & (pos > r_var)
+        return heading, ranged
+
+    def _pair_cost(self, k: int) -> float:
+        nm = self.noise
+        cost = 0.0
+        i, t = self._pj[k], self._pt[k]
+        d = self._pose[t, :2] - self._pose[i, :2]
+        if self._heading_on[k]:
+            e = _wrap(self._pose[t, 2] - self._pose[i, 2] - self._phi[k] + d @ nm.w)
+            cost += _cauchy(e * e / nm.heading_var(math.hypot(*d)))
+        if self._range_on[k]:
+            e = math.hypot(*d) - nm.ratio * self._dist[k]
+            cost += _cauchy(e * e / nm.sigma_r ** 2)
+        return float(cost)
+
+    # -- solving
+    def _learn(self) -> None:
+        """Refit the noise model on every pair of one chain not dropped by verification."""
+        if self._m == 0 or self._d_step.scale() is None:
+            return
+        if self.noise is None:
+            self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
+        idx = np.arange(self._m)
+        data = self._pair_data(idx)
+        keep = data["same"] & ~self._rejected[idx]
+        sub = {key: value[keep] for key, value in data.items()}
+        self.noise = fit_noise(NoiseModel(**{**_fields(self.noise),
+                                             "step_m": self._m_step.scale(),
+                                             "a": TRANSLATION_NOISE}), sub)
+
+    def _graph(self, heading: np.ndarray, ranged: np.ndarray) -> gtsam.NonlinearFactorGraph:
+        nm = self.noise or NoiseModel.nominal(self._m_step.scale() or 1.0,
+                                              self._ratio.median() or 1.0)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self._pose[0]),
+                                         gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e-3, 1e-4])))
+        loose = gtsam.noiseModel.Diagonal.Sigmas(list(_CHAIN_PRIOR))
+        cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
+        for t in range(1, self.n):
+            if self._chain[t] == t:
+                graph.add(gtsam.PriorFactorPose2(t, gtsam.Pose2(*self._pose[t]), loose))
+                continue
+            rel = _between(self._odom[t - 1], self._odom[t])
+            length = math.hypot(rel[0], rel[1])
+            rel[2] += self.bias * length
+            sx, sth = nm.step_sigmas(length)
+            model = gtsam.noiseModel.Robust.Create(
+                cauchy, gtsam.noiseModel.Diagonal.Sigmas([sx, sx, sth]))
+            graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(*rel), model))
+        range_model = gtsam.noiseModel.Robust.Create(
+            cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
+        for k in np.flatnonzero(heading | ranged).tolist():
+            i, t = int(self._pj[k]), int(self._pt[k])
+            d = self._pose[t, :2] - self._pose[i, :2]
+            if heading[k]:
+                sigma = math.sqrt(nm.heading_var(math.hypot(*d)))
+                model = gtsam.noiseModel.Robust.Create(
+                    cauchy, gtsam.noiseModel.Diagonal.Sigmas([_LOOSE, _LOOSE, sigma]))
+                graph.add(gtsam.BetweenFactorPose2(
+                    i, t, gtsam.Pose2(0.0, 0.0, float(self._phi[k] - d @ nm.w)), model))
+            if ranged[k]:
+                graph.add(gtsam.RangeFactorPose2(i, t, float(nm.ratio * self._dist[k]),
+                                                 range_model))
+        return graph
+
+    def _values(self, poses: np.ndarray) -> gtsam.Values:
+        values = gtsam.Values()
+        for t in range(self.n):
+            values.insert(t, gtsam.Pose2(*poses[t]))
+        return values
+
+    def _solve(self, heading: np.ndarray, ranged: np.ndarray, start: np.ndarray
+               ) -> tuple[np.ndarray, int, float]:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(50)
+        graph = self._graph(heading, ranged)
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, self._values(start), params)
+        result = optimizer.optimize()
+        out = np.array([[p.x(), p.y(), p.theta()] for p in
+                        (result.atPose2(t) for t in range(self.n))])
+        return out, int(optimizer.iterations()), float(graph.error(result))
+
+    def _residuals(self, poses: np.ndarray, heading: np.ndarray, ranged: np.ndarray
+                   ) -> np.ndarray:
+        """(m,) the larger of each closure's heading and range residual, in its measurement's
+        standard deviation (0 for pairs that are no closure)."""
+        nm = self.noise
+        j, t = self._pj[: self._m], self._pt[: self._m]
+        d = poses[t, :2] - poses[j, :2]
+        sep = np.hypot(d[:, 0], d[:, 1])
+        e_h = np.abs(_wrap(poses[t, 2] - poses[j, 2] - self._phi[: self._m] + d @ nm.w))
+        e_h = e_h / np.sqrt(nm.heading_var(sep))
+        e_r = np.abs(sep - nm.ratio * self._dist[: self._m]) / nm.sigma_r
+        return np.maximum(np.where(heading, e_h, 0.0), np.where(ranged, e_r, 0.0))
+
+    def _fit_bias(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray,
+                  cost: float) -> tuple[np.ndarray, int, float]:
+        """From ``poses`` solved at the current bias: a Newton step with the poses held,
+        a solve there, a secant step through the two and a solve there; the best of the
+        three by the cost with the bias's prior."""
+        iterations = 0
+        tried = [(self.bias, poses, cost + 0.5 * (self.bias / BIAS_PRIOR) ** 2,
+                  self._bias_slope(poses)[0])]
+        g, h = self._bias_slope(poses)
+        span = max(float(self._travel[: self.n].max()), 1e-9)
+        b = self.bias - g / h
+        for k in range(2):
+            if abs(b - tried[-1][0]) * span < math.radians(0.05):
+                break
+            self.bias = b
+            got, more, c = self._solve(heading, ranged, tried[-1][1])
+            iterations += more
+            tried.append((b, got, c + 0.5 * (b / BIAS_PRIOR) ** 2, self._bias_slope(got)[0]))
+            (b0, _, _, g0), (b1, _, _, g1) = tried[-2], tried[-1]
+            if g1 == g0:
+                break
+            b = b1 - g1 * (b1 - b0) / (g1 - g0)
+        best = min(tried, key=lambda x: x[2])
+        self.bias, poses = best[0], best[1]
+        return poses, iterations, best[2] - 0.5 * (best[0] / BIAS_PRIOR) ** 2
+
+    def _bias_slope(self, poses: np.ndarray) -> tuple[float, float]:
+        """Slope of the graph's cost in the heading bias at ``poses`` (by the envelope
+        theorem, that of the cost minimised over the poses) and its curvature with the poses
+        held."""
+        nm = self.noise
+        t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
+        if t.size == 0 or nm is None:
+            return 0.0, 1.0
+        rel = _between_many(self._odom[t - 1], self._odom[t])
+        length = np.hypot(rel[:, 0], rel[:, 1])
+        var = np.array([nm.step_sigmas(x)[1] ** 2 for x in length])
+        u = _wrap(_between_many(poses[t - 1], poses[t])[:, 2] - rel[:, 2] - self.bias * length)
+        slope = -float(np.sum(u * length / var)) + self.bias / BIAS_PRIOR ** 2
+        return slope, float(np.sum(length * length / var)) + 1.0 / BIAS_PRIOR ** 2
+
+    def _odometry_chi2(self, poses: np.ndarray) -> tuple[float, int]:
+        nm = self.noise
+        t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
+        if t.size == 0:
+            return 0.0, 0
+        rel = _between_many(self._odom[t - 1], self._odom[t])
+        rel[:, 2] += self.bias * np.hypot(rel[:, 0], rel[:, 1])
+        got = _between_many(poses[t - 1], poses[t])
+        e = got - rel
+        e[:, 2] = _wrap(e[:, 2])
+        sig = np.array([nm.step_sigmas(s) for s in np.hypot(rel[:, 0], rel[:, 1])])
+        total = float(np.sum((e[:, :2] / sig[:, :1]) ** 2) + np.sum((e[:, 2] / sig[:, 1]) ** 2))
+        return total, 3 * t.size
+
+    def solve(self, final: bool = False) -> int:
+        """Learn the noise model, solve the whole graph, verify the closures (and, when
+        ``final``, check the solution against the odometry); returns the solver iterations."""
+        if self.n < 2:
+            return 0
+        self._learn()
+        m = self._m
+        if self.noise is not None and m:
+            heading, ranged = self._decide(np.arange(m))
+        else:
+            heading = ranged = np.zeros(m, bool)
+        poses, iterations = self._pose[: self.n].copy(), 0
+        if ranged.any() and heading.any():
+            # the ranges are calibrated on the map the headings and the odometry make
+            # (the closures' own geometry: descriptor distances are anisotropic and alias)
+            poses, more, cost, heading, _ = self._verified(heading, np.zeros(m, bool), poses)
+            iterations += more
+            self._calibrate_ranges(poses)
+            ranged = self._decide(np.arange(m))[1]
+        poses, more, cost, heading, ranged = self._verified(heading, ranged, poses)
+        iterations += more
+        for _ in range(INFLATE_ROUNDS if final else 0):
+            # a closure group whose residuals in the solution spread wider than its
+            # calibration says is noisier on the closures' geometry: its std grows to match
+            if not self._inflate(poses, heading, ranged):
+                break
+            poses, more, cost = self._solve(heading, ranged, poses)
+            iterations += more
+        # the odometry's heading bias with the poses: the poses are about affine in it, so
+        # the graph's cost minimised over the poses is about quadratic in it, and a secant
+        # step between two solves (slopes from the residuals, by the envelope theorem)
+        # lands on its minimum
+        poses, more, cost = self._fit_bias(heading, ranged, poses, cost)
+        iterations += more
+        if final:
+            poses, more, cost, heading, ranged = self._final_check(poses, heading, ranged, cost)
+            iterations += more
+        self._pose[: self.n] = poses
+        self._heading_on[: m], self._range_on[: m] = heading, ranged
+        self.cost = cost
+        return iterations
+
+    def _verified(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray):
+        """Solve; drop (for good) the closures beyond ``VERIFY`` standard deviations of their
+        measurement and solve again. Returns poses, iterations, cost, heading, ranged."""
+        poses, iterations, cost = self._solve(heading, ranged, poses)
+        if heading.any() or ranged.any():
+            bad = self._residuals(poses, heading, ranged) > VERIFY
+            if bad.any():
+                self._rejected[: self._m] |= bad
+                heading, ranged = heading & ~bad, ranged & ~bad
+                poses, more, cost = self._solve(heading, ranged, poses)
+                iterations += more
+        return poses, iterations, cost, heading, ranged
+
+    def _inflate(self, poses: np.ndarray, heading: np.ndarray, ranged: np.ndarray) -> bool:
+        """Scale the heading and the range noise up to the robust spread (median absolute
+        value) of their closures' normalised residuals at ``poses``, never down: the
+        calibration is the measurement at its best. True when either grew."""
+        nm = self.noise
+        j, t = self._pj[: self._m], self._pt[: self._m]
+        d = poses[t, :2] - poses[j, :2]
+        sep = np.hypot(d[:, 0], d[:, 1])
+        grown, scale_h, scale_r = False, 1.0, 1.0
+        if heading.sum() >= 2 * _MIN_GROUP:
+            z = _wrap(poses[t, 2] - poses[j, 2] - self._phi[: self._m] + d @ nm.w)[heading]
+            scale_h = max(1.0, 1.4826 * float(np.median(np.abs(z / np.sqrt(
+                nm.heading_var(sep[heading]))))))
+        if ranged.sum() >= 2 * _MIN_GROUP:
+            z = (sep - nm.ratio * self._dist[: self._m])[ranged] / nm.sigma_r
+            scale_r = max(1.0, 1.4826 * float(np.median(np.abs(z))))
+        grown = scale_h > 1.05 or scale_r > 1.05
+        if grown:
+            self.noise = NoiseModel(**{**_fields(nm), "s0": nm.s0 * scale_h,
+                                       "c": nm.c * scale_h, "sigma_r": nm.sigma_r * scale_r})
+        return grown
+
+    def _calibrate_ranges(self, poses: np.ndarray) -> None:
+        """Refit the odometry's translation noise, then the range's scale and scatter,
+        against the distances of ``poses`` (the map of headings and odometry: its distance
+        between two nodes is off by the translation noise over the travel between them).
+        The noise from every pair within one step's descriptor distance (the travels must
+        differ to tell it from the range's scatter); the scale and scatter from the revisits
+        alone, the closures' own geometry (descriptor distances are anisotropic)."""
+        idx = np.arange(self._m)
+        data = self._pair_data(idx)
+        d = poses[self._pt[idx], :2] - poses[self._pj[idx], :2]
+        got = np.hypot(d[:, 0], d[:, 1])
+        keep = data["same"] & ~self._rejected[idx] & data["ranged"]
+        nm = self.noise
+        _, _, a = fit_range(got[keep], data["dist"][keep], data["travel"][keep], nm.step_m,
+                            nm.ratio, nm.sigma_r, nm.a)
+        revisit = keep & (data["travel"] >= REVISIT * got)
+        ratio, sigma_r, _ = fit_range(got[revisit], data["dist"][revisit],
+                                      data["travel"][revisit], nm.step_m, nm.ratio,
+                                      nm.sigma_r, a, learn_a=False)
+        self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r, "a": a})
+
+    def _final_check(self, poses, heading, ranged, cost):
+        """Keep the closures only as far as the solution stays within the odometry's noise
+        model (see the module text)."""
+        self.check_failed = False
+        iterations = 0
+        while heading.any() or ranged.any():
+            total, dof = self._odometry_chi2(poses)
+            if dof == 0 or total <= chi2.ppf(0.999, dof):
+                return poses, iterations, cost, heading, ranged
+            self.check_failed = True
+            live = np.flatnonzero(heading | ranged)
+            worst = live[np.argsort(-self._residuals(poses, heading, ranged)[live])]
+            drop = worst[: max(1, (len(live) + 1) // 2)]
+            heading, ranged = heading.copy(), ranged.copy()
+            heading[drop] = ranged[drop] = False
+            if not (heading.any() or ranged.any()):  # the odometry as given, no bias taken
+                self.bias = 0.0
+                poses = self._odometry_layout()
+                cost = float(self._graph(heading, ranged).error(self._values(poses)))
+                break
+            poses, more, cost = self._solve(heading, ranged, poses)
+            iterations += more
+        return poses, iterations, cost, heading, ranged
+
+    def _odometry_layout(self) -> np.ndarray:
+        """Dead reckoning: every chain composed from its first pose's current estimate."""
+        out = self._pose[: self.n].copy()
+        for t in range(1, self.n):
+            if self._chain[t] != t:
+                out[t] = _compose(out[t - 1], _between(self._odom[t - 1], self._odom[t]))
+        return out
+
+
+def _fields(model: NoiseModel) -> dict:
+    return {name: getattr(model, name) for name in NoiseModel.__slots__}
+
+
+def _cauchy(z2: float) -> float:
+    return 0.5 * CAUCHY ** 2 * math.log1p(z2 / CAUCHY ** 2)
+
+
+def _wrap(a):
+    return np.remainder(np.asarray(a, dtype=np.float64) + math.pi, 2 * math.pi) - math.pi
+
+
+def _compose(a: np.ndarray, rel: np.ndarray) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * rel[0] - s * rel[1], a[1] + s * rel[0] + c * rel[1],
+                     math.remainder(a[2] + rel[2], 2 * math.pi)])
+
+
+def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, math.remainder(b[2] - a[2], 2 * math.pi)])
+
+
+def _between_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(m, 3) pose of each ``b`` in the frame of its ``a``."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[:, 2] - a[:, 2])], axis=1)
