@@ -226,19 +226,16 @@ class Localizer:
             dist = self.verifier.distances(verify, records[idx])
             order = np.argsort(dist, kind="stable")
             idx, dist = idx[order], dist[order]
-
-            def heading(node: int) -> float:
-                return self.verifier.heading_rad(verify, records[node])
+            headings = self.verifier.headings_rad(verify, records[idx[: self.k]])
         else:
             idx, dist = self.store.nearest(position, max(self.k, 2))
-
-            def heading(node: int) -> float:
-                return self.descriptor.heading_rad(orientation, self.store.orientation[node])
+            headings = [self.descriptor.heading_rad(orientation, self.store.orientation[node])
+                        for node in idx[: self.k]]
         candidates = []
-        for rank, (node, d) in enumerate(zip(idx[: self.k], dist[: self.k]), start=1):
+        for rank, (node, d, h) in enumerate(zip(idx[: self.k], dist[: self.k], headings),
+                                            start=1):
             candidates.append(Candidate(rank, int(node), int(self.store.stamps_ns[node]),
-                                        float(d), float(math.remainder(heading(int(node)),
-                                                                       2 * math.pi))))
+                                        float(d), float(math.remainder(h, 2 * math.pi))))
         if len(dist) >= 2 and dist[1] > 0:
             confidence = float(np.clip(1.0 - dist[0] / dist[1], 0.0, 1.0))
         else:

@@ -29,12 +29,10 @@ least when the query stands away from the node.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import scipy.fft
 
-from appmap.descriptors.fourier import maximise_trig_poly
 
 __all__ = ["SpectralVerifier", "HARMONICS", "HEADING_HARMONICS", "SHORTLIST"]
 
@@ -44,8 +42,8 @@ HARMONICS = 64
 HEADING_HARMONICS = 16
 #: Candidates of the descriptor search that are verified.
 SHORTLIST = 50
-#: Points of the coarse search of the best rotation (0.7 degrees apart).
-_GRID = 512
+#: Points of the coarse search of the best rotation (1.4 degrees apart; Newton steps refine).
+_GRID = 256
 
 
 class SpectralVerifier:
@@ -114,9 +112,27 @@ class SpectralVerifier:
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw, radians in (-pi, pi], from two records."""
+        return float(self.headings_rad(query, np.asarray(reference)[None])[0])
+
+    def headings_rad(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """The heading of the query relative to each of ``(m, ...)`` candidate records, radians
+        in (-pi, pi]: the maximiser of the correlation over harmonics 1 .. HEADING_HARMONICS - 1,
+        from the best of a 256-point grid, refined by Newton steps that stay within one grid
+        step (as :func:`~appmap.descriptors.fourier.maximise_trig_poly`)."""
         h = self.heading_harmonics - 1
-        cross = np.sum(np.asarray(query[:h], dtype=np.complex128)
-                       * np.conj(np.asarray(reference[:h], dtype=np.complex128)), axis=1)
-        if not np.any(cross):
-            return 0.0
-        return math.remainder(maximise_trig_poly(cross, np.arange(1, h + 1), 2048), 2 * math.pi)
+        q = np.asarray(query[:h], dtype=np.complex128)
+        cross = np.einsum("hr,mhr->mh", q, np.conj(np.asarray(candidates)[:, :h]))
+        grid = 256
+        spectrum = np.zeros((len(cross), grid), dtype=np.complex128)
+        spectrum[:, 1:h + 1] = cross
+        theta0 = 2.0 * np.pi * np.argmax(scipy.fft.fft(spectrum, axis=1).real, axis=1) / grid
+        k = np.arange(1, h + 1, dtype=np.float64)
+        theta = theta0.copy()
+        for _ in range(4):
+            phasor = cross * np.exp(-1j * np.outer(theta, k))
+            first = (phasor * (-1j * k)).real.sum(axis=1)
+            second = (phasor * -(k * k)).real.sum(axis=1)
+            ok = second < 0
+            new = np.where(ok, theta - first / np.where(ok, second, -1.0), theta)
+            theta = np.where(np.abs(new - theta0) <= 2.0 * np.pi / grid, new, theta)
+        return np.remainder(theta + np.pi, 2.0 * np.pi) - np.pi

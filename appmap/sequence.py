@@ -1,0 +1,214 @@
+"""Sequence localization: a Bayes filter over the map's nodes, frame after frame.
+
+The first seed closes with appearance-based Monte Carlo localization as future work; a robot
+moves continuously, so where it was says where it can be now.  The state is the map node the
+robot stands nearest to; the belief over the nodes is carried from frame to frame:
+
+* **Candidates.**  The belief is held over a set of nodes per frame: the descriptor's shortlist
+  of the frame, joined by the nodes near where the motion model takes the earlier most
+  probable nodes (so that the belief can follow the robot where appearance alone would not
+  look).  The other nodes hold a negligible belief.
+* **Motion model.**  With odometry, the step (forward, lateral) in the robot's frame is
+  rotated into the map frame by the robot's heading at each earlier candidate (the node's
+  heading in the map frame plus the relative heading the verifier measured there), which
+  predicts a position; a candidate's transition weight is a Gaussian of its distance to the
+  prediction, as wide as the map's typical node spacing (a belief over nodes is no sharper),
+  divided by the Gaussian's mass over the nodes it covers (``2 pi (width / spacing)^2`` at the
+  map's node density), so that each earlier node hands on its belief whole.
+  Without odometry, or on a map without node headings: a random walk, twice as wide.  Every
+  transition mixes in a jump to anywhere on the map with prior :data:`KIDNAP` (the robot may
+  have been carried elsewhere), which is also what lets it start from no known place.
+* **Measurement model.**  The verified distance ``d`` (:mod:`appmap.verify`) as a likelihood
+  ``exp(-(d - d_min) / tau)``, ``d_min`` the frame's best and ``tau`` a third of the spread
+  from the best to the median candidate: calibrated per frame, so that what another light or
+  camera adds to every distance of a frame drops out.
+
+:meth:`SequenceLocalizer.step` is the filter (one frame in, the belief out);
+:func:`smooth` is the offline smoother (forward-backward over the stored frames).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from appmap.localize import Candidate, DescriptorStore
+from appmap.records import Pose2D
+from appmap.verify import SHORTLIST, SpectralVerifier
+
+__all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "KIDNAP", "PROPOSALS"]
+
+#: Prior probability per frame that the robot was carried anywhere on the map.
+KIDNAP = 1e-3
+#: Earlier most probable nodes whose predicted positions propose candidates.
+PROPOSALS = 10
+
+
+@dataclass(frozen=True)
+class SequenceEstimate:
+    """The belief after one frame.
+
+    candidates : best first by posterior (rank from 1), with the verified distance and the
+        heading relative to the node
+    posterior : (k,) their posterior probabilities
+    pose : the robot's pose in the map frame (posterior mean of the nodes near the best one;
+        heading: the best node's heading plus the relative heading), None on a map without
+        node headings
+    """
+
+    stamp_ns: int
+    candidates: tuple[Candidate, ...]
+    posterior: np.ndarray = field(repr=False)
+    pose: Pose2D | None = None
+
+    @property
+    def best(self) -> Candidate | None:
+        return self.candidates[0] if self.candidates else None
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """What the smoother keeps of one frame."""
+
+    stamp_ns: int
+    nodes: np.ndarray        # (m,) candidate nodes
+    distance: np.ndarray     # (m,) verified distances
+    heading: np.ndarray      # (m,) relative headings, rad
+    likelihood: np.ndarray   # (m,)
+    transition: np.ndarray | None  # (m_prev, m) from the previous frame's candidates
+    forward: np.ndarray      # (m,) filtered belief
+
+
+def _step_in_robot_frame(before: Pose2D, after: Pose2D) -> tuple[float, float]:
+    c, s = math.cos(before.yaw_rad), math.sin(before.yaw_rad)
+    dx, dy = after.x - before.x, after.y - before.y
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def likelihood(distances: np.ndarray) -> np.ndarray:
+    """The per-frame calibrated likelihood of verified distances (module docstring)."""
+    d = np.asarray(distances, dtype=np.float64)
+    best = float(d.min())
+    tau = max(float(np.median(d)) - best, 1e-9) / 3.0
+    return np.exp(-(d - best) / tau)
+
+
+class SequenceLocalizer:
+    """A Bayes filter over the nodes of a fixed map.
+
+    Parameters
+    ----------
+    store : DescriptorStore
+        The map's descriptors and verification records (as the single-frame localizer has).
+    node_xy : (n, 2) node positions in the map frame
+    node_headings : (n,) node headings in the map frame, rad (NaN where unknown)
+    verifier : SpectralVerifier
+    k : candidates reported per frame
+    keep_history : keep what :func:`smooth` needs
+    """
+
+    def __init__(self, store: DescriptorStore, node_xy: np.ndarray, node_headings: np.ndarray,
+                 verifier: SpectralVerifier, k: int = 3, keep_history: bool = False) -> None:
+        if store.verify is None:
+            raise ValueError("sequence localization needs a map with verification records")
+        self.store = store
+        self.xy = np.asarray(node_xy, dtype=np.float64).reshape(-1, 2)
+        self.headings = np.asarray(node_headings, dtype=np.float64).reshape(-1)
+        self.verifier = verifier
+        self.k = k
+        self.tree = cKDTree(self.xy)
+        n = len(self.xy)
+        spacing = self.tree.query(self.xy, 2)[0][:, 1] if n > 1 else np.ones(1)
+        self.spacing = float(np.median(spacing)) if n > 1 else 1.0
+        self.metric = bool(np.all(np.isfinite(self.headings)))
+        self.history: list[_Frame] | None = [] if keep_history else None
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # nodes, belief, heading
+        self._prev_odom: Pose2D | None = None
+
+    def _predicted(self, odom: Pose2D | None) -> tuple[np.ndarray, float]:
+        """Predicted positions of the earlier candidates, and the transition width."""
+        nodes, _, heading = self._prev
+        if self.metric and odom is not None and self._prev_odom is not None:
+            fwd, lat = _step_in_robot_frame(self._prev_odom, odom)
+            psi = self.headings[nodes] + heading
+            c, s = np.cos(psi), np.sin(psi)
+            step = np.stack([c * fwd - s * lat, s * fwd + c * lat], axis=1)
+            return self.xy[nodes] + step, self.spacing
+        return self.xy[nodes], 2.0 * self.spacing
+
+    def step(self, stamp_ns: int, position: np.ndarray, record: np.ndarray,
+             odom: Pose2D | None = None) -> SequenceEstimate:
+        """One frame: its position descriptor, verification record and odometry pose."""
+        shortlist, _ = self.store.nearest(position, SHORTLIST)
+        nodes = np.asarray(shortlist, dtype=np.int64)
+        transition = None
+        if self._prev is not None:
+            predicted, width = self._predicted(odom)
+            _, belief, _ = self._prev
+            proposers = np.argsort(-belief)[:PROPOSALS]
+            near = self.tree.query_ball_point(predicted[proposers], 1.5 * width)
+            extra = np.fromiter((j for group in near for j in group), dtype=np.int64)
+            nodes = np.unique(np.concatenate([nodes, extra]))
+            gap = np.linalg.norm(self.xy[nodes][None, :, :] - predicted[:, None, :], axis=2)
+            transition = np.exp(-0.5 * (gap / width) ** 2) / (2 * math.pi
+                                                              * (width / self.spacing) ** 2)
+        records = self.store.verify[nodes]
+        distance = self.verifier.distances(record, records)
+        heading = self.verifier.headings_rad(record, records)
+        like = likelihood(distance)
+        n = len(self.xy)
+        if transition is None:
+            prior = np.full(len(nodes), 1.0 / n)
+        else:
+            prior = (1.0 - KIDNAP) * (belief @ transition) + KIDNAP / n
+        post = prior * like
+        post /= post.sum()
+        if self.history is not None:
+            self.history.append(_Frame(stamp_ns, nodes, distance, heading, like, transition,
+                                       post))
+        self._prev, self._prev_odom = (nodes, post, heading), odom
+        return self._estimate(stamp_ns, nodes, post, distance, heading)
+
+    def _estimate(self, stamp_ns: int, nodes: np.ndarray, post: np.ndarray,
+                  distance: np.ndarray, heading: np.ndarray) -> SequenceEstimate:
+        order = np.argsort(-post, kind="stable")
+        stamps = self.store.stamps_ns
+        candidates = tuple(
+            Candidate(rank, int(nodes[i]), int(stamps[nodes[i]]), float(distance[i]),
+                      float(math.remainder(heading[i], 2 * math.pi)))
+            for rank, i in enumerate(order[: self.k], start=1))
+        pose = None
+        best = order[0]
+        if math.isfinite(self.headings[nodes[best]]):
+            near = np.linalg.norm(self.xy[nodes] - self.xy[nodes[best]], axis=1) <= self.spacing
+            w = post * near
+            x, y = (w[:, None] * self.xy[nodes]).sum(axis=0) / w.sum()
+            yaw = math.remainder(self.headings[nodes[best]] + heading[best], 2 * math.pi)
+            pose = Pose2D(float(x), float(y), yaw)
+        return SequenceEstimate(stamp_ns, candidates, post[order[: self.k]], pose)
+
+
+def smooth(localizer: SequenceLocalizer) -> list[SequenceEstimate]:
+    """Forward-backward smoothing of every frame the localizer has seen (``keep_history``):
+    each frame's belief given the whole log, not only the frames before it."""
+    frames = localizer.history
+    if frames is None:
+        raise ValueError("the localizer kept no history: make it with keep_history=True")
+    n = len(localizer.xy)
+    backward = [np.ones(len(frames[-1].nodes))] if frames else []
+    for t in range(len(frames) - 1, 0, -1):
+        nxt = frames[t]
+        message = nxt.likelihood * backward[0]
+        # p(future | node i at t-1) = sum_j p(j | i) e_j beta_j, with the filter's moves
+        b = (1.0 - KIDNAP) * (nxt.transition @ message) + KIDNAP / n * message.sum()
+        backward.insert(0, b / b.max())
+    out = []
+    for frame, beta in zip(frames, backward):
+        post = frame.forward * beta
+        post /= post.sum()
+        out.append(localizer._estimate(frame.stamp_ns, frame.nodes, post, frame.distance,
+                                       frame.heading))
+    return out
