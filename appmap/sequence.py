@@ -4,10 +4,12 @@ The first seed closes with appearance-based Monte Carlo localization as future w
 moves continuously, so where it was says where it can be now.  The state is the map node the
 robot stands nearest to; the belief over the nodes is carried from frame to frame:
 
-* **Candidates.**  The belief is held over a set of nodes per frame: the descriptor's shortlist
-  of the frame, joined by the nodes near where the motion model takes the earlier most
-  probable nodes (so that the belief can follow the robot where appearance alone would not
-  look).  The other nodes hold a negligible belief.
+* **Candidates.**  The belief is held over a set of nodes per frame: the descriptor's
+  :data:`GLOBAL` best nodes of the frame (where a lost or kidnapped robot may be), joined by the
+  nodes near where the motion model takes the earlier belief (so that the belief can follow
+  the robot where appearance alone would not look).  The earlier belief is carried by its most
+  probable nodes holding all but :data:`PRUNE` of it (at most :data:`PROPOSALS`); the other
+  nodes hold a negligible belief.
 * **Motion model.**  With odometry, the step (forward, lateral) in the robot's frame is
   rotated into the map frame by the robot's heading at each earlier candidate (the node's
   heading in the map frame plus the relative heading the verifier measured there), which
@@ -37,14 +39,19 @@ from scipy.spatial import cKDTree
 
 from appmap.localize import Candidate, DescriptorStore
 from appmap.records import Pose2D
-from appmap.verify import SHORTLIST, SpectralVerifier
+from appmap.verify import SpectralVerifier
 
-__all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "KIDNAP", "PROPOSALS"]
+__all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "likelihood", "KIDNAP",
+           "PROPOSALS", "PRUNE", "GLOBAL"]
 
 #: Prior probability per frame that the robot was carried anywhere on the map.
 KIDNAP = 1e-3
-#: Earlier most probable nodes whose predicted positions propose candidates.
-PROPOSALS = 10
+#: Most earlier nodes that carry the belief to the next frame.
+PROPOSALS = 20
+#: Belief left behind when the earlier nodes carry it (the smallest set holding the rest).
+PRUNE = 1e-4
+#: The descriptor's best nodes that join every frame's candidates.
+GLOBAL = 50
 
 
 @dataclass(frozen=True)
@@ -76,10 +83,12 @@ class _Frame:
     stamp_ns: int
     nodes: np.ndarray        # (m,) candidate nodes
     distance: np.ndarray     # (m,) verified distances
-    heading: np.ndarray      # (m,) relative headings, rad
+    heading: np.ndarray      # (m,) relative headings, rad (NaN where not measured)
     likelihood: np.ndarray   # (m,)
-    transition: np.ndarray | None  # (m_prev, m) from the previous frame's candidates
+    transition: np.ndarray | None  # (c, m) from the previous frame's carrying nodes
+    carriers: np.ndarray | None    # (c,) their indices among the previous frame's nodes
     forward: np.ndarray      # (m,) filtered belief
+    record: np.ndarray = field(repr=False)
 
 
 def _step_in_robot_frame(before: Pose2D, after: Pose2D) -> tuple[float, float]:
@@ -127,6 +136,7 @@ class SequenceLocalizer:
         self.history: list[_Frame] | None = [] if keep_history else None
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # nodes, belief, heading
         self._prev_odom: Pose2D | None = None
+        self._carriers: np.ndarray | None = None
 
     def _predicted(self, odom: Pose2D | None) -> tuple[np.ndarray, float]:
         """Predicted positions of the earlier candidates, and the transition width."""
@@ -142,14 +152,14 @@ class SequenceLocalizer:
     def step(self, stamp_ns: int, position: np.ndarray, record: np.ndarray,
              odom: Pose2D | None = None) -> SequenceEstimate:
         """One frame: its position descriptor, verification record and odometry pose."""
-        shortlist, _ = self.store.nearest(position, SHORTLIST)
+        shortlist, _ = self.store.nearest(position, GLOBAL)
         nodes = np.asarray(shortlist, dtype=np.int64)
-        transition = None
+        transition = carriers = None
         if self._prev is not None:
+            carriers = self._carriers
             predicted, width = self._predicted(odom)
-            _, belief, _ = self._prev
-            proposers = np.argsort(-belief)[:PROPOSALS]
-            near = self.tree.query_ball_point(predicted[proposers], 1.5 * width)
+            belief = self._prev[1]
+            near = self.tree.query_ball_point(predicted, 1.5 * width)
             extra = np.fromiter((j for group in near for j in group), dtype=np.int64)
             nodes = np.unique(np.concatenate([nodes, extra]))
             gap = np.linalg.norm(self.xy[nodes][None, :, :] - predicted[:, None, :], axis=2)
@@ -157,7 +167,6 @@ class SequenceLocalizer:
                                                               * (width / self.spacing) ** 2)
         records = self.store.verify[nodes]
         distance = self.verifier.distances(record, records)
-        heading = self.verifier.headings_rad(record, records)
         like = likelihood(distance)
         n = len(self.xy)
         if transition is None:
@@ -166,15 +175,28 @@ class SequenceLocalizer:
             prior = (1.0 - KIDNAP) * (belief @ transition) + KIDNAP / n
         post = prior * like
         post /= post.sum()
+        # the nodes that carry the belief on, and the headings the motion model needs there
+        order = np.argsort(-post, kind="stable")
+        keep = order[: min(PROPOSALS, int(np.searchsorted(np.cumsum(post[order]), 1 - PRUNE)) + 1)]
+        keep = np.union1d(keep, order[: self.k])
+        heading = np.full(len(nodes), np.nan)
+        heading[keep] = self.verifier.headings_rad(record, records[keep])
         if self.history is not None:
             self.history.append(_Frame(stamp_ns, nodes, distance, heading, like, transition,
-                                       post))
-        self._prev, self._prev_odom = (nodes, post, heading), odom
-        return self._estimate(stamp_ns, nodes, post, distance, heading)
+                                       carriers, post, record))
+        carried = post[keep] / post[keep].sum()
+        self._prev, self._prev_odom = (nodes[keep], carried, heading[keep]), odom
+        self._carriers = keep
+        return self._estimate(stamp_ns, nodes, post, distance, heading, record)
 
     def _estimate(self, stamp_ns: int, nodes: np.ndarray, post: np.ndarray,
-                  distance: np.ndarray, heading: np.ndarray) -> SequenceEstimate:
+                  distance: np.ndarray, heading: np.ndarray,
+                  record: np.ndarray) -> SequenceEstimate:
         order = np.argsort(-post, kind="stable")
+        missing = [i for i in order[: self.k] if not np.isfinite(heading[i])]
+        if missing:  # the smoother may rank first a node the filter did not carry
+            heading = heading.copy()
+            heading[missing] = self.verifier.headings_rad(record, self.store.verify[nodes[missing]])
         stamps = self.store.stamps_ns
         candidates = tuple(
             Candidate(rank, int(nodes[i]), int(stamps[nodes[i]]), float(distance[i]),
@@ -202,13 +224,15 @@ def smooth(localizer: SequenceLocalizer) -> list[SequenceEstimate]:
     for t in range(len(frames) - 1, 0, -1):
         nxt = frames[t]
         message = nxt.likelihood * backward[0]
-        # p(future | node i at t-1) = sum_j p(j | i) e_j beta_j, with the filter's moves
-        b = (1.0 - KIDNAP) * (nxt.transition @ message) + KIDNAP / n * message.sum()
+        # p(future | node i at t-1) = sum_j p(j | i) e_j beta_j, with the filter's moves: the
+        # jump anywhere from every node, the motion model from the nodes that carried it
+        b = np.full(len(frames[t - 1].nodes), KIDNAP / n * message.sum())
+        b[nxt.carriers] += (1.0 - KIDNAP) * (nxt.transition @ message)
         backward.insert(0, b / b.max())
     out = []
     for frame, beta in zip(frames, backward):
         post = frame.forward * beta
         post /= post.sum()
         out.append(localizer._estimate(frame.stamp_ns, frame.nodes, post, frame.distance,
-                                       frame.heading))
+                                       frame.heading, frame.record))
     return out

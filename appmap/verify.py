@@ -84,10 +84,10 @@ class SpectralVerifier:
     def cross(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """(harmonics - 1, rows) query record, (m, harmonics - 1, rows) records ->
         (m, harmonics - 1) cross-spectra ``sum_rows q conj(r)``."""
-        q = np.asarray(query, dtype=np.complex64)
-        # per harmonic h: conj(r[:, h, :]) @ q[h, :], as one batched product over harmonics
-        c = np.asarray(candidates, dtype=np.complex64).transpose(1, 0, 2)  # (h, m, rows)
-        return np.matmul(np.conj(c), q[:, :, None])[:, :, 0].T
+        q = np.conj(np.asarray(query, dtype=np.complex64))
+        # sum_r q conj(r) = conj(sum_r r conj(q)); einsum's BLAS path needs r as stored
+        return np.conj(np.einsum("mhr,hr->mh", np.asarray(candidates, dtype=np.complex64), q,
+                                 optimize=True))
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:
