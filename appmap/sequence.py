@@ -17,9 +17,15 @@ robot stands nearest to; the belief over the nodes is carried from frame to fram
   prediction, as wide as the map's typical node spacing (a belief over nodes is no sharper),
   divided by the Gaussian's mass over the nodes it covers (``2 pi (width / spacing)^2`` at the
   map's node density), so that each earlier node hands on its belief whole.
-  Without odometry, or on a map without node headings: a random walk, twice as wide.  Every
-  transition mixes in a jump to anywhere on the map with prior :data:`KIDNAP` (the robot may
-  have been carried elsewhere), which is also what lets it start from no known place.
+  Without odometry, or on a map without node headings: a random walk, twice as wide.
+* **Lost or kidnapped.**  Every transition mixes in a jump, with probability ``jump``, to the
+  frame's candidates alike (sensor resetting: a robot carried elsewhere reappears where the
+  frame looks like the map, Lenser and Veloso 2000).  ``jump`` is at least :data:`KIDNAP` and
+  rises when the motion model's prediction explains the frames worse than it has so far
+  (augmented Monte Carlo localization, Thrun, Burgard and Fox 2005, 8.3.5): with ``fit`` the
+  expected likelihood of the frame under the prediction, ``jump = max(KIDNAP, 1 -
+  fast / slow)`` for a fast and a slow running mean of ``fit``.  The first frame has no
+  prediction: the belief starts from the frame alone (global localization).
 * **Measurement model.**  The verified distance ``d`` (:mod:`appmap.verify`) as a likelihood
   ``exp(-(d - d_min) / tau)``, ``d_min`` the frame's best and ``tau`` a third of the spread
   from the best to the median candidate: calibrated per frame, so that what another light or
@@ -44,8 +50,10 @@ from appmap.verify import SpectralVerifier
 __all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "likelihood", "KIDNAP",
            "PROPOSALS", "PRUNE", "GLOBAL"]
 
-#: Prior probability per frame that the robot was carried anywhere on the map.
+#: Least probability per frame that the robot was carried elsewhere.
 KIDNAP = 1e-3
+#: Weights of the fast and slow running means of the prediction's fit (augmented MCL).
+FAST, SLOW = 0.5, 0.05
 #: Most earlier nodes that carry the belief to the next frame.
 PROPOSALS = 20
 #: Belief left behind when the earlier nodes carry it (the smallest set holding the rest).
@@ -87,6 +95,7 @@ class _Frame:
     likelihood: np.ndarray   # (m,)
     transition: np.ndarray | None  # (c, m) from the previous frame's carrying nodes
     carriers: np.ndarray | None    # (c,) their indices among the previous frame's nodes
+    jump: float                    # the probability of a jump into this frame
     forward: np.ndarray      # (m,) filtered belief
     record: np.ndarray = field(repr=False)
 
@@ -137,6 +146,7 @@ class SequenceLocalizer:
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # nodes, belief, heading
         self._prev_odom: Pose2D | None = None
         self._carriers: np.ndarray | None = None
+        self._fit: tuple[float, float] | None = None  # fast and slow means of the fit
 
     def _predicted(self, odom: Pose2D | None) -> tuple[np.ndarray, float]:
         """Predicted positions of the earlier candidates, and the transition width."""
@@ -168,11 +178,18 @@ class SequenceLocalizer:
         records = self.store.verify[nodes]
         distance = self.verifier.distances(record, records)
         like = likelihood(distance)
-        n = len(self.xy)
+        jump = 1.0
         if transition is None:
-            prior = np.full(len(nodes), 1.0 / n)
+            prior = np.full(len(nodes), 1.0 / len(nodes))
         else:
-            prior = (1.0 - KIDNAP) * (belief @ transition) + KIDNAP / n
+            moved = belief @ transition
+            fit = float(moved @ like / max(moved.sum(), 1e-300))
+            fast, slow = self._fit or (fit, fit)
+            fast += FAST * (fit - fast)
+            slow += SLOW * (fit - slow)
+            self._fit = (fast, slow)
+            jump = min(max(KIDNAP, 1.0 - fast / slow if slow > 0 else 1.0), 1.0)
+            prior = (1.0 - jump) * moved + jump / len(nodes)
         post = prior * like
         post /= post.sum()
         # the nodes that carry the belief on, and the headings the motion model needs there
@@ -183,7 +200,7 @@ class SequenceLocalizer:
         heading[keep] = self.verifier.headings_rad(record, records[keep])
         if self.history is not None:
             self.history.append(_Frame(stamp_ns, nodes, distance, heading, like, transition,
-                                       carriers, post, record))
+                                       carriers, jump, post, record))
         carried = post[keep] / post[keep].sum()
         self._prev, self._prev_odom = (nodes[keep], carried, heading[keep]), odom
         self._carriers = keep
@@ -219,15 +236,14 @@ def smooth(localizer: SequenceLocalizer) -> list[SequenceEstimate]:
     frames = localizer.history
     if frames is None:
         raise ValueError("the localizer kept no history: make it with keep_history=True")
-    n = len(localizer.xy)
     backward = [np.ones(len(frames[-1].nodes))] if frames else []
     for t in range(len(frames) - 1, 0, -1):
         nxt = frames[t]
         message = nxt.likelihood * backward[0]
         # p(future | node i at t-1) = sum_j p(j | i) e_j beta_j, with the filter's moves: the
         # jump anywhere from every node, the motion model from the nodes that carried it
-        b = np.full(len(frames[t - 1].nodes), KIDNAP / n * message.sum())
-        b[nxt.carriers] += (1.0 - KIDNAP) * (nxt.transition @ message)
+        b = np.full(len(frames[t - 1].nodes), nxt.jump / len(nxt.nodes) * message.sum())
+        b[nxt.carriers] += (1.0 - nxt.jump) * (nxt.transition @ message)
         backward.insert(0, b / b.max())
     out = []
     for frame, beta in zip(frames, backward):
