@@ -127,7 +127,7 @@ def topic_options(func: Callable[..., Any]) -> Callable[..., Any]:
 def _camera(camera_file: str | None):
     if camera_file is None:
         return None
-    from appmap.camera import load_camera_file
+    from appmap.image.camera import load_camera_file
     return load_camera_file(camera_file)
 
 
@@ -151,7 +151,7 @@ def main(verbose: int) -> None:
 @handle_errors
 def info(log_path: str) -> None:
     """Topics, types, counts, duration and camera model of a log."""
-    from appmap.loginfo import describe_log
+    from appmap.log.info import describe_log
     click.echo(describe_log(log_path))
 
 
@@ -356,7 +356,7 @@ def _camera_from_flags(camera_file: str | None, projection: str | None, shape: t
                        elevation_min: float | None, elevation_max: float | None,
                        center: tuple[float, float] | None, radius_inner: float | None,
                        radius_outer: float | None):
-    from appmap.camera import CameraModel, load_camera_file
+    from appmap.image.camera import CameraModel, load_camera_file
     if camera_file:
         return load_camera_file(camera_file)
     if projection is None:
@@ -564,7 +564,7 @@ def evaluate(config_path: str, output: str, scheduler: str | None, workers: int 
 def recover(in_path: str, output: str) -> None:
     """Rewrite the readable part of a damaged log (crash, truncation) as a valid log."""
     check_writable(output, "log")
-    from appmap.recover import recover_log
+    from appmap.log.recover import recover_log
     kept, damage = recover_log(in_path, output)
     click.echo(f"wrote {output}: {kept} messages kept" + (f"; {damage}" if damage else ""),
                err=True)

@@ -7,7 +7,7 @@ Example file (every key optional)::
     cols = 256
 
     [filter]
-    preset = "contrast"      # see appmap.filters.FILTERS
+    preset = "contrast"      # see appmap.image.filters.FILTERS
 
     [descriptor]
     name = "fourier"         # fourier | pca | gist
@@ -37,9 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from appmap.errors import ConfigError
-from appmap.filters import DEFAULT_FILTER, FILTERS
+from appmap.image.filters import DEFAULT_FILTER, FILTERS
 from appmap.mapping.params import MapParams
-from appmap.unwarp import WorkingSize
+from appmap.image.unwarp import WorkingSize
 from appmap.verify import HARMONICS
 
 __all__ = ["ProcessConfig", "load_config", "DEFAULT_FILTER"]

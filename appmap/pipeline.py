@@ -17,16 +17,16 @@ import time
 
 import numpy as np
 
-from appmap.camera import CameraModel
+from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
-from appmap.filters import make_filter
+from appmap.image.filters import make_filter
 from appmap.localize import DescriptorStore, Localizer
 from appmap.mapfile import MapData
 from appmap.mapping import TopologicalMap
 from appmap.records import Frame, Pose2D
 from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
-from appmap.unwarp import Unwarper
+from appmap.image.unwarp import Unwarper
 from appmap.verify import SpectralVerifier
 
 __all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]

@@ -17,14 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from appmap.camera import CameraModel
+from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError, MapFileError
 from appmap.mapfile import MapData, is_map_file, load_map
 from appmap.pipeline import Pipeline, Preprocessor
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 from appmap.sinks import FrameResult, NullSink, Sink, Summary
 
 __all__ = [

@@ -26,7 +26,7 @@ import scipy.ndimage  # noqa: E402
 from appmap.descriptors.fourier import FourierParams, FourierSignature  # noqa: E402
 from appmap.descriptors.gist import GistGabor, GistParams, lear_gist  # noqa: E402
 from appmap.descriptors.pca import PCAParams, RotationalPCA  # noqa: E402
-from appmap.homomorphic import PRESETS, HomomorphicFilter  # noqa: E402
+from appmap.image.homomorphic import PRESETS, HomomorphicFilter  # noqa: E402
 
 ROWS, COLS = 56, 256
 

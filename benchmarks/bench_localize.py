@@ -58,7 +58,7 @@ def fourier_signatures(log: Path, cache: Path) -> tuple[np.ndarray, np.ndarray]:
     from appmap.config import load_config
     from appmap.descriptors.fourier import FourierSignature
     from appmap.pipeline import Preprocessor
-    from appmap.replay import Replay
+    from appmap.log.replay import Replay
 
     config = load_config()
     replay = Replay(log)

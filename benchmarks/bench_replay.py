@@ -15,7 +15,7 @@ Each run is a fresh child process (one thread for BLAS, OpenMP and OpenCV) that 
 Besides mapping runs (the default pipeline: every frame becomes a map node) it times a run
 localizing against a fixed map made from the same log (no map insertions), which bounds what
 the stages other than mapping cost, and it times reading the log alone (MCAP chunks, CDR,
-pixels) with the rosbags deserializer against the fast path of ``appmap.mcaplog``.
+pixels) with the rosbags deserializer against the fast path of ``appmap.log.ros``.
 """
 
 from __future__ import annotations
@@ -159,26 +159,27 @@ def _best(runs: list[dict]) -> dict:
 def reading_rates(log: Path, repeat: int) -> dict[str, float]:
     """The log alone: ms per frame of the Replay iteration, the first pass (s), and the CDR
     decoding of one Image and of one pose message (rosbags; the fast path for poses)."""
-    from appmap import mcaplog
-    from appmap.replay import Replay
+    from appmap.log import ros
+    from appmap.log.scan import LogScanner
+    from appmap.log.replay import Replay
     from run_all import best_of
 
     replay = Replay(log)
     n = len(replay)
     iterate = best_of(lambda: sum(1 for _ in replay), repeat) / n
     opened = best_of(lambda: Replay(log), repeat)
-    scanner = mcaplog.LogScanner(log)
+    scanner = LogScanner(log)
     images, poses = [], []
     for channel, _, _, data in scanner.messages():
-        if channel.msgtype == mcaplog.IMAGE:
+        if channel.msgtype == ros.IMAGE:
             images.append(data)
-        elif channel.msgtype in (mcaplog.ODOMETRY, mcaplog.POSE_STAMPED):
+        elif channel.msgtype in (ros.ODOMETRY, ros.POSE_STAMPED):
             poses.append((channel.msgtype, data))
     images, poses = images[:500], poses[:1000]
-    rosbags = best_of(lambda: [mcaplog.decode(mcaplog.IMAGE, d) for d in images], repeat)
-    pose_slow = best_of(lambda: [mcaplog.pose_of(t, mcaplog.decode(t, d)) for t, d in poses],
+    rosbags = best_of(lambda: [ros.decode(ros.IMAGE, d) for d in images], repeat)
+    pose_slow = best_of(lambda: [ros.pose_of(t, ros.decode(t, d)) for t, d in poses],
                         repeat)
-    pose_fast = best_of(lambda: [mcaplog.decode_pose(t, d) for t, d in poses], repeat)
+    pose_fast = best_of(lambda: [ros.decode_pose(t, d) for t, d in poses], repeat)
     return {"iterate_ms": 1e3 * iterate, "open_s": opened,
             "cdr_image_ms": 1e3 * rosbags / len(images),
             "pose_rosbags_us": 1e6 * pose_slow / len(poses),
@@ -227,7 +228,7 @@ def measure(cache: Path = DEFAULT_CACHE, repeat: int = 3, log: Path | None = Non
     out(f"\nReading the log alone: {reading['iterate_ms']:.3f} ms/frame (Replay iteration), "
         f"first pass (Replay()) {reading['open_s']:.3f} s; CDR decoding of one Image message "
         f"(rosbags) {reading['cdr_image_ms']:.3f} ms; of one pose message: rosbags "
-        f"{reading['pose_rosbags_us']:.1f} us, appmap.mcaplog.decode_pose "
+        f"{reading['pose_rosbags_us']:.1f} us, appmap.log.ros.decode_pose "
         f"{reading['pose_fast_us']:.1f} us")
 
     rows = []

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from appmap.descriptors.fourier import FourierSignature
-from appmap.homomorphic import PRESETS, HomomorphicFilter, HomomorphicParams, Normalisation
-from appmap.replay import Replay
-from appmap.unwarp import Unwarper
+from appmap.image.homomorphic import PRESETS, HomomorphicFilter, HomomorphicParams, Normalisation
+from appmap.log.replay import Replay
+from appmap.image.unwarp import Unwarper
 
 CANDIDATES: dict[str, HomomorphicParams] = {
     **{f"preset {name}": p for name, p in PRESETS.items()},

@@ -310,7 +310,7 @@ def descriptors_section(repeat: int, quick: bool, out) -> list[Measurement]:
     from appmap.descriptors.fourier import FourierParams, FourierSignature
     from appmap.descriptors.gist import GistGabor, GistParams
     from appmap.descriptors.pca import PCAParams, RotationalPCA
-    from appmap.homomorphic import PRESETS, HomomorphicFilter
+    from appmap.image.homomorphic import PRESETS, HomomorphicFilter
 
     base = smooth_panoramas(746)
     many = np.concatenate([base] * (2 if quick else 8))  # 5,968 panoramas

@@ -7,7 +7,7 @@ Three threads share the work:
   frame is dropped and counted. For a file source (nothing is lost by waiting) it waits for
   room instead.
 - the *writer* thread takes frames off the queue, converts them (equirectangular to panorama,
-  JPEG/PNG), writes them with :class:`appmap.mcaplog.LogWriter` (each message flushed, so a
+  JPEG/PNG), writes them with :class:`appmap.log.writer.LogWriter` (each message flushed, so a
   killed recorder leaves every complete chunk readable) and writes the odometry pose at each
   frame's stamp.
 - the calling (main) thread installs SIGINT/SIGTERM handlers that only set a stop flag, calls
@@ -35,10 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from appmap.camera import METADATA_NAME, CameraModel
+from appmap.image.camera import METADATA_NAME, CameraModel
 from appmap.errors import AppmapError
-from appmap.imagecodec import FrameDecodeError, encode_compressed
-from appmap.mcaplog import LogWriter
+from appmap.image.codec import FrameDecodeError, encode_compressed
+from appmap.log.writer import LogWriter
 from recorders.drivers import FrameSource, OdometrySource
 from recorders.equirect import EquirectConverter
 from recorders.errors import CameraLost, RecorderError
@@ -521,7 +521,8 @@ def record_camera(source: FrameSource, output: str | Path, camera: CameraModel |
 
 def _readable_frames(path: Path) -> int:
     """Frames in the complete chunks of a log that could not be finished."""
-    from appmap.mcaplog import COMPRESSED_IMAGE, IMAGE, LogScanner
+    from appmap.log.ros import COMPRESSED_IMAGE, IMAGE
+    from appmap.log.scan import LogScanner
     try:
         scanner = LogScanner(path)
         return sum(1 for channel, *_ in scanner.messages()

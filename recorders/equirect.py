@@ -25,7 +25,7 @@ import math
 import cv2
 import numpy as np
 
-from appmap.camera import CameraModel
+from appmap.image.camera import CameraModel
 from recorders.errors import RecorderError
 
 __all__ = ["EquirectConverter"]

@@ -18,8 +18,8 @@ Frames are written as ``sensor_msgs/msg/Image`` (or CompressedImage when asked) 
 optionally ``nav_msgs/msg/Odometry`` equal to the truth (noise-free). Stamps are the CSV's
 times when given, else ``start_ns + i * period_s``. Unreadable or wrongly sized image files are
 skipped and counted with a warning; they never stop the import. An image's size is read from
-its file header before it is decoded (:func:`appmap.imagecodec.image_file_size`), so that a
-file of another size, or one over ``appmap.camera.MAX_FRAME_PIXELS``, is never decoded.
+its file header before it is decoded (:func:`appmap.image.codec.image_file_size`), so that a
+file of another size, or one over ``appmap.image.camera.MAX_FRAME_PIXELS``, is never decoded.
 """
 
 from __future__ import annotations
@@ -35,10 +35,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from appmap.camera import METADATA_NAME, CameraModel
+from appmap.image.camera import METADATA_NAME, CameraModel
 from appmap.errors import AppmapError
-from appmap.imagecodec import check_pixels, encode_compressed, image_file_size
-from appmap.mcaplog import LogWriter
+from appmap.image.codec import check_pixels, encode_compressed, image_file_size
+from appmap.log.writer import LogWriter
 from appmap.records import Pose2D
 from recorders.errors import RecorderError
 

@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from appmap.camera import MAX_FRAME_PIXELS
-from appmap.imagecodec import image_file_size
+from appmap.image.camera import MAX_FRAME_PIXELS
+from appmap.image.codec import image_file_size
 from recorders.errors import RecorderError
 
 __all__ = ["find_mirror", "format_camera_toml", "read_frame"]

@@ -11,8 +11,8 @@ import pytest
 
 os.environ.setdefault("CI", "1")  # keeps Rerun's analytics off in tests
 
-from appmap.camera import METADATA_NAME, CameraModel  # noqa: E402
-from appmap.mcaplog import LogWriter  # noqa: E402
+from appmap.image.camera import METADATA_NAME, CameraModel  # noqa: E402
+from appmap.log.writer import LogWriter  # noqa: E402
 from appmap.records import Pose2D  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

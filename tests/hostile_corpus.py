@@ -18,8 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from appmap.camera import METADATA_NAME, CameraModel
-from appmap.mcaplog import LogWriter
+from appmap.image.camera import METADATA_NAME, CameraModel
+from appmap.log.writer import LogWriter
 from appmap.records import Pose2D
 
 __all__ = ["BOMB_CAMERA", "png_zeros", "jpeg_claiming", "donut", "bomb_log", "lying_cdr_log",
@@ -164,12 +164,11 @@ def lying_cdr_log(path: Path, good: int = 3) -> Path:
     """``good`` healthy PNG frames, each followed by CompressedImage messages whose frame_id,
     format or data length prefix claims 2^32 - 1 bytes, and an Odometry whose child_frame_id
     does."""
-    from appmap import mcaplog
-    topic = mcaplog.DEFAULT_TOPICS[mcaplog.COMPRESSED_IMAGE]
+    from appmap.log import ros
+    topic = ros.DEFAULT_TOPICS[ros.COMPRESSED_IMAGE]
     ok, png = cv2.imencode(".png", donut(seed=0))
-    msg = mcaplog.ros_type(mcaplog.COMPRESSED_IMAGE)(
-        header=mcaplog._header(0, "camera"), format="png", data=np.frombuffer(png, np.uint8))
-    healthy = bytes(mcaplog._TYPESTORE.serialize_cdr(msg, mcaplog.COMPRESSED_IMAGE))
+    healthy = ros.serialize(ros.compressed_image_message(0, png.tobytes(), "png"),
+                            ros.COMPRESSED_IMAGE)
     with LogWriter(path) as writer:
         writer.add_metadata(METADATA_NAME, BOMB_CAMERA.to_metadata())
         stamp = 1_000_000_000
@@ -180,30 +179,19 @@ def lying_cdr_log(path: Path, good: int = 3) -> Path:
                 stamp += 10_000_000
                 bad = bytearray(healthy)
                 struct.pack_into("<I", bad, offset, 0xFFFFFFFF)
-                writer.write_raw(writer.channel_id(topic, mcaplog.COMPRESSED_IMAGE), stamp,
+                writer.write_raw(writer.channel_id(topic, ros.COMPRESSED_IMAGE), stamp,
                                  bytes(bad))
             odom = bytearray(_odometry_cdr(stamp))
             struct.pack_into("<I", odom, _cdr_length_offsets(bytes(odom), 1)[1], 0x7FFFFFFF)
-            writer.write_raw(writer.channel_id(mcaplog.DEFAULT_TOPICS[mcaplog.ODOMETRY],
-                                               mcaplog.ODOMETRY), stamp, bytes(odom))
+            writer.write_raw(writer.channel_id(ros.DEFAULT_TOPICS[ros.ODOMETRY], ros.ODOMETRY),
+                             stamp, bytes(odom))
             stamp += 100_000_000
     return path
 
 
 def _odometry_cdr(stamp: int) -> bytes:
-    from appmap import mcaplog
-    T = mcaplog.ros_type
-    zero = T("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0)
-    pose = T("geometry_msgs/msg/Pose")(
-        position=T("geometry_msgs/msg/Point")(x=0.0, y=0.0, z=0.0),
-        orientation=T("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0))
-    msg = T(mcaplog.ODOMETRY)(
-        header=mcaplog._header(stamp, "odom"), child_frame_id="base_link",
-        pose=T("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=np.zeros(36)),
-        twist=T("geometry_msgs/msg/TwistWithCovariance")(
-            twist=T("geometry_msgs/msg/Twist")(linear=zero, angular=zero),
-            covariance=np.zeros(36)))
-    return bytes(mcaplog._TYPESTORE.serialize_cdr(msg, mcaplog.ODOMETRY))
+    from appmap.log import ros
+    return ros.serialize(ros.odometry_message(stamp, Pose2D(0.0, 0.0, 0.0)), ros.ODOMETRY)
 
 
 def many_channels_log(path: Path, channels: int, schemas: int = 0) -> Path:
@@ -212,8 +200,8 @@ def many_channels_log(path: Path, channels: int, schemas: int = 0) -> Path:
     from mcap.writer import Writer
     bomb_log(path, frames=3, good_every=1)
     frames = path.read_bytes()
-    from appmap import mcaplog
-    scanner = mcaplog.LogScanner(path)
+    from appmap.log.scan import LogScanner
+    scanner = LogScanner(path)
     kept = [(ch.topic, ch.msgtype, log_time, data)
             for ch, log_time, _, data in scanner.messages()]
     with path.open("wb") as fh:

@@ -14,9 +14,9 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from appmap.mapfile import load_map
-from appmap.mcaplog import LogWriter
+from appmap.log.writer import LogWriter
 from appmap.records import Pose2D
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 from tests.conftest import DATA, angle_errors_deg, heading_arrows, map_rotation, rerun_cli
 
 OFFICE = DATA / "office.mcap"

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 from tests.conftest import DATA, smooth_panorama
 from tests.test_cli import appmap
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
-from appmap.contrast import EPS, LocalContrast, local_contrast
-from appmap.filters import FILTERS, make_filter
+from appmap.image.contrast import EPS, LocalContrast, local_contrast
+from appmap.image.filters import FILTERS, make_filter
 
 ROWS, COLS = 56, 256
 

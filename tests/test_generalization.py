@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from appmap.camera import CameraModel
+from appmap.image.camera import CameraModel
 from appmap.errors import ConfigError
 from appmap.evaluation.generalization import run_generalization, score_rank1
 from appmap.evaluation.perturb import parse_perturbation, perturb_frame, perturb_log
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dataclasses import replace
+
 from appmap.errors import ConfigError
-from appmap.homomorphic import (
+from appmap.image.homomorphic import (
     PAPER,
     PRESETS,
     ROBUST,
@@ -71,21 +73,18 @@ def test_smooth_illumination_is_attenuated(strength: float) -> None:
     assert after < 0.75 * before, (before, after)
 
 
-@pytest.mark.parametrize("normalisation", ["minmax", "log-zscore"])
-def test_global_gain_removed_by_normalisation(normalisation: str) -> None:
+@pytest.mark.parametrize("normalisation", [Normalisation.MINMAX, Normalisation.LOG_ZSCORE])
+def test_global_gain_removed_by_normalisation(normalisation: Normalisation) -> None:
     images = scene(1)[0]
-    params = HomomorphicParams.from_dict({"preset": "robust", "normalisation": normalisation})
+    params = replace(ROBUST, normalisation=normalisation)
     filt = HomomorphicFilter(params, (ROWS, COLS))
     # ln(eps + g f) is not exactly ln g + ln f; keep eps negligible for this check.
-    filt_tiny_eps = HomomorphicFilter(
-        HomomorphicParams.from_dict({"preset": "robust", "eps": 1e-6,
-                                     "normalisation": normalisation}), (ROWS, COLS)
-    )
+    filt_tiny_eps = HomomorphicFilter(replace(params, eps=1e-6), (ROWS, COLS))
     np.testing.assert_allclose(
         filt_tiny_eps.apply(0.5 * images), filt_tiny_eps.apply(images), atol=1e-4
     )
     out = filt.apply(images)
-    if normalisation == "minmax":
+    if normalisation is Normalisation.MINMAX:
         assert out.min() == pytest.approx(0.0) and out.max() == pytest.approx(1.0)
     else:
         assert out.mean() == pytest.approx(0.0, abs=1e-5) and out.std() == pytest.approx(1.0)
@@ -94,7 +93,7 @@ def test_global_gain_removed_by_normalisation(normalisation: str) -> None:
 @pytest.mark.parametrize("vertical", list(VerticalBoundary))
 @pytest.mark.parametrize("shift", [1, 17, -40])
 def test_roll_commutes(vertical: VerticalBoundary, shift: int) -> None:
-    params = HomomorphicParams.from_dict({"preset": "robust", "vertical": vertical.value})
+    params = replace(ROBUST, vertical=vertical)
     filt = HomomorphicFilter(params, (ROWS, COLS))
     images = scene(2, seed=1)
     np.testing.assert_allclose(
@@ -108,9 +107,11 @@ def test_mirror_avoids_top_bottom_wrap() -> None:
     """A bright top half and a dark bottom: the periodic DFT leaks the top into the last row."""
     image = np.full((ROWS, COLS), 0.1, np.float32)
     image[: ROWS // 2] = 0.9
-    params = dict(d0=3.0, n=2, alpha_h=1.5, alpha_l=0.5, normalisation="none")
-    mirror = homomorphic_filter(image, HomomorphicParams(vertical="mirror", **params))
-    periodic = homomorphic_filter(image, HomomorphicParams(vertical="periodic", **params))
+    params = dict(d0=3.0, n=2, alpha_h=1.5, alpha_l=0.5, normalisation=Normalisation.NONE)
+    mirror = homomorphic_filter(image, HomomorphicParams(vertical=VerticalBoundary.MIRROR,
+                                                         **params))
+    periodic = homomorphic_filter(image, HomomorphicParams(vertical=VerticalBoundary.PERIODIC,
+                                                           **params))
     # The last row sits far from the edge in the scene; only the wrap puts an edge next to it.
     assert abs(mirror[-1].mean() - mirror[-3].mean()) < abs(periodic[-1].mean() - periodic[-3].mean())
 
@@ -132,10 +133,6 @@ def test_batch_and_single_agree() -> None:
 
 
 def test_params_validation() -> None:
-    with pytest.raises(ConfigError, match="valid keys"):
-        HomomorphicParams.from_dict({"cutoff": 3})
-    with pytest.raises(ConfigError, match="preset"):
-        HomomorphicParams.from_dict({"preset": "bright"})
     with pytest.raises(ConfigError):
         HomomorphicParams(d0=0.0)
     with pytest.raises(ConfigError, match="VerticalBoundary"):
@@ -149,7 +146,7 @@ def night_filter(name: str) -> HomomorphicFilter:
     # ln(eps + g f) is not exactly ln g + ln f; keep eps negligible for the gain check.
     params = PRESETS[name]
     if params.enabled:
-        params = HomomorphicParams.from_dict({"preset": name, "eps": 1e-6})
+        params = replace(params, eps=1e-6)
     return HomomorphicFilter(params, (ROWS, COLS))
 
 

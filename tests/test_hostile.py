@@ -21,12 +21,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.writer import CompressionType
 
-from appmap import mcaplog
-from appmap.camera import METADATA_NAME, CameraModel
+from appmap.image.camera import METADATA_NAME, CameraModel
 from appmap.errors import AppmapError, CameraModelError
-from appmap.imagecodec import FrameDecodeError, decode_compressed, image_file_size, image_size
+from appmap.image.codec import FrameDecodeError, decode_compressed, image_file_size, image_size
 from appmap.records import Pose2D
-from appmap.replay import Replay
+from appmap.log import ros
+from appmap.log.damage import Limits
+from appmap.log.replay import Replay
+from appmap.log.scan import LogScanner
+from appmap.log.writer import LogWriter
 from recorders.folder import import_bielefeld, import_bob, import_folder
 from tests.hostile_corpus import (
     BOMB_CAMERA, bomb_log, donut, jpeg_claiming, lying_cdr_log, lying_chunk_log,
@@ -153,23 +156,20 @@ def test_process_on_a_log_of_bombs_only(tmp_path: Path) -> None:
 
 
 def _raw_image(stamp: int, height: int, width: int, data: bytes) -> object:
-    Image = mcaplog.ros_type(mcaplog.IMAGE)
-    return Image(header=mcaplog._header(stamp, "camera"), height=height, width=width,
-                 encoding="mono8", is_bigendian=0, step=width,
-                 data=np.frombuffer(data, np.uint8))
+    return ros.image_message(stamp, height, width, "mono8", width, data)
 
 
 def test_raw_images_whose_fields_lie_are_skipped(tmp_path: Path) -> None:
     cam = CameraModel.panoramic(56, 256, -45, 25)
     path = tmp_path / "raw.mcap"
     good = np.full((56, 256), 100, np.uint8)
-    topic = mcaplog.DEFAULT_TOPICS[mcaplog.IMAGE]
-    with mcaplog.LogWriter(path) as w:
+    topic = ros.DEFAULT_TOPICS[ros.IMAGE]
+    with LogWriter(path) as w:
         w.add_metadata(METADATA_NAME, cam.to_metadata())
         w.write_image(10, good)
-        w.write_message(topic, mcaplog.IMAGE, 20, _raw_image(20, 100_000, 100_000,
+        w.write_message(topic, ros.IMAGE, 20, _raw_image(20, 100_000, 100_000,
                                                              bytes(14_000)))
-        w.write_message(topic, mcaplog.IMAGE, 30, _raw_image(30, 2**31, 2**31, bytes(100)))
+        w.write_message(topic, ros.IMAGE, 30, _raw_image(30, 2**31, 2**31, bytes(100)))
         w.write_image(40, good)
     replay = Replay(path)
     frames, peak = traced_peak_mb(lambda: list(replay))
@@ -185,7 +185,7 @@ def test_raw_images_whose_fields_lie_are_skipped(tmp_path: Path) -> None:
 def test_a_camera_record_that_lies_is_one_line(rows: str, cols: str, message: str,
                                                tmp_path: Path) -> None:
     path = tmp_path / "camera.mcap"
-    with mcaplog.LogWriter(path) as w:
+    with LogWriter(path) as w:
         w.add_metadata(METADATA_NAME, {"projection": "panoramic", "rows": rows, "cols": cols,
                                        "elevation_min_deg": "-45", "elevation_max_deg": "25"})
         w.write_image(10, np.zeros((56, 256), np.uint8))
@@ -232,10 +232,9 @@ def test_many_channels_and_schemas(tmp_path: Path) -> None:
     assert_one_line_answers(stderr)
 
 
-def test_definitions_past_their_byte_budget(tmp_path: Path, monkeypatch) -> None:
+def test_definitions_past_their_byte_budget(tmp_path: Path) -> None:
     log = many_channels_log(tmp_path / "many.mcap", channels=50)
-    monkeypatch.setattr(mcaplog, "_MAX_DEFINITION_BYTES", 300)
-    scanner = mcaplog.LogScanner(log)
+    scanner = LogScanner(log, limits=Limits(max_definition_bytes=300))
     list(scanner.messages())
     assert 0 < len(scanner.channels) < 53
     assert scanner.damage.refused_definitions == 53 + 4 - len(scanner.channels) - len(
@@ -244,7 +243,7 @@ def test_definitions_past_their_byte_budget(tmp_path: Path, monkeypatch) -> None
 
 def test_huge_metadata_is_not_read(tmp_path: Path) -> None:
     log = metadata_log(tmp_path / "meta.mcap", [8 << 20, 1000])
-    scanner = mcaplog.LogScanner(log)
+    scanner = LogScanner(log)
     _, peak = traced_peak_mb(lambda: list(scanner.messages()))
     assert sorted(scanner.metadata) == [METADATA_NAME, "hostile.1"]
     assert scanner.damage.refused_metadata == 1
@@ -253,10 +252,9 @@ def test_huge_metadata_is_not_read(tmp_path: Path) -> None:
     assert code == 0 and "metadata record(s) ignored" in stderr, stderr
 
 
-def test_metadata_past_the_total_budget(tmp_path: Path, monkeypatch) -> None:
+def test_metadata_past_the_total_budget(tmp_path: Path) -> None:
     log = metadata_log(tmp_path / "meta.mcap", [300_000] * 8)
-    monkeypatch.setattr(mcaplog, "_MAX_METADATA_BYTES", 1 << 20)
-    scanner = mcaplog.LogScanner(log)
+    scanner = LogScanner(log, limits=Limits(max_metadata_bytes=1 << 20))
     list(scanner.messages())
     assert METADATA_NAME in scanner.metadata
     assert len(scanner.metadata) == 1 + 3 and scanner.damage.refused_metadata == 5
@@ -278,18 +276,17 @@ def _big_message_log(path: Path, chunked: bool) -> Path:
 @pytest.mark.parametrize("chunked", [True, False])
 def test_a_message_over_the_limit_is_skipped(chunked: bool, tmp_path: Path) -> None:
     log = _big_message_log(tmp_path / "big.mcap", chunked)
-    scanner = mcaplog.LogScanner(log, max_message_bytes=1 << 20)
+    scanner = LogScanner(log, limits=Limits(max_message_bytes=1 << 20))
     times = [t for _, t, _, _ in scanner.messages()]
     assert times == [10, 12, 13]
     assert scanner.damage.oversized_messages == 1
     assert "1 message(s) over the limit of 1 MiB skipped" in scanner.damage.describe()
-    assert [t for _, t, _, _ in mcaplog.LogScanner(log).messages()] == [10, 11, 12, 13]
+    assert [t for _, t, _, _ in LogScanner(log).messages()] == [10, 11, 12, 13]
 
 
-def test_a_chunk_over_the_limit_is_not_opened(tmp_path: Path, monkeypatch) -> None:
+def test_a_chunk_over_the_limit_is_not_opened(tmp_path: Path) -> None:
     log = _big_message_log(tmp_path / "big.mcap", chunked=True)
-    monkeypatch.setattr(mcaplog, "_CHUNK_SLACK", 0)
-    scanner = mcaplog.LogScanner(log, max_message_bytes=1 << 20)
+    scanner = LogScanner(log, limits=Limits(max_message_bytes=1 << 20, chunk_slack_bytes=0))
     times = [t for _, t, _, _ in scanner.messages()]
     assert times == [10, 12, 13]
     assert scanner.damage.oversized_chunks == 1 and scanner.damage.lost_messages == 1
@@ -303,7 +300,7 @@ def test_a_chunk_that_decompresses_to_more_than_it_says(compression: str,
     its own size, which zstandard would trust; lz4, which has no size): taken as corrupt
     without the 64 MiB, the healthy chunk before it read."""
     log = lying_chunk_log(tmp_path / "chunk.mcap", compression, 1000, 64 << 20)
-    scanner = mcaplog.LogScanner(log)
+    scanner = LogScanner(log)
     times, peak = traced_peak_mb(lambda: [t for _, t, _, _ in scanner.messages()])
     assert times == [10, 11, 12]
     assert scanner.damage.corrupt_chunks == 1
@@ -388,7 +385,7 @@ def _healthy_log(path: Path) -> bytes:
     """A small catadioptric log with uncompressed chunks whose CRCs are zeroed (allowed by the
     specification), so that every field inside a chunk can be mutated and still be read."""
     cam = CameraModel.catadioptric(64, 48, 31.5, 23.5, 4.0, 22.0, -45.0, 25.0)
-    with mcaplog.LogWriter(path, chunk_size=8_000, compression=CompressionType.NONE) as w:
+    with LogWriter(path, chunk_size=8_000, compression=CompressionType.NONE) as w:
         w.add_metadata(METADATA_NAME, cam.to_metadata())
         for i in range(6):
             stamp = 1_000_000_000 + i * 100_000_000

@@ -61,7 +61,7 @@ def test_map_with_odometry_beats_dead_reckoning(log_name, hall_log):
 def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
     """Where closures can be verified (hall) the map is better than the odometry; where none
     can (office, see above) it is the odometry: never worse."""
-    from appmap.replay import Replay
+    from appmap.log.replay import Replay
     for log, floor, verified in ((OFFICE, 0.005, False), (hall_log, 0.0015, True)):
         replay = Replay(log)
         odom = np.array([f.odom.xy for f in replay])
@@ -77,7 +77,7 @@ def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
 
 def _mapped_and_dead_reckoning(log):
     """Map quality with odometry and that of the log's odometry alone."""
-    from appmap.replay import Replay
+    from appmap.log.replay import Replay
     replay = Replay(log)
     odom = np.array([f.odom.xy for f in replay])
     truth = np.array([(f.truth.x, f.truth.y) for f in replay])

@@ -19,11 +19,12 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 from rosbags.highlevel import AnyReader
 
-from appmap import mcaplog
-from appmap.camera import CameraModel
+from appmap.image.camera import CameraModel
 from appmap.errors import LogError
 from appmap.records import Pose2D
-from appmap.replay import Replay
+from appmap.log.replay import Replay
+from appmap.log.scan import LogScanner
+from appmap.log.writer import LogWriter
 from tests.conftest import rerun_cli, smooth_panorama, write_log
 
 RERUN = rerun_cli()
@@ -61,7 +62,7 @@ def test_rerun_mcap_check_accepts_log(tiny_log: Path) -> None:
 
 
 def test_channel_metadata_has_rosbag2_keys(tiny_log: Path) -> None:
-    scanner = mcaplog.LogScanner(tiny_log)
+    scanner = LogScanner(tiny_log)
     list(scanner.messages())
     for raw in scanner.raw_channels.values():
         assert {"offered_qos_profiles", "topic_type_hash"} <= set(raw.metadata)
@@ -114,18 +115,18 @@ def test_not_a_log(tmp_path: Path, content: bytes, message: str) -> None:
 
 def test_log_without_images_lists_topics(tmp_path: Path) -> None:
     path = tmp_path / "odom.mcap"
-    with mcaplog.LogWriter(path) as w:
+    with LogWriter(path) as w:
         w.write_odometry(1, Pose2D(0, 0, 0), with_tf=False)
     with pytest.raises(LogError, match=r"no camera frames.*/odom \(nav_msgs/msg/Odometry"):
         Replay(path)
 
 
 def test_compressed_frames_and_topic_discovery_by_type(tmp_path: Path) -> None:
-    from appmap.imagecodec import encode_compressed
+    from appmap.image.codec import encode_compressed
     path = tmp_path / "c.mcap"
     cam = CameraModel.panoramic(56, 256, -45, 25)
     images = [np.stack([smooth_panorama(seed=i)] * 3, axis=-1) for i in range(3)]
-    with mcaplog.LogWriter(path) as w:
+    with LogWriter(path) as w:
         w.add_metadata("appmap.camera", cam.to_metadata())
         for i, img in enumerate(images):
             w.write_compressed_image(10 + i, encode_compressed(img, "png"), "png",
@@ -182,10 +183,10 @@ def damage_source(tmp_path_factory) -> DamageSource:
     return DamageSource(data, chunks)
 
 
-def _scan(tmp_path: Path, data: bytes | bytearray) -> mcaplog.LogScanner:
+def _scan(tmp_path: Path, data: bytes | bytearray) -> LogScanner:
     path = tmp_path / "damaged.mcap"
     path.write_bytes(bytes(data))
-    scanner = mcaplog.LogScanner(path)
+    scanner = LogScanner(path)
     scanner.got = [(c.id, t, d) for c, t, _, d in scanner.messages()]
     return scanner
 
@@ -201,7 +202,7 @@ def _cut(src: DamageSource, data: bytearray, cut: bool) -> bytearray:
     return data[: src.chunks[-2].offset + 5000] if cut else data
 
 
-def _check_rest(scanner: mcaplog.LogScanner, cut: bool) -> None:
+def _check_rest(scanner: LogScanner, cut: bool) -> None:
     assert scanner.complete == (not cut)
     assert scanner.damage.truncated == cut
     assert "\n" not in scanner.damage.describe()

@@ -12,10 +12,10 @@ import cv2
 import numpy as np
 import pytest
 
-from appmap.camera import CameraModel, Projection, load_camera_file
-from appmap.mcaplog import LogScanner
+from appmap.image.camera import CameraModel, Projection, load_camera_file
+from appmap.log.scan import LogScanner
 from appmap.records import Pose2D
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 from recorders.capture import RECORDING_METADATA, StopReason, record_camera
 from recorders.drivers import (
     FrameSource, OdometrySource, driver_names, load_driver, load_odometry, open_odometry,

@@ -22,10 +22,11 @@ import pytest
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from appmap.camera import CameraModel
-from appmap.mcaplog import IMAGE, LogScanner
-from appmap.recover import recover_log
-from appmap.replay import Replay
+from appmap.image.camera import CameraModel
+from appmap.log.ros import IMAGE
+from appmap.log.scan import LogScanner
+from appmap.log.recover import recover_log
+from appmap.log.replay import Replay
 from recorders.capture import RECORDING_METADATA, StopReason, record_camera
 from recorders.errors import CameraLost
 from recorders.opencv_driver import OpenCVDriver
@@ -209,7 +210,7 @@ def test_sigint_finishes_the_log_and_restores_handlers(tmp_path: Path) -> None:
 
 RECORDER_SCRIPT = textwrap.dedent("""
     import json, sys
-    from appmap.camera import CameraModel
+    from appmap.image.camera import CameraModel
     from recorders.capture import record_camera
     from recorders.opencv_driver import OpenCVDriver
     cam = CameraModel.panoramic(56, 256, -30, 30)

@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from appmap.camera import CameraModel, Projection
-from appmap.mcaplog import LogScanner
-from appmap.replay import Replay
+from appmap.image.camera import CameraModel, Projection
+from appmap.log.scan import LogScanner
+from appmap.log.replay import Replay
 from recorders.errors import RecorderError
 from recorders.folder import (
     import_bielefeld, import_bob, import_folder, panoramic_camera_for, read_bielefeld_db,

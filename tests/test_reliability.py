@@ -12,35 +12,35 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from appmap import mcaplog
-from appmap.camera import METADATA_NAME, CameraModel
+from mcap.records import Channel, Chunk, Message
+
+from appmap.image.camera import METADATA_NAME, CameraModel
 from appmap.errors import AppmapError, MapFileError
-from appmap.imagecodec import encode_compressed
+from appmap.image.codec import encode_compressed
 from appmap.mapfile import MapData, load_map, save_map
 from appmap.records import Pose2D
-from appmap.replay import Replay
+from appmap.log import ros
+from appmap.log.replay import Replay
+from appmap.log.scan import LogScanner
+from appmap.log.writer import LogWriter
 from tests.conftest import smooth_panorama, write_log
 
 CAM = CameraModel.panoramic(56, 256, -45, 25)
 
 
 def _raw_image(stamp: int, image: np.ndarray, encoding: str) -> object:
-    Image = mcaplog.ros_type(mcaplog.IMAGE)
-    Header = mcaplog.ros_type("std_msgs/msg/Header")
-    Time = mcaplog.ros_type("builtin_interfaces/msg/Time")
-    return Image(header=Header(stamp=Time(sec=0, nanosec=stamp), frame_id="camera"),
-                 height=image.shape[0], width=image.shape[1], encoding=encoding,
-                 is_bigendian=0, step=image.shape[1] * (image.ndim == 3 and 3 or 1),
-                 data=np.ascontiguousarray(image).reshape(-1))
+    step = image.shape[1] * (3 if image.ndim == 3 else 1)
+    return ros.image_message(stamp, image.shape[0], image.shape[1], encoding, step,
+                             np.ascontiguousarray(image).tobytes())
 
 
 def test_bad_frames_are_skipped_with_counted_reasons(tmp_path: Path, caplog) -> None:
     path = tmp_path / "mixed.mcap"
     good = smooth_panorama()
-    with mcaplog.LogWriter(path) as w:
+    with LogWriter(path) as w:
         w.add_metadata(METADATA_NAME, CAM.to_metadata())
         w.write_image(10, good)
-        w.write_message(mcaplog.DEFAULT_TOPICS[mcaplog.IMAGE], mcaplog.IMAGE, 20,
+        w.write_message(ros.DEFAULT_TOPICS[ros.IMAGE], ros.IMAGE, 20,
                         _raw_image(20, good, "yuv422"))               # unsupported encoding
         w.write_image(30, smooth_panorama(40, 256))                    # wrong size
         w.write_image(40, good)
@@ -63,7 +63,7 @@ def test_bad_frames_are_skipped_with_counted_reasons(tmp_path: Path, caplog) -> 
 def test_undecodable_compressed_frame_is_skipped(tmp_path: Path) -> None:
     path = tmp_path / "c.mcap"
     img = np.stack([smooth_panorama()] * 3, axis=-1)
-    with mcaplog.LogWriter(path) as w:
+    with LogWriter(path) as w:
         w.add_metadata(METADATA_NAME, CAM.to_metadata())
         w.write_compressed_image(1, encode_compressed(img, "jpeg"), "jpeg")
         w.write_compressed_image(2, b"\xff\xd8\xff garbage", "jpeg")
@@ -75,23 +75,14 @@ def test_undecodable_compressed_frame_is_skipped(tmp_path: Path) -> None:
 
 def test_nan_odometry_is_ignored(tmp_path: Path) -> None:
     path = tmp_path / "nan.mcap"
-    with mcaplog.LogWriter(path) as w:
+    with LogWriter(path) as w:
         w.add_metadata(METADATA_NAME, CAM.to_metadata())
-        Odom = mcaplog.ros_type(mcaplog.ODOMETRY)
         for i in range(3):
             w.write_image(i * 100, smooth_panorama(seed=i))
         w.write_odometry(0, Pose2D(0, 0, 0))
-        bad = mcaplog.decode(mcaplog.ODOMETRY, bytes(mcaplog._TYPESTORE.serialize_cdr(
-            Odom(header=mcaplog._header(100, "odom"), child_frame_id="base_link",
-                 pose=mcaplog.ros_type("geometry_msgs/msg/PoseWithCovariance")(
-                     pose=mcaplog._pose(Pose2D(1, 1, 0)), covariance=np.zeros(36)),
-                 twist=mcaplog.ros_type("geometry_msgs/msg/TwistWithCovariance")(
-                     twist=mcaplog.ros_type("geometry_msgs/msg/Twist")(
-                         linear=mcaplog.ros_type("geometry_msgs/msg/Vector3")(x=0., y=0., z=0.),
-                         angular=mcaplog.ros_type("geometry_msgs/msg/Vector3")(x=0., y=0., z=0.)),
-                     covariance=np.zeros(36))), mcaplog.ODOMETRY)))
+        bad = ros.odometry_message(100, Pose2D(1, 1, 0))
         bad.pose.pose.position.x = math.nan
-        w.write_message("/odom", mcaplog.ODOMETRY, 100, bad)
+        w.write_message("/odom", ros.ODOMETRY, 100, bad)
         w.write_odometry(200, Pose2D(0.2, 0, 0))
     frames = list(Replay(path, tolerance_ns=50))
     assert frames[0].odom is not None and frames[2].odom is not None
@@ -174,12 +165,15 @@ def test_map_file_node_headings(tmp_path: Path) -> None:
             load_map(tmp_path / "bad.map")
 
 
+VALID_FRAMES = list(np.random.default_rng(3).integers(0, 255, (16, 56, 256), dtype=np.uint8))
+#: the frames of ``valid_log`` by stamp (write_log's stamps)
+VALID_BY_STAMP = {1_000_000_000 + i * 100_000_000: f for i, f in enumerate(VALID_FRAMES)}
+
+
 @pytest.fixture(scope="module")
 def valid_log(tmp_path_factory) -> bytes:
-    rng = np.random.default_rng(3)
-    frames = [rng.integers(0, 255, (56, 256), dtype=np.uint8) for _ in range(16)]
     poses = [Pose2D(0.1 * i, 0, 0) for i in range(16)]
-    path = write_log(tmp_path_factory.mktemp("v") / "v.mcap", frames, CAM, poses,
+    path = write_log(tmp_path_factory.mktemp("v") / "v.mcap", VALID_FRAMES, CAM, poses,
                      chunk_size=20_000)
     return path.read_bytes()
 
@@ -202,8 +196,11 @@ def test_reader_survives_truncation_and_byte_flips(valid_log: bytes, tmp_path: P
     except AppmapError:
         return
     assert len(frames) <= 16
-    for frame in frames:
-        assert frame.image.shape == (56, 256)
+    stamps = [frame.stamp_ns for frame in frames]
+    assert stamps == sorted(set(stamps))
+    for frame in frames:  # whatever is read is what was written at that stamp
+        assert frame.stamp_ns in VALID_BY_STAMP
+        np.testing.assert_array_equal(frame.image, VALID_BY_STAMP[frame.stamp_ns])
 
 
 def _chunk_messages(data: bytes) -> list[tuple[int, list[tuple[int, int]], set[int]]]:
@@ -221,12 +218,12 @@ def _chunk_messages(data: bytes) -> list[tuple[int, list[tuple[int, int]], set[i
         pos += 9 + length
     import io
     chunks = [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records
-              if isinstance(r, mcaplog.Chunk)]
+              if isinstance(r, Chunk)]
     for offset, chunk in zip(chunk_offsets, chunks):
         records = breakup_chunk(chunk)
         out.append((offset, [(m.channel_id, m.log_time) for m in records
-                             if isinstance(m, mcaplog.Message)],
-                    {c.id for c in records if isinstance(c, mcaplog.Channel)}))
+                             if isinstance(m, Message)],
+                    {c.id for c in records if isinstance(c, Channel)}))
     return out
 
 
@@ -257,7 +254,7 @@ def test_damaged_chunk_header_loses_nothing_else(valid_log: bytes, tmp_path: Pat
         data = data[: chunks[-2][0] + len(garbage) + 3000]
     path = tmp_path / "damaged.mcap"
     path.write_bytes(bytes(data))
-    scanner = mcaplog.LogScanner(path)
+    scanner = LogScanner(path)
     try:
         got = [(c.id, t) for c, t, _, _ in scanner.messages()]
     except AppmapError:

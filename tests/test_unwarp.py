@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from appmap.camera import CameraModel
+from appmap.image.camera import CameraModel
 from appmap.errors import CameraModelError
-from appmap.unwarp import Unwarper, WorkingSize
+from appmap.image.unwarp import Unwarper, WorkingSize
 from tests.conftest import smooth_panorama
 
 
@@ -77,5 +77,5 @@ def test_camera_model_round_trip_and_errors(tmp_path) -> None:
     path = tmp_path / "cam.toml"
     path.write_text('projection = "panoramic"\nrows = 56\ncols = 256\n'
                     'elevation_min_deg = -45\nelevation_max_deg = 25\n')
-    from appmap.camera import load_camera_file
+    from appmap.image.camera import load_camera_file
     assert load_camera_file(path) == CameraModel.panoramic(56, 256, -45, 25)

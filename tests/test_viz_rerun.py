@@ -17,7 +17,7 @@ from appmap.config import load_config
 from appmap.localize import Candidate, Localization
 from appmap.process import run
 from appmap.records import Frame
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 from appmap.sinks import FrameResult, Summary
 from appmap.viz_rerun import RerunSink
 from tests.conftest import (

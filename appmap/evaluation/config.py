@@ -50,7 +50,7 @@ from typing import Any
 
 from appmap.descriptors.registry import DESCRIPTORS, descriptor_params
 from appmap.errors import ConfigError
-from appmap.filters import DEFAULT_FILTER, FILTERS
+from appmap.image.filters import DEFAULT_FILTER, FILTERS
 from recorders.sim.scene import LIGHTINGS
 from recorders.sim.sets import SET_NAMES, SUBGRID_LETTERS, get_set
 

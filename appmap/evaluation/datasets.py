@@ -24,7 +24,7 @@ from appmap.config import load_config
 from appmap.errors import AppmapError
 from appmap.pipeline import Preprocessor
 from appmap.records import readonly
-from appmap.replay import Replay
+from appmap.log.replay import Replay
 
 __all__ = ["LogSpec", "PanoramaSet", "log_path", "ensure_log", "load_panoramas",
            "PrepareTask", "prepare"]

@@ -30,11 +30,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from appmap.camera import METADATA_NAME, CameraModel, Projection
+from appmap.image.camera import METADATA_NAME, CameraModel, Projection
 from appmap.errors import ConfigError
-from appmap.imagecodec import encode_compressed
-from appmap.mcaplog import LogWriter
-from appmap.replay import Replay
+from appmap.image.codec import encode_compressed
+from appmap.log.writer import LogWriter
+from appmap.log.replay import Replay
 
 __all__ = ["KINDS", "Perturbation", "parse_perturbation", "perturb_log", "perturb_frame"]
 

@@ -2,7 +2,7 @@
 
 What anyone could write in twenty lines: the first 16 DFT moduli of every row of the raw grey
 panorama (an anti-aliased unwarp first for a catadioptric camera: the project's
-:class:`~appmap.unwarp.Unwarper`, which area-averages sub-samples), the vector L2-normalised,
+:class:`~appmap.image.unwarp.Unwarper`, which area-averages sub-samples), the vector L2-normalised,
 the nearest map frame by Euclidean distance, and the heading from the phases of the same 16
 coefficients.  No filter, no verification: it is the yardstick, not a method.
 """
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from appmap.descriptors.fourier import maximise_trig_poly
-from appmap.replay import Replay
-from appmap.unwarp import Unwarper, WorkingSize
+from appmap.log.replay import Replay
+from appmap.image.unwarp import Unwarper, WorkingSize
 
 __all__ = ["PlainResult", "plain_signatures", "plain_localize", "COEFFICIENTS"]
 

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from appmap.camera import METADATA_NAME, CameraModel
+from appmap.image.camera import METADATA_NAME, CameraModel
 from appmap.errors import AppmapError
-from appmap.imagecodec import encode_compressed
-from appmap.mcaplog import LogWriter
+from appmap.image.codec import encode_compressed
+from appmap.log.writer import LogWriter
 from appmap.records import Pose2D
 from recorders.sim import render as sim_render
 from recorders.sim.scene import LIGHTINGS, build_scene, walking_people

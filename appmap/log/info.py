@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from appmap import mcaplog
-from appmap.camera import METADATA_NAME, CameraModel
 from appmap.errors import AppmapError
+from appmap.image.camera import METADATA_NAME, CameraModel
+from appmap.log.scan import scan_summary
 
 __all__ = ["describe_log"]
 
 
 def describe_log(path: str | Path) -> str:
-    scanner, counts, first, last = mcaplog.scan_summary(path)
+    scanner, counts, first, last = scan_summary(path)
     lines = [f"log:       {path} ({scanner.size / 1e6:.2f} MB)"]
     duration = (last - first) / 1e9 if counts else 0.0
     lines.append(f"duration:  {duration:.3f} s ({first} .. {last} ns)")

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from appmap import mcaplog
 from appmap.errors import LogError
+from appmap.log.scan import LogScanner
+from appmap.log.writer import LogWriter
 
 __all__ = ["recover_log"]
 
@@ -18,10 +19,10 @@ def recover_log(in_path: str | Path, out_path: str | Path) -> tuple[int, str]:
     """Copy what can be read of ``in_path`` into ``out_path``: (messages kept, damage text)."""
     if Path(in_path).resolve() == Path(out_path).resolve():
         raise LogError("recover writes a new file: give an output path other than the input")
-    scanner = mcaplog.LogScanner(in_path)
+    scanner = LogScanner(in_path)
     kept = 0
     ids: dict[int, int] = {}
-    with mcaplog.LogWriter(out_path) as writer:
+    with LogWriter(out_path) as writer:
         for channel, log_time, publish_time, data in scanner.messages():
             if channel.id not in ids:
                 raw = scanner.raw_channels[channel.id]

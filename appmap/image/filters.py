@@ -1,8 +1,8 @@
 """The illumination normalisations the pipeline can apply to a panorama, by name.
 
 ``--filter NAME`` and ``[filter] preset = NAME`` choose one.  ``contrast`` (local contrast
-normalisation, :mod:`appmap.contrast`) is the default, chosen by the validation of
-docs/generalization.md; the homomorphic filters of the first seed (:mod:`appmap.homomorphic`)
+normalisation, :mod:`appmap.image.contrast`) is the default, chosen by the validation of
+docs/generalization.md; the homomorphic filters of the first seed (:mod:`appmap.image.homomorphic`)
 stay reachable under their preset names:
 
 * ``contrast``: local contrast normalisation (default);
@@ -18,9 +18,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from appmap.contrast import LocalContrast
+from appmap.image.contrast import LocalContrast
 from appmap.errors import ConfigError
-from appmap.homomorphic import PRESETS, HomomorphicFilter
+from appmap.image.homomorphic import PRESETS, HomomorphicFilter
 
 __all__ = ["FILTERS", "DEFAULT_FILTER", "make_filter"]
 

@@ -32,8 +32,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -51,7 +50,6 @@ __all__ = [
     "OFF",
     "NIGHT",
     "PRESETS",
-    "DEFAULT_PRESET",
     "homomorphic_filter",
 ]
 
@@ -123,12 +121,12 @@ class HomomorphicParams:
     gradient_sigma: float = 1.0
 
     def __post_init__(self) -> None:
-        if isinstance(self.vertical, str):
-            object.__setattr__(self, "vertical", _enum_value(VerticalBoundary, self.vertical))
-        if isinstance(self.normalisation, str):
-            object.__setattr__(
-                self, "normalisation", _enum_value(Normalisation, self.normalisation)
-            )
+        if not isinstance(self.vertical, VerticalBoundary):
+            raise ConfigError(f"homomorphic vertical must be a VerticalBoundary, got "
+                              f"{self.vertical!r}")
+        if not isinstance(self.normalisation, Normalisation):
+            raise ConfigError(f"homomorphic normalisation must be a Normalisation, got "
+                              f"{self.normalisation!r}")
         if not (float(self.d0) > 0.0):
             raise ConfigError(f"homomorphic d0 must be > 0, got {self.d0!r}")
         if not isinstance(self.n, int) or self.n < 1:
@@ -143,39 +141,6 @@ class HomomorphicParams:
         for name in ("alpha_h", "alpha_l"):
             if not np.isfinite(float(getattr(self, name))):
                 raise ConfigError(f"homomorphic {name} must be finite, got {getattr(self, name)!r}")
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any] | None) -> HomomorphicParams:
-        """Build from a config mapping (enums by value); unknown keys raise ``ConfigError``.
-
-        A ``"preset"`` key names a base preset of ``PRESETS`` that the other keys override.
-        """
-        values = dict(values or {})
-        base = values.pop("preset", None)
-        known = [f.name for f in fields(cls)]
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ConfigError(
-                f"unknown homomorphic key(s) {unknown}; valid keys are {known + ['preset']}"
-            )
-        if base is not None:
-            if base not in PRESETS:
-                raise ConfigError(
-                    f"unknown homomorphic preset {base!r}; valid presets are {sorted(PRESETS)}"
-                )
-            merged = {f.name: getattr(PRESETS[base], f.name) for f in fields(cls)}
-            merged.update(values)
-            values = merged
-        return cls(**values)
-
-
-def _enum_value(kind: type[enum.Enum], value: str) -> Any:
-    try:
-        return kind(value)
-    except ValueError:
-        raise ConfigError(
-            f"unknown {kind.__name__} {value!r}; valid values are {[m.value for m in kind]}"
-        ) from None
 
 
 #: The seed paper's parameters (D0 = 50, n = 3, alpha_h = 0.21, alpha_l = 0.20): nearly flat.
@@ -199,8 +164,6 @@ NIGHT = HomomorphicParams(normalisation=Normalisation.LOCAL_CONTRAST,
 #: Presets by name, for ``--filter NAME`` and config files.
 PRESETS: dict[str, HomomorphicParams] = {"paper": PAPER, "robust": ROBUST, "off": OFF,
                                          "night": NIGHT}
-#: The preset the pipeline uses unless told otherwise (chosen by measurement, docs/filter.md).
-DEFAULT_PRESET = "robust"
 
 
 class HomomorphicFilter:

@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from appmap.camera import MAX_FRAME_PIXELS
+from appmap.image.camera import MAX_FRAME_PIXELS
 from appmap.errors import AppmapError
 
 __all__ = ["FrameDecodeError", "decode_raw", "decode_compressed", "encode_raw",

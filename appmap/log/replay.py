@@ -18,17 +18,19 @@ from pathlib import Path
 
 import numpy as np
 
-from appmap import mcaplog
-from appmap.camera import METADATA_NAME, CameraModel
 from appmap.errors import CameraModelError, LogError
-from appmap.imagecodec import FrameDecodeError, decode_compressed, decode_raw, image_size
+from appmap.image.camera import METADATA_NAME, CameraModel
+from appmap.image.codec import FrameDecodeError, decode_compressed, decode_raw, image_size
+from appmap.log import ros
+from appmap.log.damage import Damage
+from appmap.log.scan import ChannelInfo, LogScanner
 from appmap.records import Frame, Pose2D
 
 __all__ = ["Replay", "PoseTrack", "ReadReport"]
 
 log = logging.getLogger(__name__)
 
-IMAGE_TYPES = (mcaplog.IMAGE, mcaplog.COMPRESSED_IMAGE)
+IMAGE_TYPES = (ros.IMAGE, ros.COMPRESSED_IMAGE)
 _REORDER = 32  # frames held back to sort out-of-order stamps
 
 
@@ -40,7 +42,7 @@ class ReadReport:
     frames_used: int = 0
     skipped: Counter = field(default_factory=Counter)
     reordered: int = 0
-    damage: mcaplog.Damage | None = None
+    damage: Damage | None = None
 
     def skip(self, reason: str) -> None:
         if reason not in self.skipped:
@@ -100,8 +102,8 @@ class PoseTrack:
         return Pose2D(float(v[0]), float(v[1]), yaw)
 
 
-def _pick(channels: list[mcaplog.ChannelInfo], counts: Counter, types: tuple[str, ...],
-          wanted: str | None, what: str, present: str) -> mcaplog.ChannelInfo | None:
+def _pick(channels: list[ChannelInfo], counts: Counter, types: tuple[str, ...],
+          wanted: str | None, what: str, present: str) -> ChannelInfo | None:
     if wanted is not None:
         for ch in channels:
             if ch.topic == wanted:
@@ -113,7 +115,7 @@ def _pick(channels: list[mcaplog.ChannelInfo], counts: Counter, types: tuple[str
     candidates = [ch for ch in channels if ch.msgtype in types]
     if not candidates:
         return None
-    defaults = {mcaplog.DEFAULT_TOPICS[t] for t in types}
+    defaults = {ros.DEFAULT_TOPICS[t] for t in types}
     for ch in candidates:
         if ch.topic in defaults and counts[ch.id]:
             return ch
@@ -147,7 +149,7 @@ class Replay:
                  use_odometry: bool = True) -> None:
         self.path = Path(path)
         self.report = ReadReport()
-        scanner = mcaplog.LogScanner(self.path)
+        scanner = LogScanner(self.path)
         self._scanner = scanner
         counts: Counter = Counter()
         small: dict[int, tuple[list[int], list[Pose2D]]] = {}
@@ -160,9 +162,9 @@ class Replay:
             if channel.msgtype in IMAGE_TYPES:
                 image_ids.add(channel.id)
                 continue
-            if channel.msgtype in (mcaplog.ODOMETRY, mcaplog.POSE_STAMPED):
+            if channel.msgtype in (ros.ODOMETRY, ros.POSE_STAMPED):
                 try:
-                    pose = mcaplog.decode_pose(channel.msgtype, data)
+                    pose = ros.decode_pose(channel.msgtype, data)
                 except Exception:  # noqa: BLE001 - a message that does not deserialize
                     scanner.damage.undecodable[channel.topic] += 1
                     continue
@@ -188,9 +190,9 @@ class Replay:
                            f"CompressedImage); topics in the log: {present}; choose one with "
                            "--image-topic")
         self.image_channel = image
-        odom = (_pick(channels, counts, (mcaplog.ODOMETRY,), odom_topic, "odometry", present)
+        odom = (_pick(channels, counts, (ros.ODOMETRY,), odom_topic, "odometry", present)
                 if use_odometry else None)
-        truth = _pick(channels, counts, (mcaplog.POSE_STAMPED,), truth_topic, "ground truth",
+        truth = _pick(channels, counts, (ros.POSE_STAMPED,), truth_topic, "ground truth",
                       present)
         for topic, n in bad_pose.items():
             log.warning("%d pose sample(s) on %s with NaN/infinite values ignored", n, topic)
@@ -222,8 +224,8 @@ class Replay:
         """The pixels of one frame message; a compressed frame is sized from its header first,
         and not decoded when that size is not the camera model's."""
         msgtype = self.image_channel.msgtype
-        msg = mcaplog.decode(msgtype, data)
-        if msgtype == mcaplog.IMAGE:
+        msg = ros.decode(msgtype, data)
+        if msgtype == ros.IMAGE:
             image = decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.is_bigendian,
                                msg.data)
         else:
@@ -283,7 +285,7 @@ class Replay:
             self.report.skip(str(exc))
             return None
         except Exception as exc:  # noqa: BLE001 - CDR that does not deserialize
-            self.report.skip(mcaplog.undecodable_reason(exc))
+            self.report.skip(ros.undecodable_reason(exc))
             return None
         odom = self.odometry.at(stamp) if self.odometry is not None else None
         truth = self.truth.at(stamp) if self.truth is not None else None

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from appmap.camera import CameraModel, Projection
+from appmap.image.camera import CameraModel, Projection
 from appmap.errors import CameraModelError
 
 __all__ = ["WorkingSize", "Unwarper", "to_grey"]
