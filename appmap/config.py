@@ -16,7 +16,7 @@ Example file (every key optional)::
 
     [localize]
     k = 3
-    verify = true            # re-rank the descriptor's shortlist (appmap.verify)
+    verify = true            # re-rank the descriptor's shortlist (appmap.localize.verify)
 
     [map]                    # keys of appmap.mapping.MapParams; sections [map.appearance], [map.odometry], [map.seed]
     use_odometry = true
@@ -40,7 +40,7 @@ from appmap.errors import ConfigError
 from appmap.image.filters import DEFAULT_FILTER, FILTERS
 from appmap.mapping.params import MapParams
 from appmap.image.unwarp import WorkingSize
-from appmap.verify import HARMONICS
+from appmap.localize.verify import HARMONICS
 
 __all__ = ["ProcessConfig", "load_config", "DEFAULT_FILTER"]
 _SECTIONS = ("unwarp", "filter", "descriptor", "localize", "map", "input")
@@ -56,7 +56,7 @@ class ProcessConfig:
     k: int = 3
     pose_tolerance_s: float = 0.2
     map: MapParams = MapParams()
-    #: re-rank the descriptor's shortlist by rotation-aligned comparison (appmap.verify)
+    #: re-rank the descriptor's shortlist by rotation-aligned comparison (appmap.localize.verify)
     verify: bool = True
 
     def __post_init__(self) -> None:

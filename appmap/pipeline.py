@@ -1,7 +1,7 @@
 """The replay pipeline: frame -> panorama -> filtered -> descriptor -> localization -> map.
 
 :class:`Pipeline` has one verb, :meth:`Pipeline.process`, called once per frame. It talks to
-a :class:`~appmap.sinks.Sink` after each frame; it never imports a viewer.
+a :class:`~appmap.viz.sinks.Sink` after each frame; it never imports a viewer.
 
 Two modes:
 
@@ -21,13 +21,14 @@ from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
 from appmap.image.filters import make_filter
-from appmap.localize import DescriptorStore, Localizer
-from appmap.mapfile import MapData
+from appmap.localize.localizer import Localizer
+from appmap.localize.store import DescriptorStore
+from appmap.mapping.mapfile import MapData
 from appmap.mapping import TopologicalMap
 from appmap.records import Frame, Pose2D
-from appmap.sinks import FrameResult, MapSnapshot, NullSink, Sink
+from appmap.viz.sinks import FrameResult, MapSnapshot, NullSink, Sink
 from appmap.image.unwarp import Unwarper
-from appmap.verify import SpectralVerifier
+from appmap.localize.verify import SpectralVerifier
 
 __all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]
 

@@ -22,10 +22,10 @@ from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError, MapFileError
-from appmap.mapfile import MapData, is_map_file, load_map
+from appmap.mapping.mapfile import MapData, is_map_file, load_map
 from appmap.pipeline import Pipeline, Preprocessor
 from appmap.log.replay import Replay
-from appmap.sinks import FrameResult, NullSink, Sink, Summary
+from appmap.viz.sinks import FrameResult, NullSink, Sink, Summary
 
 __all__ = [
     "MATCHES_HEADER",
@@ -205,7 +205,7 @@ def map_quality(xy: np.ndarray, truth_xy: np.ndarray, edges: np.ndarray, metric:
 
     A metric map (built with odometry) is aligned by a proper rotation; an appearance-only map
     is defined up to a mirror image, so a reflection is allowed there."""
-    from appmap.mapmetrics import align_similarity, evaluate_map
+    from appmap.mapping.quality import align_similarity, evaluate_map
     step = truth_step(truth_xy)
     quality = evaluate_map(xy, truth_xy, edges, step=step if step > 0 else None,
                            allow_reflection=not metric)

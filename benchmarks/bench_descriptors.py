@@ -24,7 +24,7 @@ import scipy.fft  # noqa: E402
 import scipy.ndimage  # noqa: E402
 
 from appmap.descriptors.fourier import FourierParams, FourierSignature  # noqa: E402
-from appmap.descriptors.gist import GistGabor, GistParams, lear_gist  # noqa: E402
+from appmap.descriptors.gist import GistGabor, GistParams  # noqa: E402
 from appmap.descriptors.pca import PCAParams, RotationalPCA  # noqa: E402
 from appmap.image.homomorphic import PRESETS, HomomorphicFilter  # noqa: E402
 
@@ -114,14 +114,6 @@ def main() -> None:
     rate("gist 2x4 filters", lambda: gist.describe(images))
     g_batch = gist.describe(images[:64])
     rows.append(("gist heading_rad", f"{heading_rate(gist, g_batch.orientation):,.0f}", "calls/s"))
-
-    colour = (np.repeat(images[:16, :, :96, None], 3, axis=3) * 255).astype(np.uint8)
-    rate(
-        "lear_gist 56x96 colour",
-        lambda: [lear_gist(im) for im in colour],
-        batch=len(colour),
-        note="8,8,4 / 4x4 blocks",
-    )
 
     pca = RotationalPCA(PCAParams(rotations=COLS, components=100))
     pca.fit(images)

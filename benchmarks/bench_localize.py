@@ -105,7 +105,7 @@ class _Search:
 
 
 def _store(index_from: int):
-    from appmap.localize import DescriptorStore
+    from appmap.localize.store import DescriptorStore
 
     def build(x: np.ndarray):
         store = DescriptorStore.from_arrays(x, np.zeros((len(x), 1), np.complex64),
@@ -247,7 +247,8 @@ def measure(cache: Path = DEFAULT_CACHE, repeat: int = 3, quick: bool = False,
 
 def localize_ms(position, orientation, queries, query_orient, repeat: int) -> float:
     from appmap.descriptors.fourier import FourierSignature
-    from appmap.localize import DescriptorStore, Localizer
+    from appmap.localize.localizer import Localizer
+    from appmap.localize.store import DescriptorStore
     n = min(10_000, len(position))
     store = DescriptorStore.from_arrays(position[:n], orientation[:n], np.arange(n))
     localizer = Localizer(FourierSignature(), store, K)

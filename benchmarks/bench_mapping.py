@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from appmap.mapmetrics import evaluate_map
+from appmap.mapping.quality import evaluate_map
 from appmap.mapping import MapParams, TopologicalMap
 
 # -- synthetic data --------------------------------------------------------------------------

@@ -40,7 +40,7 @@ LOG_FRAMES = (1_000, 5_000, 10_000)
 def per_node_bytes(position: np.ndarray, orientation: np.ndarray, map_nodes: int
                    ) -> tuple[float, float]:
     """(descriptor store bytes per node, topological map bytes per node), traced."""
-    from appmap.localize import DescriptorStore
+    from appmap.localize.store import DescriptorStore
     from appmap.mapping import MapParams, TopologicalMap
 
     n = len(position)

@@ -86,11 +86,11 @@ def child(log: str, rrd: str | None, map_file: str | None) -> dict:
     import cv2
     cv2.setNumThreads(1)
     from appmap.config import load_config
-    from appmap.mapfile import load_map
+    from appmap.mapping.mapfile import load_map
     from appmap.process import run
-    from appmap.sinks import NullSink
+    from appmap.viz.sinks import NullSink
     if rrd:
-        from appmap.viz_rerun import RerunSink
+        from appmap.viz.rerun_bridge import RerunSink
     imported = time.perf_counter()
     rss_imported = _rss_mb()
     config = load_config()

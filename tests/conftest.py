@@ -16,8 +16,8 @@ from appmap.log.writer import LogWriter  # noqa: E402
 from appmap.records import Pose2D  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "data"
-SHARED = ROOT.parent / "shared"
+DATA = ROOT / "data"                       # the sample logs
+TEST_DATA = Path(__file__).resolve().parent / "data"   # fixtures and oracles of the tests
 
 
 def smooth_panorama(rows: int = 56, cols: int = 256, seed: int = 0) -> np.ndarray:
@@ -54,14 +54,6 @@ def tiny_log(tmp_path: Path) -> Path:
     frames = [smooth_panorama(seed=i) for i in range(12)]
     poses = [Pose2D(0.1 * i, 0.0, 0.05 * i) for i in range(12)]
     return write_log(tmp_path / "tiny.mcap", frames, cam, poses)
-
-
-def rerun_cli() -> str | None:
-    """The ``rerun`` binary that ships with rerun-sdk in this environment."""
-    import shutil
-    import sys
-    beside = Path(sys.executable).parent / "rerun"
-    return str(beside) if beside.exists() else shutil.which("rerun")
 
 
 def heading_arrows(rrd: Path) -> dict[int, tuple[np.ndarray, np.ndarray] | None]:

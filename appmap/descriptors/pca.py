@@ -35,14 +35,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import scipy.fft
 import scipy.linalg
 
+from appmap.descriptors._shared import check_panoramas, maximise_trig_poly
 from appmap.descriptors.base import DescriptorBatch
-from appmap.descriptors.fourier import check_panoramas, maximise_trig_poly, params_from_dict
 from appmap.errors import ConfigError
 
 __all__ = ["PCAParams", "RotationalPCA"]
@@ -80,10 +80,6 @@ class PCAParams:
         if not isinstance(self.newton_steps, int) or self.newton_steps < 0:
             raise ConfigError(f"pca newton_steps must be an int >= 0, got {self.newton_steps!r}")
 
-    @classmethod
-    def from_dict(cls, values: dict[str, Any] | None) -> PCAParams:
-        """Build from a config mapping; unknown keys raise ``ConfigError``."""
-        return params_from_dict(cls, values)
 
 
 class RotationalPCA:

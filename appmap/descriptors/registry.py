@@ -9,6 +9,7 @@ from appmap.descriptors.fourier import FourierParams, FourierSignature
 from appmap.descriptors.gist import GistGabor, GistParams
 from appmap.descriptors.pca import PCAParams, RotationalPCA
 from appmap.errors import ConfigError
+from appmap.params import from_mapping
 
 __all__ = ["DESCRIPTORS", "make_descriptor", "descriptor_params"]
 
@@ -31,7 +32,7 @@ def descriptor_params(name: str, params: dict[str, Any] | None = None) -> Any:
     if name not in DESCRIPTORS:
         raise ConfigError(f"unknown descriptor {name!r}; valid descriptors are {sorted(DESCRIPTORS)}")
     params_class, _ = DESCRIPTORS[name]
-    return params_class.from_dict(params)
+    return from_mapping(params_class, params, f"{name} descriptor parameters")
 
 
 def make_descriptor(name: str, params: dict[str, Any] | None = None) -> Descriptor:

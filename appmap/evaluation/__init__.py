@@ -120,7 +120,7 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
     workers : int or None
         Local processes (default: one per CPU; 1 runs everything in this process).
     rrd : str or Path or None
-        Also write the curves to a Rerun recording through ``appmap.viz_rerun.
+        Also write the curves to a Rerun recording through ``appmap.viz.rerun_bridge.
         send_evaluation(series, path)``; refused up front when the bridge lacks it.
     progress : callable (done, total) or None
         Called as tasks finish (recording logs first, then the experiments).
@@ -142,10 +142,10 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
     writer = None
     if rrd is not None:
         import importlib
-        bridge = importlib.import_module("appmap.viz_rerun")  # the one module importing rerun
+        bridge = importlib.import_module("appmap.viz.rerun_bridge")  # the one module importing rerun
         writer = getattr(bridge, "send_evaluation", None)
         if writer is None:
-            raise AppmapError("--rrd: appmap.viz_rerun has no send_evaluation(series, path) "
+            raise AppmapError("--rrd: appmap.viz.rerun_bridge has no send_evaluation(series, path) "
                               "yet; run without --rrd")
     out.mkdir(parents=True, exist_ok=True)
     config_file = out / "config.json"

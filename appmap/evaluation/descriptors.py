@@ -45,7 +45,7 @@ from appmap.descriptors.base import Descriptor, DescriptorBatch
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError
 from appmap.evaluation.datasets import PanoramaSet, grid_indices, load_panoramas, typical_step
-from appmap.localize import DescriptorStore
+from appmap.localize.store import DescriptorStore
 from recorders.sim.sets import SUBGRID_LETTERS
 
 __all__ = [

@@ -66,7 +66,7 @@ import numpy as np
 from appmap.errors import AppmapError, ConfigError
 from appmap.evaluation.perturb import Perturbation, parse_perturbation, perturb_log
 from appmap.evaluation.sweep import run_tasks
-from appmap.sinks import FrameResult, NullSink
+from appmap.viz.sinks import FrameResult, NullSink
 
 __all__ = ["Case", "CaseResult", "GeneralizationConfig", "load_generalization_config",
            "run_generalization", "score_rank1", "is_generalization_config"]
@@ -402,7 +402,7 @@ def _map_file(map_log: Path, cache: Path, process: Path | None) -> Path:
 
 def _build_map(map_log: Path, cache: Path, process: Path | None) -> Path:
     from appmap.config import load_config
-    from appmap.mapfile import save_map
+    from appmap.mapping.mapfile import save_map
     from appmap.process import Topics, reference_map
     target = _map_file(map_log, cache, process)
     if not target.exists():
@@ -440,7 +440,7 @@ def _labels(case: Case, frames: int) -> list[str] | None:
 def _run_case(case: Case, cache: Path, process: Path | None) -> CaseResult:
     from appmap.config import load_config
     from appmap.evaluation.reference import plain_localize
-    from appmap.mapfile import load_map
+    from appmap.mapping.mapfile import load_map
     from appmap.process import run
     started = time.perf_counter()
     reference = load_map(_build_map(case.map, cache, process))
@@ -533,7 +533,7 @@ def run_generalization(config_path: str | Path, out_dir: str | Path, workers: in
     command = f"appmap evaluate {config_path} -o {out_dir}"
     text = report_markdown(results, skipped, command, wall)
     files = [out / "generalization.md", out / "results.json"]
-    from appmap.mapfile import atomic_write_text
+    from appmap.mapping.mapfile import atomic_write_text
     atomic_write_text(files[0], text)
     atomic_write_text(files[1], json.dumps(
         {"command": command, "wall_s": wall, "skipped": skipped,

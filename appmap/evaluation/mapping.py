@@ -25,7 +25,7 @@ import numpy as np
 
 from appmap.descriptors.registry import make_descriptor
 from appmap.evaluation.datasets import load_panoramas, typical_step
-from appmap.mapmetrics import align_similarity, evaluate_map
+from appmap.mapping.quality import align_similarity, evaluate_map
 from appmap.mapping import (
     MapParams,
     SeedParams,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from appmap.descriptors.fourier import maximise_trig_poly
+from appmap.descriptors import maximise_trig_poly
 from appmap.log.replay import Replay
 from appmap.image.unwarp import Unwarper, WorkingSize
 

@@ -938,7 +938,7 @@ def write_results_md(json_path: str | Path, md_path: str | Path) -> Path:
 # -- plain series for a viewer ---------------------------------------------------------------
 
 def evaluation_series(document: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The run's curves as plain arrays, for a viewer bridge (``appmap.viz_rerun``).
+    """The run's curves as plain arrays, for a viewer bridge (``appmap.viz.rerun_bridge``).
 
     Returns
     -------

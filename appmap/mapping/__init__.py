@@ -10,7 +10,10 @@ Modules, one concept each:
 - :mod:`~appmap.mapping.appearance` -- the appearance graph and the appearance-only layout;
 - :mod:`~appmap.mapping.landmarks` -- graph geodesics to landmarks and landmark MDS;
 - :mod:`~appmap.mapping.posegraph` -- the map with odometry (GTSAM);
-- :mod:`~appmap.mapping.topomap` -- the incremental map over these parts.
+- :mod:`~appmap.mapping.topomap` -- the incremental map over these parts;
+- :mod:`~appmap.mapping.mapfile` -- saved maps (versioned ``.npz``, never pickled);
+- :mod:`~appmap.mapping.quality` -- a map against the ground truth of its nodes;
+- :mod:`~appmap.mapping.route` -- shortest routes over the map's graph.
 """
 
 from appmap.mapping.batch import InitLayout, appearance_springs, build_batch

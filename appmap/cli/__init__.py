@@ -1,0 +1,50 @@
+"""The ``appmap`` command line: a click group, one module per command, shared options in
+:mod:`appmap.cli.options` (only this package imports click).
+
+Each command is a few lines of glue over library calls. Known errors (the project's own
+:class:`~appmap.errors.AppmapError` and OS errors on the files named) become one line on
+stderr and exit status 1; click's usage errors exit with status 2.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import click
+
+from appmap.cli import evaluate, info, process, record, recover, route
+
+__all__ = ["main"]
+
+
+class _OneLine(logging.Handler):
+    """Warnings and errors from the library as single 'appmap: warning: ...' lines."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        level = "warning" if record.levelno < logging.ERROR else "error"
+        click.echo(f"appmap: {level}: {record.getMessage()}", err=True)
+
+
+def _setup_logging(verbose: int) -> None:
+    level = logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING
+    for name in ("appmap", "recorders"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [_OneLine()]
+        logger.setLevel(level)
+        logger.propagate = False
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("-v", "--verbose", count=True, help="More messages (-vv for debugging).")
+@click.version_option(package_name="appmap")
+def main(verbose: int) -> None:
+    """Appearance-based mapping and localization from omnidirectional cameras.
+
+    Record a log (appmap record ...), then replay it through every stage
+    (appmap process LOG --rrd OUT.rrd) and inspect the stages in the Rerun viewer.
+    """
+    _setup_logging(verbose)
+
+
+for _module in (info, process, record, evaluate, recover, route):
+    main.add_command(_module.command)

@@ -1,0 +1,499 @@
+"""The Rerun bridge: the only module that imports ``rerun`` (the SDK).
+
+:class:`RerunSink` receives each stage's output from the pipeline and logs it into one entity
+tree that mirrors the stages::
+
+    camera/raw, camera/panorama, camera/filtered       images
+    descriptor/magnitude, descriptor/phase             the descriptor as images
+    descriptor/distance/best, .../second               distance to the best two nodes
+    map                                                the map frame (RIGHT_HAND_Z_UP, metres)
+    map/nodes, map/springs, map/current                the spring graph in the map frame
+    map/heading                                        the frame's heading in the map frame
+    map/candidates                                     the top-k nodes of the frame
+    map/truth, map/truth_links                         ground truth after similarity alignment
+    map/eye                                            the Map view's top-down viewpoint
+    map/energy                                         the map's energy after each insertion (spring relaxation, pose-graph cost, layout spring energy)
+    errors/position_m, errors/heading_deg              against ground truth
+    timing/<stage>_ms                                  per-stage timing
+    log                                                warnings and the summary
+
+The map is drawn in a 3-D view, not a 2-D one: a 2-D view draws +y down (the image
+convention), which would mirror the map (x right, y up, heading counter-clockwise). So the map
+entities are 3-D (``Points3D``, ``LineStrips3D``, ``Arrows3D``) at z = 0 under
+``ViewCoordinates.RIGHT_HAND_Z_UP`` and are logged in true map coordinates (y is never negated,
+so hovering shows map coordinates). The Map view looks at them through ``map/eye``, a pinhole
+camera above the map looking down -z with +y up on screen, which the view tracks
+(``EyeControls3D(tracking_entity=...)``); it is moved with every logged graph so that the whole
+map (and the ground truth) stays framed as it grows (over a reference map it stays put).
+Dragging in the view takes the eye over from ``map/eye``.
+
+``map/heading`` is an arrow at the frame's best node pointing the way the frame faces in the
+map frame (``FrameResult.map_heading_rad``): the node's heading in the map frame (with
+odometry, its bias-corrected odometry yaw; ``TopologicalMap.headings``, ``MapData.headings``)
+plus the frame's heading relative to the node from the descriptors. It is not drawn where the
+node's heading is unknown: an appearance-only map (its frame is arbitrary up to a rotation and
+a reflection), a map file saved without headings, nodes without odometry; once an arrow was
+drawn, such a frame logs an empty one so that no earlier arrow stays on screen.
+
+Per-frame rows and time series are collected for a few frames and sent as columns
+(``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
+logged less often as it grows. Timelines: ``frame`` (sequence) and ``message_log_time``
+(timestamp, so the log's raw topics line up when embedded with ``--embed-log``).
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.chunk import McapReader
+from rerun.components import LineStrip3DBatch
+
+from appmap.viz.sinks import FrameResult, Summary
+from appmap.viz.viewer import free_port, loopback, start_rerun
+
+__all__ = ["RerunSink", "blueprint"]
+
+#: The timestamp timeline: the name Rerun's MCAP reader gives the messages' log time, so that
+#: the stages and the log's raw topics (``--embed-log``) share one time axis.
+LOG_TIME = "message_log_time"
+
+_GREY = (150, 150, 150)
+_NODE = (70, 130, 230)
+_SPRING = (120, 120, 160)
+_CURRENT = (255, 80, 40)
+_TRUTH = (60, 200, 90)
+_CAND = (250, 200, 40)
+
+#: The entity the Map view looks through (a pinhole camera straight above the map).
+MAP_EYE = "map/eye"
+_EYE_FOV_Y = math.radians(50.0)
+#: The eye's pose in the map frame: its RDF axes (right, down, forward) are +x, -y, -z, i.e. it
+#: looks down at the floor with +x to the right and +y up on screen (not mirrored).
+_EYE_ROTATION = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
+_EYE_MARGIN_M = 0.3
+
+
+def blueprint() -> rrb.Blueprint:
+    """The default layout: frames and panoramas left, the map centre, plots right."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(name="Raw frame", origin="camera/raw"),
+                rrb.Spatial2DView(name="Panorama", origin="camera/panorama"),
+                rrb.Spatial2DView(name="Filtered", origin="camera/filtered"),
+                rrb.Spatial2DView(name="Descriptor magnitude", origin="descriptor/magnitude"),
+                row_shares=[3, 1, 1, 1],
+            ),
+            rrb.Vertical(
+                # 3-D, seen from above: a 2-D view would draw the map's +y downwards
+                rrb.Spatial3DView(name="Map", origin="map",
+                                  contents=["map/nodes", "map/springs", "map/current",
+                                            "map/heading", "map/candidates", "map/truth",
+                                            "map/truth_links", MAP_EYE],
+                                  eye_controls=rrb.EyeControls3D(tracking_entity=MAP_EYE),
+                                  line_grid=rrb.LineGrid3D(visible=True, spacing=1.0)),
+                rrb.TextLogView(name="Log", origin="log"),
+                row_shares=[4, 1],
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="Position error (m)", origin="errors/position_m"),
+                rrb.TimeSeriesView(name="Heading error (deg)", origin="errors/heading_deg"),
+                rrb.TimeSeriesView(name="Descriptor distance", origin="descriptor/distance"),
+                rrb.TimeSeriesView(name="Map energy", origin="map/energy/final"),
+                rrb.TimeSeriesView(name="Stage timing (ms)", origin="timing"),
+            ),
+            column_shares=[2, 3, 2],
+        ),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=True,
+    )
+
+
+def _to_u8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return image
+    if image.dtype == np.uint16:
+        return (image >> 8).astype(np.uint8)
+    lo, hi = float(np.min(image)), float(np.max(image))
+    scale = 255.0 / (hi - lo) if hi > lo else 0.0
+    return ((image - lo) * scale).astype(np.uint8)
+
+
+def _xyz(xy: np.ndarray) -> np.ndarray:
+    """Map points (n, 2) as 3-D points (n, 3) on the floor, z = 0."""
+    xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
+    out = np.zeros((len(xy), 3), dtype=np.float32)
+    out[:, :2] = xy
+    return out
+
+
+def _strips(positions: np.ndarray, edges: np.ndarray) -> pa.Array:
+    """The springs as two-point 3-D line strips at z = 0, built as one Arrow array (no loop
+    per strip)."""
+    points = _xyz(positions)[edges].reshape(-1)
+    kind = LineStrip3DBatch._ARROW_DATATYPE
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(points, type=pa.float32()),
+                                              type=kind.value_type)
+    offsets = pa.array(np.arange(0, 2 * len(edges) + 1, 2, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, inner, type=kind)
+
+
+def eye_position(points: np.ndarray, fov_y: float = _EYE_FOV_Y,
+                 margin: float = _EYE_MARGIN_M) -> np.ndarray:
+    """Where ``map/eye`` goes to frame ``points`` (n, 2) from above: (x, y, height) over the
+    centre of their bounding box, high enough that the larger side plus a margin fits the
+    vertical field of view (the Map view is about as wide as high, or wider)."""
+    points = np.asarray(points).reshape(-1, 2)
+    if not len(points):
+        points = np.zeros((1, 2), dtype=np.float32)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    half = max(float(max(hi[0] - lo[0], hi[1] - lo[1])) / 2.0 + margin, 0.5)
+    return np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0,
+                     half / math.tan(fov_y / 2.0)], dtype=np.float32)
+
+
+class _Rows:
+    """Rows of one entity waiting to be sent as columns: their frame, stamp and values."""
+
+    __slots__ = ("frames", "stamps", "values")
+
+    def __init__(self) -> None:
+        self.frames: list[int] = []
+        self.stamps: list[int] = []
+        self.values: list = []
+
+    def add(self, frame: int, stamp_ns: int, value) -> None:
+        self.frames.append(frame)
+        self.stamps.append(stamp_ns)
+        self.values.append(value)
+
+    def indexes(self, sel: slice = slice(None)) -> list[rr.TimeColumn]:
+        return [rr.TimeColumn("frame", sequence=np.asarray(self.frames[sel], dtype=np.int64)),
+                rr.TimeColumn(LOG_TIME, timestamp=np.asarray(self.stamps[sel],
+                                                               dtype="datetime64[ns]"))]
+
+
+class RerunSink:
+    """Logs every stage of a replay to Rerun: a file, a spawned viewer, a running viewer, or
+    a server on 127.0.0.1.
+
+    Per-frame entities (images, the current node, candidates, heading) and the time series
+    are collected for a few frames and sent as columns (``send_columns``): one row per frame
+    as with ``log``, at a fraction of the cost per row. They go out every ``flush_frames``
+    frames or ``flush_s`` seconds, whichever comes first, so a live viewer lags by at most
+    about that much; :meth:`finish` and :meth:`close` send the rest.
+
+    Parameters
+    ----------
+    name : recording name (the log's file stem)
+    rrd : write the recording to this file
+    spawn : start a native viewer and stream to it
+    connect : stream to a running viewer at this URL
+    serve : serve the recording (gRPC and the web viewer) for a browser
+    bind : the address the spawned viewer or the server listens on (127.0.0.1: this machine
+        only, unless told otherwise)
+    embed_log : also log the raw topics of this MCAP file (Rerun's MCAP loader)
+    map_every, max_map_logs : the whole map graph (nodes and springs) of ``n`` nodes is
+        logged every ``max(map_every, ceil(n / max_map_logs))`` frames (and at the end), so
+        that its cost per frame stays bounded as the map grows
+    flush_frames, flush_s : how often the collected per-frame rows are sent
+    """
+
+    def __init__(self, name: str, *, rrd: str | None = None, spawn: bool = False,
+                 connect: str | None = None, serve: bool = False, bind: str = "127.0.0.1",
+                 embed_log: str | None = None,
+                 map_every: int = 4, max_map_logs: int = 100, flush_frames: int = 32,
+                 flush_s: float = 0.25) -> None:
+        self.rec = rr.RecordingStream("appmap", recording_id=None)
+        self.rec.send_recording_name(name)
+        bp = blueprint()
+        sinks = []
+        self._servers: list[subprocess.Popen] = []
+        self.serve_url: str | None = None
+        if rrd:
+            sinks.append(rr.FileSink(rrd))
+        if connect:
+            sinks.append(rr.GrpcSink(connect))
+        if spawn:
+            port = free_port(bind)
+            self._servers.append(start_rerun(["--bind", bind, "--port", str(port)]))
+            sinks.append(rr.GrpcSink(f"rerun+http://{loopback(bind)}:{port}/proxy"))
+        if serve:
+            port, web = free_port(bind), free_port(bind)
+            self._servers.append(start_rerun(["--serve-web", "--bind", bind, "--port",
+                                               str(port), "--web-viewer-port", str(web)]))
+            grpc_url = f"rerun+http://{loopback(bind)}:{port}/proxy"
+            sinks.append(rr.GrpcSink(grpc_url))
+            self.serve_url = f"http://{loopback(bind)}:{web}/?url={grpc_url}"
+        if sinks:
+            self.rec.set_sinks(*sinks, default_blueprint=bp)
+        self.map_every = max(1, int(map_every))
+        self.max_map_logs = max(1, int(max_map_logs))
+        self.flush_frames = max(1, int(flush_frames))
+        self.flush_s = float(flush_s)
+        self._images: dict[str, _Rows] = defaultdict(_Rows)
+        self._points: dict[str, _Rows] = defaultdict(_Rows)   # (positions, colour, radius, labels)
+        self._arrows = _Rows()                         # map/heading: (origin, vector) or None
+        self._arrow_shown = False                      # an arrow was logged (None: clear it)
+        self._eyes = _Rows()                                   # map/eye: its position
+        self._series: dict[str, _Rows] = defaultdict(_Rows)
+        self._pending = 0
+        self._flushed_at = time.monotonic()
+        self._map_logged_at = -10**9
+        self._last_map = None
+        self._eye_static = False
+        self._last_frame = -1
+        self._last_stamp = 0
+        # the map frame: x, y on the floor, z up (right-handed), and the Map view's eye
+        self.rec.log("map", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.rec.log(MAP_EYE, rr.Pinhole(fov_y=_EYE_FOV_Y, aspect_ratio=1.0,
+                                         camera_xyz=rr.ViewCoordinates.RDF,
+                                         image_plane_distance=0.01, color=(0, 0, 0, 0),
+                                         line_width=0.0), static=True)
+        if embed_log:
+            # Rerun's own MCAP reader, synchronously: the raw topics keep their topic names as
+            # entity paths and land on the same message_log_time timeline as the stages.
+            rr.send_chunks(McapReader(embed_log, recover=True).stream(), recording=self.rec)
+
+    # -- the Sink protocol
+    def camera(self, frame_shape: tuple[int, ...]) -> None:
+        pass
+
+    def reference_map(self, positions: np.ndarray, edges: np.ndarray) -> None:
+        self._last_map = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
+        # a fixed map: the eye frames it once and for all, on every timeline
+        self.rec.log(MAP_EYE, self._eye_transform(self._last_map), static=True)
+        self._eye_static = True
+        self.rec.set_time("frame", sequence=0)
+        self._log_graph(self._last_map, np.asarray(edges, dtype=np.int64).reshape(-1, 2))
+
+    def _time(self, index: int, stamp_ns: int) -> None:
+        self.rec.set_time("frame", sequence=index)
+        self.rec.set_time(LOG_TIME, timestamp=np.datetime64(int(stamp_ns), "ns"))
+
+    def frame(self, result: FrameResult) -> None:
+        frame = result.frame
+        index, stamp = frame.index, int(frame.stamp_ns)
+        self._last_frame, self._last_stamp = index, stamp
+        images = self._images
+        images["camera/raw"].add(index, stamp, _to_u8(np.asarray(frame.image)))
+        images["camera/panorama"].add(index, stamp, _to_u8(result.panorama))
+        images["camera/filtered"].add(index, stamp, _to_u8(result.filtered))
+        self._collect_descriptor(result, index, stamp)
+        series = self._series
+        for stage, seconds in result.timings_s.items():
+            series[f"timing/{stage}_ms"].add(index, stamp, seconds * 1e3)
+        loc = result.localization
+        if loc is not None and loc.candidates:
+            series["descriptor/distance/best"].add(index, stamp, loc.candidates[0].distance)
+            if len(loc.candidates) > 1:
+                series["descriptor/distance/second"].add(index, stamp,
+                                                         loc.candidates[1].distance)
+            series["descriptor/confidence"].add(index, stamp, loc.confidence)
+        if result.position_error_m is not None:
+            series["errors/position_m"].add(index, stamp, result.position_error_m)
+        if result.heading_error_deg is not None:
+            series["errors/heading_deg"].add(index, stamp, result.heading_error_deg)
+        self._collect_map(result, index, stamp)
+        self._pending += 1
+        if (self._pending >= self.flush_frames
+                or time.monotonic() - self._flushed_at >= self.flush_s):
+            self._flush()
+
+    def _collect_descriptor(self, result: FrameResult, index: int, stamp: int) -> None:
+        orient = np.asarray(result.orientation)
+        images = self._images
+        if np.iscomplexobj(orient) and orient.ndim == 2:
+            mag = np.log1p(np.abs(orient))
+            images["descriptor/magnitude"].add(index, stamp, _to_u8(mag.astype(np.float32)))
+            phase = (np.angle(orient) + math.pi) / (2 * math.pi)
+            images["descriptor/phase"].add(index, stamp, _to_u8(phase.astype(np.float32)))
+        else:
+            pos = np.asarray(result.position, dtype=np.float32)
+            images["descriptor/magnitude"].add(index, stamp, _to_u8(pos[None, :]))
+
+    def _collect_map(self, result: FrameResult, index: int, stamp: int) -> None:
+        snap = result.map
+        if snap is not None:
+            positions = np.asarray(snap.positions, dtype=np.float32).reshape(-1, 2)
+            self._last_map = positions
+            n = len(positions)
+            if snap.energy.size:
+                self._series["map/energy/final"].add(index, stamp, float(snap.energy[-1]))
+                self._series["map/energy/steps"].add(index, stamp, float(snap.energy.size))
+            every = max(self.map_every, math.ceil(n / self.max_map_logs))
+            if index - self._map_logged_at >= every:
+                self._map_logged_at = index
+                self._time(index, stamp)
+                self._log_graph(positions, np.asarray(snap.edges).reshape(-1, 2))
+                if not self._eye_static:
+                    self._eyes.add(index, stamp, eye_position(positions))
+            if n:
+                self._points["map/current"].add(
+                    index, stamp, (positions[snap.new_node][None], _CURRENT, 0.06, None))
+        loc = result.localization
+        positions = self._last_map
+        if loc is not None and positions is not None and loc.candidates:
+            kept = [c for c in loc.candidates if c.node < len(positions)]
+            self._points["map/candidates"].add(
+                index, stamp, (positions[[c.node for c in kept]].reshape(-1, 2), _CAND, 0.05,
+                               [str(c.rank) for c in kept]))
+            best = loc.candidates[0]
+            yaw = result.map_heading_rad
+            if yaw is not None and best.node < len(positions):
+                self._arrow_shown = True
+                self._arrows.add(index, stamp, (positions[best.node],
+                                                (0.3 * math.cos(yaw), 0.3 * math.sin(yaw))))
+            elif self._arrow_shown:  # no heading known: no arrow, not the last one
+                self._arrows.add(index, stamp, None)
+
+    def _flush(self) -> None:
+        """Send every collected row as columns."""
+        rec = self.rec
+        for path, rows in self._images.items():
+            self._send_images(path, rows)
+        for path, rows in self._points.items():
+            if not rows.frames:
+                continue
+            lengths = np.array([len(v[0]) for v in rows.values], dtype=np.int64)
+            positions = _xyz(np.concatenate([v[0] for v in rows.values]))
+            colors = np.repeat(np.array([v[1] for v in rows.values], dtype=np.uint8),
+                               lengths, axis=0)
+            radii = np.repeat(np.array([v[2] for v in rows.values], dtype=np.float32), lengths)
+            labels = ([label for v in rows.values for label in v[3]]
+                      if rows.values[0][3] is not None else None)
+            columns = rr.Points3D.columns(positions=positions, colors=colors, radii=radii,
+                                          labels=labels).partition(lengths)
+            rr.send_columns(path, indexes=rows.indexes(), columns=columns, recording=rec)
+        if self._arrows.frames:
+            rows = self._arrows
+            drawn = [v for v in rows.values if v is not None]
+            lengths = np.array([v is not None for v in rows.values], dtype=np.int64)
+            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32))
+            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32))
+            colors = np.tile(np.array(_CURRENT, dtype=np.uint8), (len(origins), 1))
+            rr.send_columns("map/heading", indexes=rows.indexes(), recording=rec,
+                            columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
+                                                        colors=colors).partition(lengths))
+        if self._eyes.frames:
+            rows = self._eyes
+            rr.send_columns(MAP_EYE, indexes=rows.indexes(), recording=rec,
+                            columns=rr.Transform3D.columns(
+                                translation=np.array(rows.values, dtype=np.float32),
+                                mat3x3=np.tile(_EYE_ROTATION, (len(rows.frames), 1, 1))))
+        for path, rows in self._series.items():
+            if rows.frames:
+                rr.send_columns(path, indexes=rows.indexes(), recording=rec,
+                                columns=rr.Scalars.columns(
+                                    scalars=np.asarray(rows.values, dtype=np.float64)))
+        self._images.clear()
+        self._points.clear()
+        self._arrows = _Rows()
+        self._eyes = _Rows()
+        self._series.clear()
+        self._pending = 0
+        self._flushed_at = time.monotonic()
+
+    def _send_images(self, path: str, rows: _Rows) -> None:
+        # one send per run of frames whose images have the same shape and type
+        start, n = 0, len(rows.values)
+        while start < n:
+            first = rows.values[start]
+            stop = start + 1
+            while (stop < n and rows.values[stop].shape == first.shape
+                   and rows.values[stop].dtype == first.dtype):
+                stop += 1
+            shape = first.shape
+            channels = shape[2] if first.ndim == 3 else 1
+            fmt = rr.encodings.ImageFormat(
+                width=shape[1], height=shape[0],
+                color_model={1: "L", 3: "RGB", 4: "RGBA"}[channels],
+                channel_datatype=rr.ChannelDatatype.from_np_dtype(first.dtype))
+            buffer = np.stack(rows.values[start:stop]).reshape(stop - start, -1).view(np.uint8)
+            rr.send_columns(path, indexes=rows.indexes(slice(start, stop)), recording=self.rec,
+                            columns=rr.Image.columns(buffer=buffer, format=[fmt] * (stop - start)))
+            start = stop
+
+    def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
+        """The whole graph at the current time (the eye is moved apart)."""
+        self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
+        if edges.size:
+            self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
+                                                        colors=[_SPRING], radii=[0.005]))
+        else:
+            self.rec.log("map/springs", rr.Clear(recursive=False))
+
+    @staticmethod
+    def _eye_transform(points: np.ndarray) -> rr.Transform3D:
+        return rr.Transform3D(translation=eye_position(points), mat3x3=_EYE_ROTATION)
+
+    def warning(self, stamp_ns: int | None, text: str) -> None:
+        if self._last_frame >= 0:
+            self.rec.set_time("frame", sequence=self._last_frame)
+        self.rec.log("log", rr.TextLog(text, level=rr.TextLogLevel.WARN))
+
+    def finish(self, summary: Summary) -> None:
+        self._flush()
+        rec = self.rec
+        if self._last_frame >= 0:
+            self._time(self._last_frame, self._last_stamp)
+        truth = None
+        if summary.truth_in_map is not None and summary.node_xy is not None:
+            truth = np.asarray(summary.truth_in_map, dtype=np.float32).reshape(-1, 2)
+            nodes = np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2)
+            rec.log("map/truth", rr.Points3D(_xyz(truth), colors=[_TRUTH], radii=[0.025]))
+            rec.log("map/truth_links", rr.LineStrips3D(
+                np.stack([_xyz(nodes), _xyz(truth)], axis=1), colors=[_TRUTH], radii=[0.004]))
+        if summary.node_xy is not None and len(summary.node_xy):
+            nodes = np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2)
+            self._log_graph(nodes, np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2))
+            if not self._eye_static:  # frame the final map and its ground truth
+                framed = nodes if truth is None else np.concatenate([nodes, truth])
+                rec.log(MAP_EYE, self._eye_transform(framed))
+        for line in summary.lines:
+            rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
+
+    def close(self) -> None:
+        self._flush()
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def wait_while_serving(self) -> None:
+        """Keep a served recording available until the user interrupts (Ctrl-C), then stop
+        the server. Returns at once when nothing is served; leaves a spawned viewer open."""
+        server = self._servers[-1] if self.serve_url else None
+        if server is None:
+            return
+        try:
+            server.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.terminate()
+            server.wait(timeout=10)
+
+
+def send_evaluation(series: dict[str, tuple[np.ndarray, np.ndarray]], path: str) -> None:
+    """Write an evaluation's curves to a recording: each curve a time series over a ``point``
+    sequence (its x values, e.g. the swept parameter, logged beside it as ``<curve>/x``)."""
+    rec = rr.RecordingStream("appmap-evaluation")
+    rec.set_sinks(rr.FileSink(path),
+                  default_blueprint=rrb.Blueprint(rrb.TimeSeriesView(name="Evaluation",
+                                                                     origin="/")))
+    for name, (x, y) in sorted(series.items()):
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        index = [rr.TimeColumn("point", sequence=np.arange(len(y), dtype=np.int64))]
+        rr.send_columns(name, indexes=index, columns=rr.Scalars.columns(scalars=y), recording=rec)
+        rr.send_columns(f"{name}/x", indexes=index, columns=rr.Scalars.columns(scalars=x),
+                        recording=rec)
+    rec.flush()
+    rec.disconnect()

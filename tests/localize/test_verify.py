@@ -1,0 +1,102 @@
+"""Verification by rotation-aligned spectra: distances, headings, and the two-stage localizer."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.ndimage as ndi
+
+from appmap.descriptors.fourier import FourierSignature
+from appmap.localize.localizer import Localizer
+from appmap.localize.store import DescriptorStore
+from appmap.localize.verify import HARMONICS, SpectralVerifier
+
+ROWS, COLS = 56, 256
+
+
+def textured(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=(n, ROWS, COLS))
+    images = sum(ndi.gaussian_filter(noise, (0, s, s), mode="wrap") for s in (1, 3, 8))
+    return (images / images.std()).astype(np.float32)
+
+
+def turned(image: np.ndarray, theta_rad: float) -> np.ndarray:
+    """The panorama a robot turned counter-clockwise by theta sees (CONVENTIONS: a world
+    feature moves to lower columns): query[:, c] = reference[:, c + theta cols / 2 pi]."""
+    spectrum = np.fft.rfft(image, axis=-1)
+    k = np.arange(spectrum.shape[-1])
+    shift = theta_rad * COLS / (2 * math.pi)
+    return np.fft.irfft(spectrum * np.exp(2j * np.pi * k * shift / COLS), n=COLS,
+                        axis=-1).astype(np.float32)
+
+
+def test_records_are_unit_band_limited_spectra() -> None:
+    verifier = SpectralVerifier()
+    images = textured(3)
+    records = verifier.records(images)
+    assert records.shape == (3, HARMONICS - 1, ROWS) and records.dtype == np.complex64
+    np.testing.assert_allclose(np.linalg.norm(records.reshape(3, -1), axis=1), 1.0, atol=1e-5)
+    # the spectrum itself, harmonic-major: compare with numpy's
+    expected = np.fft.rfft(images[0].astype(np.float64), axis=1)[:, 1:HARMONICS].T
+    expected /= np.linalg.norm(expected)
+    np.testing.assert_allclose(records[0], expected, atol=1e-5)
+    # the row means (k = 0) do not enter: an offset per row changes nothing
+    offset = images[0] + np.linspace(-1, 1, ROWS, dtype=np.float32)[:, None]
+    np.testing.assert_allclose(verifier.records(offset)[0], records[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("theta_deg", [0.0, 3.3, -47.0, 120.5, 179.0])
+def test_a_turned_copy_is_at_distance_zero_with_its_heading(theta_deg: float) -> None:
+    verifier = SpectralVerifier()
+    ref = textured(1)[0]
+    query = turned(ref, math.radians(theta_deg))
+    rq, rr = verifier.records(np.stack([query, ref]))
+    distance = verifier.distances(rq, rr[None])[0]
+    assert distance < 1e-3  # the 0.7-degree search grid costs a little at most
+    heading = math.degrees(verifier.heading_rad(rq, rr))
+    assert abs(math.remainder(heading - theta_deg, 360.0)) < 0.05
+
+
+def test_distance_is_the_aligned_record_distance() -> None:
+    """Against brute force: the squared distance of the records with the query turned back by
+    each of many angles, minimised."""
+    verifier = SpectralVerifier()
+    a, b = textured(2, seed=3)
+    ra, rb = verifier.records(np.stack([a, b]))
+    k = np.arange(1, HARMONICS)[:, None]
+    thetas = np.linspace(-math.pi, math.pi, 4096, endpoint=False)
+    brute = min(float(np.sum(np.abs(ra * np.exp(-1j * k * t) - rb) ** 2)) for t in thetas)
+    assert verifier.distances(ra, rb[None])[0] == pytest.approx(brute, abs=2e-3)
+    assert 0.0 < brute <= 4.0
+
+
+def test_the_localizer_reranks_the_shortlist_and_reports_verified_distances() -> None:
+    """Two map places with the same rotation-invariant descriptor (one is the other mirrored
+    in azimuth: equal moduli, other phases); the verifier tells them apart."""
+    fourier = FourierSignature()
+    verifier = SpectralVerifier()
+    place = textured(1, seed=5)[0]
+    mirrored = place[:, ::-1].copy()
+    others = textured(20, seed=6)
+    map_images = np.concatenate([mirrored[None], others, place[None]])
+    batch = fourier.describe(map_images)
+    store = DescriptorStore.from_arrays(batch.position, batch.orientation,
+                                        np.arange(len(map_images), dtype=np.int64),
+                                        verify=verifier.records(map_images))
+    np.testing.assert_allclose(batch.position[0], batch.position[-1], atol=1e-4)
+    query = turned(place, math.radians(30.0))
+    q = fourier.describe(query[None])
+    record = verifier.records(query[None])[0]
+    verified = Localizer(fourier, store, k=3, verifier=verifier).localize(
+        0, q.position[0], q.orientation[0], record)
+    assert verified.best.node == len(map_images) - 1
+    assert verified.best.distance < 1e-3
+    assert abs(math.degrees(verified.best.heading_rad) - 30.0) < 0.05
+    assert [c.distance for c in verified.candidates] == sorted(c.distance
+                                                                for c in verified.candidates)
+    # without the verifier, the two look the same to the descriptor
+    plain = Localizer(fourier, store, k=3).localize(0, q.position[0], q.orientation[0])
+    assert {plain.candidates[0].node, plain.candidates[1].node} == {0, len(map_images) - 1}
