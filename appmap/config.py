@@ -31,12 +31,12 @@ from __future__ import annotations
 
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
-from enum import Enum
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from appmap.errors import ConfigError
+from appmap.params import check_keys, to_plain
 from appmap.image.filters import DEFAULT_FILTER, FILTERS
 from appmap.mapping.params import MapParams
 from appmap.image.unwarp import WorkingSize
@@ -84,7 +84,7 @@ class ProcessConfig:
             "working_cols": self.working.cols,
             "filter": self.filter,
             "descriptor": self.descriptor,
-            "descriptor_params": _plain(params) if params is not None else {},
+            "descriptor_params": to_plain(params) if params is not None else {},
             "verify_harmonics": HARMONICS if self.verify else 0,
         }
 
@@ -96,7 +96,7 @@ class ProcessConfig:
             "descriptor": {"name": self.descriptor, **{k: dict(v) for k, v in
                                                        self.descriptor_params.items()}},
             "localize": {"k": self.k, "verify": self.verify},
-            "map": _plain(self.map),
+            "map": to_plain(self.map),
             "input": {"pose_tolerance_s": self.pose_tolerance_s},
         }
 
@@ -104,29 +104,10 @@ class ProcessConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
-def _plain(value: Any) -> Any:
-    if is_dataclass(value):
-        return {k: _plain(v) for k, v in asdict(value).items()}
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Enum):
-        return value.value
-    return value
-
-
-def _check_keys(section: str, values: dict[str, Any], known: set[str]) -> None:
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"config [{section}]: unknown keys {unknown}; known: {sorted(known)}")
-
-
 def _map_params(values: dict[str, Any], base: MapParams) -> MapParams:
-    known = {f.name for f in fields(MapParams)}
-    _check_keys("map", values, known)
+    check_keys("config [map]", values, [f.name for f in fields(MapParams)])
     try:
-        return MapParams.from_dict({**_plain(base), **values})
+        return MapParams.from_dict({**to_plain(base), **values})
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"config [map]: {exc}") from None
 
@@ -147,18 +128,18 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConf
             raise ConfigError(f"cannot read config file {path}: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
-    _check_keys("top level", data, set(_SECTIONS))
+    check_keys("config (top level)", data, set(_SECTIONS))
     unwarp = data.get("unwarp", {})
-    _check_keys("unwarp", unwarp, {"rows", "cols"})
+    check_keys("config [unwarp]", unwarp, {"rows", "cols"})
     filt = data.get("filter", {})
-    _check_keys("filter", filt, {"preset"})
+    check_keys("config [filter]", filt, {"preset"})
     desc = dict(data.get("descriptor", {}))
     from appmap.descriptors.registry import DESCRIPTORS
-    _check_keys("descriptor", desc, {"name", *DESCRIPTORS})
+    check_keys("config [descriptor]", desc, {"name", *DESCRIPTORS})
     loc = data.get("localize", {})
-    _check_keys("localize", loc, {"k", "verify"})
+    check_keys("config [localize]", loc, {"k", "verify"})
     inp = data.get("input", {})
-    _check_keys("input", inp, {"pose_tolerance_s"})
+    check_keys("config [input]", inp, {"pose_tolerance_s"})
 
     name = overrides.get("descriptor") or desc.pop("name", "fourier")
     desc.pop("name", None)

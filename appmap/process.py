@@ -9,14 +9,13 @@ import csv
 import dataclasses
 import logging
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from appmap.atomic import AtomicFile
 from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
@@ -55,31 +54,22 @@ class Topics:
 
 
 class CsvOut:
-    """A CSV written to a temporary file beside its target and renamed into place at the end,
-    so a crash never leaves a half-written file."""
+    """A CSV written atomically (:class:`appmap.atomic.AtomicFile`): :meth:`commit` puts it in
+    place, :meth:`abort` leaves no file."""
 
     def __init__(self, path: str | Path, header: tuple[str, ...]) -> None:
-        self.path = Path(path)
-        fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
-        self._fh = os.fdopen(fd, "w", newline="")
-        self._csv = csv.writer(self._fh)
+        self._out = AtomicFile(path, "w", newline="")
+        self._csv = csv.writer(self._out.file)
         self._csv.writerow(header)
 
     def row(self, values: tuple) -> None:
         self._csv.writerow(values)
 
     def commit(self) -> None:
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._fh.close()
-        os.replace(self._tmp, self.path)
+        self._out.commit()
 
     def abort(self) -> None:
-        self._fh.close()
-        try:
-            os.unlink(self._tmp)
-        except OSError:
-            pass
+        self._out.abort()
 
 
 @dataclass
@@ -192,21 +182,13 @@ def _nearest_truth_recall(query_truth: np.ndarray, node_truth: np.ndarray,
     return {k: ok[k] / n for k in ks} if n else {}
 
 
-def truth_step(truth_xy: np.ndarray) -> float:
-    """The typical spacing of the true positions: the median nearest-neighbour distance
-    (the grid step for a grid drive)."""
-    from scipy.spatial import cKDTree
-    d, _ = cKDTree(truth_xy).query(truth_xy, k=2)
-    return float(np.median(d[:, 1]))
-
-
 def map_quality(xy: np.ndarray, truth_xy: np.ndarray, edges: np.ndarray, metric: bool):
     """(MapQuality, ground truth brought into the map's frame by a similarity transform).
 
     A metric map (built with odometry) is aligned by a proper rotation; an appearance-only map
     is defined up to a mirror image, so a reflection is allowed there."""
-    from appmap.mapping.quality import align_similarity, evaluate_map
-    step = truth_step(truth_xy)
+    from appmap.mapping.quality import align_similarity, evaluate_map, typical_step
+    step = typical_step(truth_xy)
     quality = evaluate_map(xy, truth_xy, edges, step=step if step > 0 else None,
                            allow_reflection=not metric)
     truth_in_map = align_similarity(truth_xy, xy, allow_reflection=not metric)[0]

@@ -8,10 +8,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 
 import numpy as np
 
-__all__ = ["Pose2D", "Frame", "Panorama", "readonly"]
+__all__ = ["Pose2D", "Frame", "readonly", "parse_stamp_ns"]
+
+
+def parse_stamp_ns(text: str, unit_ns: int = 1_000_000_000) -> int:
+    """A time written in decimal, ``unit_ns`` nanoseconds per unit (seconds by default), as
+    exact integer nanoseconds (half-way cases to even): ``"1700000000.123456789"`` is
+    ``1700000000123456789``, which a float of seconds cannot hold (its step there is 238 ns).
+
+    Raises
+    ------
+    ValueError
+        For text that is not a finite decimal number.
+    """
+    try:
+        value = Decimal(str(text).strip())
+    except InvalidOperation:
+        raise ValueError(f"{text!r} is not a number") from None
+    if not value.is_finite():
+        raise ValueError(f"{text!r} is not finite")
+    return int((value * unit_ns).to_integral_value(rounding=ROUND_HALF_EVEN))
 
 
 def readonly(array: np.ndarray) -> np.ndarray:
@@ -53,20 +73,3 @@ class Frame:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "image", readonly(self.image))
-
-
-@dataclass(frozen=True, slots=True)
-class Panorama:
-    """A grey panorama in the CONVENTIONS orientation: row 0 highest elevation,
-    column 0 forward, azimuth counter-clockwise with the column index.
-
-    ``pixels`` is (rows, cols) float32 in [0, 1].
-    """
-
-    stamp_ns: int
-    pixels: np.ndarray = field(repr=False)
-
-    def __post_init__(self) -> None:
-        if self.pixels.ndim != 2:
-            raise ValueError(f"panorama must be 2-D, got shape {self.pixels.shape}")
-        object.__setattr__(self, "pixels", readonly(np.asarray(self.pixels, dtype=np.float32)))

@@ -1,6 +1,6 @@
 """Throughput of the descriptors and the homomorphic filter on 56x256 panoramas, one core.
 
-    python benchmarks/bench_descriptors.py [--count 746] [--repeat 3]
+    python -m benchmarks.bench_descriptors [--count 746] [--repeat 3]
 
 Thread counts are pinned to one before numpy is imported (``OMP_NUM_THREADS=1`` and friends),
 so the numbers are single-core.  Panoramas are smooth random fields (Gaussian-filtered noise,
@@ -9,36 +9,22 @@ periodic in azimuth) with some fine texture, in [0, 1].
 
 from __future__ import annotations
 
-import os
+import argparse
+import math
+import time
+from collections.abc import Callable
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import numpy as np
+import scipy.fft
+import scipy.ndimage
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-
-import numpy as np  # noqa: E402
-import scipy.fft  # noqa: E402
-import scipy.ndimage  # noqa: E402
-
-from appmap.descriptors.fourier import FourierParams, FourierSignature  # noqa: E402
-from appmap.descriptors.gist import GistGabor, GistParams  # noqa: E402
-from appmap.descriptors.pca import PCAParams, RotationalPCA  # noqa: E402
-from appmap.image.homomorphic import PRESETS, HomomorphicFilter  # noqa: E402
+from appmap.descriptors.fourier import FourierParams, FourierSignature
+from appmap.descriptors.gist import GistGabor, GistParams
+from appmap.descriptors.pca import PCAParams, RotationalPCA
+from appmap.image.homomorphic import PRESETS, HomomorphicFilter
+from tests.synthetic import smooth_panoramas
 
 ROWS, COLS = 56, 256
-
-
-def smooth_panoramas(count: int, seed: int = 0) -> np.ndarray:
-    """Random-ish smooth panoramas (n, 56, 256) float32 in [0, 1]."""
-    rng = np.random.default_rng(seed)
-    noise = rng.normal(size=(count, ROWS, COLS))
-    coarse = scipy.ndimage.gaussian_filter(noise, sigma=(0, 4, 8), mode=("nearest", "nearest", "wrap"))
-    fine = scipy.ndimage.gaussian_filter(noise, sigma=(0, 1, 1), mode=("nearest", "nearest", "wrap"))
-    images = 0.5 + 2.0 * coarse + 0.1 * fine
-    return np.clip(images, 0.0, 1.0).astype(np.float32)
 
 
 def best_time(func: Callable[[], object], repeat: int) -> float:

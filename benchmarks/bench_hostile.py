@@ -1,6 +1,6 @@
 """Hostile logs: what `appmap process` costs on image bombs (issue 19).
 
-    python benchmarks/bench_hostile.py [--repeat N]
+    python -m benchmarks.bench_hostile [--repeat N]
 
 Builds, in a temporary folder, the issue's image-bomb log (a catadioptric 400 x 400 PNG log of
 6 frames, every other one a 20000 x 20000 PNG of zeros, 395 KB each), the same with JPEG bombs
@@ -19,10 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from run_all import Measurement, at_most, child_env  # noqa: E402
+from benchmarks.common import Measurement, at_most, child_env
 
 SECTION = "hostile"
 
@@ -79,7 +76,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    from run_all import print_table
+    from benchmarks.common import print_table
     print_table(measure(args.repeat))
 
 

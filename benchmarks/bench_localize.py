@@ -2,7 +2,7 @@
 (as the pipeline asks), with scikit-learn's NearestNeighbors and faiss side by side, and how
 often the approximate searches return the exact scan's top 3.
 
-    python benchmarks/bench_localize.py [--repeat 3] [--quick]
+    python -m benchmarks.bench_localize [--repeat 3] [--quick]
 
 Descriptors are Fourier signatures (56 rows x 16 coefficients = 896 values) of simulated
 panoramas: the map is a 10,000-frame random drive through the ``office`` set, the queries a
@@ -19,25 +19,15 @@ and faiss are optional: ``pip install scikit-learn faiss-cpu``; a missing one is
 
 from __future__ import annotations
 
-import os
+import argparse
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-             "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import numpy as np
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from run_all import DEFAULT_CACHE, Measurement, at_most, sim_log  # noqa: E402
+from benchmarks.common import DEFAULT_CACHE, Measurement, at_most, sim_log
 
 SECTION = "localize"
 K = 3
@@ -57,8 +47,8 @@ def fourier_signatures(log: Path, cache: Path) -> tuple[np.ndarray, np.ndarray]:
             return data["position"], data["orientation"]
     from appmap.config import load_config
     from appmap.descriptors.fourier import FourierSignature
-    from appmap.pipeline import Preprocessor
     from appmap.log.replay import Replay
+    from appmap.pipeline import Preprocessor
 
     config = load_config()
     replay = Replay(log)
@@ -84,11 +74,11 @@ def fourier_signatures(log: Path, cache: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def synthetic(n: int, queries: int, d: int = 896, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(map (n, d), queries (queries, d)) random Fourier features of a random walk."""
-    from bench_mapping import descriptors, random_walk
+    from tests.synthetic import position_features, random_walk
     xy = random_walk(n, 0.5, 0.5 * math.sqrt(n) / 2, seed=seed)
     rng = np.random.default_rng(seed + 1)
     near = xy[rng.choice(n, queries)] + rng.normal(0.0, 0.1, (queries, 2))
-    both = descriptors(np.vstack([xy, near]), d=d, seed=seed)
+    both = position_features(np.vstack([xy, near]), d=d, seed=seed)
     return both[:n], both[n:]
 
 
@@ -269,7 +259,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     args = parser.parse_args()
-    from run_all import pin_threads, print_table
+    from benchmarks.common import pin_threads, print_table
     pin_threads()
     print_table(measure(args.cache, args.repeat, args.quick))
 

@@ -3,14 +3,14 @@ reckoning and scikit-learn's Isomap (k = 8) on the same descriptors (docs/mappin
 
 Run from the repository root::
 
-    python benchmarks/bench_mapping.py --only insert --nodes 10000 [--no-odometry]
-    python benchmarks/bench_mapping.py --only real --logs data/office.mcap /tmp/hall.mcap
+    python -m benchmarks.bench_mapping --only insert --nodes 10000 [--no-odometry]
+    python -m benchmarks.bench_mapping --only real --logs data/office.mcap /tmp/hall.mcap
 
 (The first seed's batch against incremental maps, its Fig. 6, is ``appmap evaluate
 evaluations/papers.toml``.)
 
-Insertion timings are wall-clock per ``update``; on a shared machine run with
-``OPENBLAS_NUM_THREADS=1`` (a multi-threaded BLAS matrix-vector product stalls under load).
+Insertion timings are wall-clock per ``update``, with BLAS held to one thread by the package
+(a multi-threaded BLAS matrix-vector product stalls under load).
 
 Synthetic data: descriptors are random Fourier features of the true position (d = 896, the
 size of a 56-row Fourier signature with 16 harmonics per row) plus noise, so that descriptor
@@ -24,57 +24,16 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from appmap.mapping.quality import evaluate_map
 from appmap.mapping import MapParams, TopologicalMap
+from appmap.mapping.quality import evaluate_map
+from tests.synthetic import position_features, random_walk, serpentine
 
 # -- synthetic data --------------------------------------------------------------------------
-
-def serpentine(nx: int, ny: int, step: float) -> np.ndarray:
-    """(nx * ny, 2) positions of a serpentine drive over a grid, row by row."""
-    rows = []
-    for iy in range(ny):
-        xs = np.arange(nx) if iy % 2 == 0 else np.arange(nx)[::-1]
-        rows.append(np.column_stack([xs * step, np.full(nx, iy * step)]))
-    return np.vstack(rows)
-
-
-def random_walk(n: int, step: float, size: float, seed: int = 0) -> np.ndarray:
-    """(n, 2) positions of a walk of fixed step length with a wandering heading, kept in a
-    ``size`` square by turning back at the walls."""
-    rng = np.random.default_rng(seed)
-    pts = np.zeros((n, 2))
-    heading = 0.0
-    for t in range(1, n):
-        heading += rng.normal(0.0, 0.3)
-        nxt = pts[t - 1] + step * np.array([math.cos(heading), math.sin(heading)])
-        if np.any(nxt < 0) or np.any(nxt > size):
-            heading += math.pi
-            nxt = pts[t - 1] + step * np.array([math.cos(heading), math.sin(heading)])
-        pts[t] = nxt
-    return pts
-
-
-def descriptors(xy: np.ndarray, d: int = 896, sigma_m: float = 1.0, noise: float = 0.01,
-                seed: int = 0) -> np.ndarray:
-    """(n, d) float32 random Fourier features of the positions plus Gaussian noise."""
-    rng = np.random.default_rng(seed)
-    w = rng.normal(0.0, 1.0 / sigma_m, (2, d))
-    b = rng.uniform(0.0, 2 * math.pi, d)
-    out = np.empty((xy.shape[0], d), np.float32)
-    for lo in range(0, xy.shape[0], 4096):
-        chunk = xy[lo:lo + 4096]
-        out[lo:lo + 4096] = (math.sqrt(2.0 / d) * np.cos(chunk @ w + b)
-                             + noise * rng.normal(size=(chunk.shape[0], d)))
-    return out
-
 
 def odometry(xy: np.ndarray, length_noise: float = 0.02, heading_noise_deg: float = 0.5,
              heading_bias_deg_per_m: float = 1.0, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -105,7 +64,7 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
         xy = serpentine(side, int(math.ceil(n_nodes / side)), 0.5)[:n_nodes]
     else:
         xy = random_walk(n_nodes, 0.5, 0.5 * math.sqrt(n_nodes) / 2)
-    desc = descriptors(xy)
+    desc = position_features(xy)
     odom, yaw, true_yaw = odometry(xy, length_noise=0.02, heading_noise_deg=heading_noise_deg,
                                    heading_bias_deg_per_m=bias_deg_per_m)
     rng = np.random.default_rng(7)
@@ -170,7 +129,7 @@ def bench_solver(n_nodes: int) -> None:
 
     side = int(math.ceil(math.sqrt(n_nodes)))
     xy = serpentine(side, int(math.ceil(n_nodes / side)), 0.5)[:n_nodes]
-    desc = descriptors(xy)
+    desc = position_features(xy)
     odom, yaw, true_yaw = odometry(xy)
     rng = np.random.default_rng(7)
     tmap = TopologicalMap(MapParams(), heading=lambda q, j: float(
@@ -244,7 +203,8 @@ def bench_real(logs: list[str]) -> None:
     reckoning, and scikit-learn Isomap k = 8 on the same descriptors (disparity / 4-neighbour
     preservation). scikit-learn is needed here only; the library never imports it."""
     from appmap.config import load_config
-    from appmap.process import run, truth_step
+    from appmap.mapping.quality import typical_step
+    from appmap.process import run
     try:
         from sklearn.manifold import Isomap
     except ImportError:
@@ -261,14 +221,14 @@ def bench_real(logs: list[str]) -> None:
             summary = result.summary
             truth = np.asarray(summary.truth_xy)
             metric = use_odometry and result.pipeline.map.mode == "posegraph"
-            q = evaluate_map(summary.node_xy, truth, step=truth_step(truth),
+            q = evaluate_map(summary.node_xy, truth, step=typical_step(truth),
                              allow_reflection=not metric)
             cells.append((q.disparity, q.neighbours) if metric or not use_odometry
                          else (math.nan, math.nan))
             if use_odometry:
                 odom = [f.odom.xy for f in result.replay] if metric else None
                 if odom is not None:
-                    q = evaluate_map(np.asarray(odom), truth, step=truth_step(truth),
+                    q = evaluate_map(np.asarray(odom), truth, step=typical_step(truth),
                                      allow_reflection=False)
                     cells.append((q.disparity, q.neighbours))
                 else:
@@ -276,7 +236,7 @@ def bench_real(logs: list[str]) -> None:
         desc = np.asarray(result.pipeline.store.position, np.float64)
         if Isomap is not None:
             emb = Isomap(n_neighbors=8, n_components=2).fit_transform(desc)
-            q = evaluate_map(emb, truth, step=truth_step(truth))
+            q = evaluate_map(emb, truth, step=typical_step(truth))
             cells.append((q.disparity, q.neighbours))
         print(f"{Path(log).stem:<26} " + " ".join(
             f"{d:>6.4f}/{n:.3f}" if math.isfinite(d) else f"{'-':>13}" for d, n in cells),

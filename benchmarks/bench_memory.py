@@ -1,6 +1,6 @@
 """Memory: bytes per map node, and the peak resident memory of replays as the log grows.
 
-    python benchmarks/bench_memory.py [--quick]
+    python -m benchmarks.bench_memory [--quick]
 
 * Per node, traced with ``tracemalloc`` in this process: the descriptor store (position
   descriptor, orientation record, stamp) and the topological map (its copy of the descriptor,
@@ -13,25 +13,16 @@
 
 from __future__ import annotations
 
-import os
+import argparse
+import subprocess
+import sys
+import tempfile
+import tracemalloc
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-             "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import numpy as np
 
-import argparse  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import tracemalloc  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from run_all import DEFAULT_CACHE, Measurement, child_env, sim_log  # noqa: E402
+from benchmarks.common import DEFAULT_CACHE, Measurement, child_env, sim_log
 
 SECTION = "memory"
 LOG_FRAMES = (1_000, 5_000, 10_000)
@@ -120,7 +111,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     args = parser.parse_args()
-    from run_all import pin_threads, print_table
+    from benchmarks.common import pin_threads, print_table
     pin_threads()
     print_table(measure(args.cache, args.quick))
 

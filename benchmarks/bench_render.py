@@ -1,6 +1,6 @@
 """Rendering speed of the simulator on one core.
 
-    python benchmarks/bench_render.py [--set lab1] [--lighting day] [--frames 200]
+    python -m benchmarks.bench_render [--set lab1] [--lighting day] [--frames 200]
 
 Prints the scene build and bake time, panoramas per second at 56 x 256 (2 x 2 and 1 x 1
 rays per pixel) and catadioptric frames per second for a 400 x 400 donut (2 x 2), over poses
@@ -9,27 +9,22 @@ along the set's serpentine drive, with numerical libraries held to one thread.
 
 from __future__ import annotations
 
-import os
+import argparse
+import math
+import time
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+import cv2
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import time  # noqa: E402
-
-import cv2  # noqa: E402
-
-from appmap.records import Pose2D  # noqa: E402
-from recorders.sim.render import (  # noqa: E402
+from appmap.records import Pose2D
+from recorders.sim.build import build_scene
+from recorders.sim.render import (
     ELEVATION_MAX_DEG,
     ELEVATION_MIN_DEG,
     PANORAMA_COLS,
     PANORAMA_ROWS,
     Renderer,
 )
-from recorders.sim.scene import build_scene  # noqa: E402
-from recorders.sim.sets import get_set, grid_positions  # noqa: E402
+from recorders.sim.sets import get_set, grid_positions
 
 
 def _poses(set_name: str, n: int) -> list[Pose2D]:

@@ -1,7 +1,7 @@
 """End-to-end replay speed: frames per second of ``appmap process``, without and with a Rerun
 recording (.rrd) being written, start-up measured apart from the steady state.
 
-    python benchmarks/bench_replay.py [--log LOG.mcap] [--repeat 3]
+    python -m benchmarks.bench_replay [--log LOG.mcap] [--repeat 3]
 
 Each run is a fresh child process (one thread for BLAS, OpenMP and OpenCV) that times:
 
@@ -21,29 +21,24 @@ pixels) with the rosbags deserializer against the fast path of ``appmap.log.ros`
 from __future__ import annotations
 
 import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-             "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-os.environ.setdefault("CI", "1")
-
-import time  # noqa: E402
+import time
 
 _T_START = time.perf_counter()
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-from collections import defaultdict  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from collections import defaultdict
+from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from run_all import (  # noqa: E402
-    DEFAULT_CACHE, Measurement, at_least, child_env, sim_log,
+from benchmarks.common import (
+    DEFAULT_CACHE,
+    Measurement,
+    at_least,
+    child_env,
+    sim_log,
 )
 
 SECTION = "replay"
@@ -135,7 +130,7 @@ def _rss_mb(field: str = "VmRSS:") -> float:
 
 
 def run_child(log: Path, rrd: Path | None = None, map_file: Path | None = None) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(log)]
+    cmd = [sys.executable, "-m", "benchmarks.bench_replay", "--child", str(log)]
     if rrd:
         cmd += ["--rrd", str(rrd)]
     if map_file:
@@ -160,9 +155,9 @@ def reading_rates(log: Path, repeat: int) -> dict[str, float]:
     """The log alone: ms per frame of the Replay iteration, the first pass (s), and the CDR
     decoding of one Image and of one pose message (rosbags; the fast path for poses)."""
     from appmap.log import ros
-    from appmap.log.scan import LogScanner
     from appmap.log.replay import Replay
-    from run_all import best_of
+    from appmap.log.scan import LogScanner
+    from benchmarks.common import best_of
 
     replay = Replay(log)
     n = len(replay)
@@ -265,7 +260,7 @@ def main() -> None:
     if args.child:
         print(json.dumps(child(args.child, args.rrd, args.map)))
         return
-    from run_all import pin_threads, print_table
+    from benchmarks.common import pin_threads, print_table
     pin_threads()
     print_table(measure(args.cache, args.repeat, args.log))
 

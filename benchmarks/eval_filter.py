@@ -5,7 +5,7 @@ of its step, random headings) are recorded under every other lighting and throug
 catadioptric camera. For each filter setting the Fourier signature localizes each query;
 a query is correct when its best node is the map node nearest to its true position.
 
-    python benchmarks/eval_filter.py [--set office] [--out docs/filter.md]
+    python -m benchmarks.eval_filter [--set office] [--out docs/filter.md]
 
 Prints a Markdown table (and writes it with ``--out``).
 """
@@ -21,9 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from appmap.descriptors.fourier import FourierSignature
-from appmap.image.homomorphic import PRESETS, HomomorphicFilter, HomomorphicParams, Normalisation
-from appmap.log.replay import Replay
+from appmap.image.homomorphic import (
+    PRESETS,
+    HomomorphicFilter,
+    HomomorphicParams,
+    Normalisation,
+)
 from appmap.image.unwarp import Unwarper
+from appmap.log.replay import Replay
 
 CANDIDATES: dict[str, HomomorphicParams] = {
     **{f"preset {name}": p for name, p in PRESETS.items()},
@@ -98,7 +103,7 @@ def main() -> None:
         args.out.write_text(
             f"Recall@1 of the Fourier signature (16 coefficients), map: set {args.set} under day "
             "light; queries: the grid shifted by (0.24, 0.14) grid steps, random headings.\n\n"
-            f"Command: `python benchmarks/eval_filter.py --set {args.set}`\n\n{table}\n")
+            f"Command: `python -m benchmarks.eval_filter --set {args.set}`\n\n{table}\n")
 
 
 if __name__ == "__main__":

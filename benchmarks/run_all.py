@@ -3,209 +3,38 @@ writes ``docs/benchmarks.md`` with the machine it ran on.
 
 Run from the repository root::
 
-    python benchmarks/run_all.py                 # everything (about 15 minutes on 2 cores)
-    python benchmarks/run_all.py --quick         # smaller logs and maps, no 10k-frame runs
-    python benchmarks/run_all.py --only replay --only localize
+    python -m benchmarks.run_all                 # everything (about 15 minutes on 2 cores)
+    python -m benchmarks.run_all --quick         # smaller logs and maps, no 10k-frame runs
+    python -m benchmarks.run_all --only replay --only localize
 
-Numerical libraries are held to one thread (set before numpy is imported, here and in every
-child process); each timing is the best of ``--repeat`` runs (default 3), because the machine
+Numerical libraries are held to one thread (set by the package before numpy is imported, and
+in every child process); each timing is the best of ``--repeat`` runs (default 3), because the machine
 may be shared: the load average before and after is recorded with the results. Simulated logs
 are rendered once into ``--cache`` (default ``$TMPDIR/appmap-bench``) and reused.
-
-The other benchmark scripts import the helpers below (thread pinning, machine description,
-the cache of simulated logs, :class:`Measurement`).
 """
 
 from __future__ import annotations
 
-import os
+import argparse
+import datetime
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                    "NUMEXPR_NUM_THREADS")
-for _var in THREAD_VARIABLES:
-    os.environ[_var] = "1"
-os.environ.setdefault("CI", "1")  # keeps Rerun's analytics off
-
-import argparse  # noqa: E402
-import datetime  # noqa: E402
-import platform  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-BENCH = ROOT / "benchmarks"
-for _p in (str(ROOT), str(BENCH)):
-    if _p not in sys.path:
-        sys.path.insert(0, _p)
-
-DEFAULT_CACHE = Path(tempfile.gettempdir()) / "appmap-bench"
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """One number of the table.
-
-    ``target`` is the goal as text (``">= 50000"``, ``"<= 1"``) or empty; ``met`` is None
-    when there is no target.
-    """
-
-    section: str
-    name: str
-    value: float
-    unit: str
-    target: str = ""
-    met: bool | None = None
-    note: str = ""
-
-    def formatted(self) -> str:
-        v = self.value
-        if v != v:  # NaN: not measured
-            return "n/a"
-        if abs(v) >= 1000:
-            return f"{v:,.0f}"
-        if abs(v) >= 100:
-            return f"{v:.0f}"
-        if abs(v) >= 10:
-            return f"{v:.1f}"
-        if abs(v) >= 1:
-            return f"{v:.2f}"
-        return f"{v:.3g}"
-
-
-def at_least(section: str, name: str, value: float, unit: str, goal: float,
-             note: str = "") -> Measurement:
-    return Measurement(section, name, value, unit, f">= {goal:g}", value >= goal, note)
-
-
-def at_most(section: str, name: str, value: float, unit: str, goal: float,
-            note: str = "") -> Measurement:
-    return Measurement(section, name, value, unit, f"<= {goal:g}", value <= goal, note)
-
-
-def pin_threads() -> None:
-    """One thread for BLAS/OpenMP (already set in the environment) and for OpenCV."""
-    import cv2
-    cv2.setNumThreads(1)
-
-
-def best_of(func: Callable[[], object], repeat: int = 3, warmup: bool = True) -> float:
-    """Best wall time (s) of ``repeat`` calls, after one warm-up call."""
-    if warmup:
-        func()
-    best = float("inf")
-    for _ in range(repeat):
-        start = time.perf_counter()
-        func()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
-def child_env() -> dict[str, str]:
-    """The environment for child processes: one thread, the repository importable."""
-    env = dict(os.environ)
-    for var in THREAD_VARIABLES:
-        env[var] = "1"
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(BENCH), env.get("PYTHONPATH", "")])
-    env.setdefault("CI", "1")
-    return env
-
-
-def sim_log(cache: Path, set_name: str, *, frames: int | None = None,
-            trajectory: str = "grid", seed: int = 0) -> Path:
-    """A simulated log rendered once into ``cache`` (``appmap record sim``) and reused."""
-    cache.mkdir(parents=True, exist_ok=True)
-    tag = f"{set_name}_{trajectory}_{frames or 'all'}_s{seed}"
-    path = cache / f"{tag}.mcap"
-    if path.exists():
-        return path
-    cmd = [sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
-           "--trajectory", trajectory, "--seed", str(seed), "-o", str(path) + ".part"]
-    if frames is not None:
-        cmd += ["--frames", str(frames)]
-    print(f"rendering {path.name} ...", file=sys.stderr, flush=True)
-    subprocess.run(cmd, check=True, env=child_env(), stdout=subprocess.DEVNULL)
-    os.replace(str(path) + ".part", path)
-    return path
-
-
-# --------------------------------------------------------------------------- the machine
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def load_average() -> str:
-    try:
-        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
-    except OSError:
-        return "unknown"
-
-
-def machine() -> list[tuple[str, str]]:
-    """(what, value) lines describing the machine and the numerical stack."""
-    import numpy as np
-    import scipy
-    from threadpoolctl import threadpool_info
-
-    blas = []
-    for info in threadpool_info():
-        if info.get("user_api") == "blas":
-            path = Path(info.get("filepath", ""))
-            owner = path.parent.name.removesuffix(".libs")  # the wheel that bundles it
-            blas.append(f"{owner}: {info.get('internal_api')} {info.get('version')} "
-                        f"({info.get('architecture', '?')} kernels, {info.get('num_threads')} "
-                        f"thread(s))")
-    try:
-        import cv2
-        cv = cv2.__version__
-    except ImportError:
-        cv = "absent"
-    try:
-        import rerun
-        rr = rerun.__version__
-    except ImportError:
-        rr = "absent"
-    total_kb = 0
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal"):
-                total_kb = int(line.split()[1])
-    except OSError:
-        pass
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                            capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                           capture_output=True, text=True).stdout.rstrip()
-    return [
-        ("CPU", _cpu_model()),
-        ("cores", f"{os.cpu_count()} logical"),
-        ("memory", f"{total_kb / 2**20:.1f} GiB" if total_kb else "unknown"),
-        ("OS", f"{platform.system()} {platform.release()}"),
-        ("Python", platform.python_version()),
-        ("numpy", np.__version__),
-        ("BLAS", "; ".join(blas) or "unknown"),
-        ("scipy", scipy.__version__),
-        ("OpenCV", cv),
-        ("rerun-sdk", rr),
-        ("threads", ", ".join(f"{v}={os.environ.get(v)}" for v in THREAD_VARIABLES)
-         + ", cv2.setNumThreads(1)"),
-        ("OPENBLAS_CORETYPE", os.environ.get("OPENBLAS_CORETYPE", "unset")),
-        ("commit", commit + (" with uncommitted changes to " + ", ".join(
-            line[3:] for line in dirty.splitlines()[:6]) if dirty else "")),
-    ]
-
+from benchmarks.common import (
+    DEFAULT_CACHE,
+    ROOT,
+    Measurement,
+    at_least,
+    at_most,
+    best_of,
+    child_env,
+    load_average,
+    machine,
+    pin_threads,
+)
+from tests.synthetic import smooth_panoramas
 
 # --------------------------------------------------------------------------- the report
 
@@ -305,7 +134,6 @@ class _Capture:
 def descriptors_section(repeat: int, quick: bool, out) -> list[Measurement]:
     """Images per second of each descriptor and of the homomorphic filter (56 x 256)."""
     import numpy as np
-    from bench_descriptors import smooth_panoramas
 
     from appmap.descriptors.fourier import FourierParams, FourierSignature
     from appmap.descriptors.gist import GistGabor, GistParams
@@ -359,7 +187,6 @@ def descriptors_section(repeat: int, quick: bool, out) -> list[Measurement]:
 def pca_section(repeat: int, quick: bool, out) -> list[Measurement]:
     """Rotational PCA build (fit) time against the number of rotations, 746 images."""
     import numpy as np
-    from bench_descriptors import smooth_panoramas
 
     from appmap.descriptors.pca import PCAParams, RotationalPCA
 
@@ -389,7 +216,7 @@ def mapping_section(quick: bool, out) -> list[Measurement]:
     """Insertion cost against map size and total time, from bench_mapping.py."""
     import re
     nodes = 2000 if quick else 10_000
-    cmd = [sys.executable, str(BENCH / "bench_mapping.py"), "--only", "insert", "--nodes",
+    cmd = [sys.executable, "-m", "benchmarks.bench_mapping", "--only", "insert", "--nodes",
            str(nodes)]
     done = subprocess.run(cmd, capture_output=True, text=True, env=child_env(), cwd=ROOT)
     for line in done.stdout.splitlines():
@@ -447,10 +274,7 @@ def main(argv: list[str] | None = None) -> None:
     print("\n".join(f"{k}: {v}" for k, v in host))
     print(f"load average: {load_start}", flush=True)
 
-    import bench_hostile
-    import bench_localize
-    import bench_memory
-    import bench_replay
+    from benchmarks import bench_hostile, bench_localize, bench_memory, bench_replay
 
     runners = {
         "descriptors": lambda out: descriptors_section(args.repeat, args.quick, out),
@@ -474,7 +298,7 @@ def main(argv: list[str] | None = None) -> None:
         details[section] = capture.text
     load_end = load_average()
     print_table(rows)
-    command = "python benchmarks/run_all.py" + (" " + " ".join(argv if argv is not None
+    command = "python -m benchmarks.run_all" + (" " + " ".join(argv if argv is not None
                                                                 else sys.argv[1:])).rstrip()
     if not args.no_write:
         write_report(args.output, rows, details, host, (load_start, load_end), command.strip(),

@@ -2,7 +2,7 @@
 
 CSV layout (comma separated, one header line, ``#`` comment lines and blank lines ignored)::
 
-    time,x,y,yaw          # time in seconds (float), or
+    time,x,y,yaw          # time in seconds (a decimal, read exactly), or
     time_ns,x,y,yaw       # time in integer nanoseconds
 
 ``x``, ``y`` in metres in the ``odom`` frame, ``yaw`` in radians counter-clockwise about +z.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from appmap.records import Pose2D
+from appmap.records import Pose2D, parse_stamp_ns
 from recorders.errors import RecorderError
 
 __all__ = ["CsvOdometry", "NoOdometry"]
@@ -102,13 +102,8 @@ class CsvOdometry:
                 if len(row) < len(header):
                     raise ValueError(f"{len(row)} fields, {len(header)} expected")
                 t_text = row[col[time_key]].strip()
-                if time_key == "time_ns":
-                    stamp = int(t_text)
-                else:
-                    seconds = float(t_text)
-                    if not math.isfinite(seconds):
-                        raise ValueError("time is not finite")
-                    stamp = round(seconds * 1e9)
+                stamp = (int(t_text) if time_key == "time_ns"
+                         else parse_stamp_ns(t_text, 1_000_000_000))
                 pose = Pose2D(float(row[col["x"]]), float(row[col["y"]]),
                               float(row[col["yaw"]]))
             except ValueError as exc:

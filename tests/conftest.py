@@ -13,24 +13,13 @@ os.environ.setdefault("CI", "1")  # keeps Rerun's analytics off in tests
 
 from appmap.image.camera import METADATA_NAME, CameraModel  # noqa: E402
 from appmap.log.writer import LogWriter  # noqa: E402
+from appmap.mapping.quality import align_similarity  # noqa: E402
 from appmap.records import Pose2D  # noqa: E402
+from tests.synthetic import smooth_panorama  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"                       # the sample logs
 TEST_DATA = Path(__file__).resolve().parent / "data"   # fixtures and oracles of the tests
-
-
-def smooth_panorama(rows: int = 56, cols: int = 256, seed: int = 0) -> np.ndarray:
-    """A random smooth periodic-in-azimuth grey panorama, uint8."""
-    rng = np.random.default_rng(seed)
-    r = np.linspace(0, 1, rows)[:, None]
-    c = np.arange(cols)[None, :] * 2 * math.pi / cols
-    img = np.zeros((rows, cols))
-    for k in range(1, 12):
-        a, b, f = rng.normal(size=3)
-        img += (a * np.cos(k * c + 3 * b) + f * np.sin(k * c)) * np.cos(math.pi * k * r * b) / k
-    img = (img - img.min()) / (np.ptp(img) + 1e-9)
-    return (40 + 180 * img).astype(np.uint8)
 
 
 def write_log(path: Path, frames: list[np.ndarray], camera: CameraModel | None,
@@ -74,10 +63,9 @@ def heading_arrows(rrd: Path) -> dict[int, tuple[np.ndarray, np.ndarray] | None]
 
 
 def map_rotation(xy: np.ndarray, truth_xy: np.ndarray) -> float:
-    """The angle (rad) of the rigid rotation that best brings map points onto ground truth."""
-    a = np.asarray(xy) - np.mean(xy, axis=0)
-    b = np.asarray(truth_xy) - np.mean(truth_xy, axis=0)
-    return float(np.angle(np.vdot(a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1])))
+    """The angle (rad) of the proper rotation that best brings map points onto ground truth."""
+    rotation = align_similarity(xy, truth_xy, allow_reflection=False)[2]
+    return float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 
 
 def angle_errors_deg(arrows: dict, truth_yaw: dict[int, float], turn: float) -> np.ndarray:

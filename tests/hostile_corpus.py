@@ -1,7 +1,7 @@
 """Hostile inputs, built on the fly (nothing is shipped as a binary): image bombs, images whose
 headers lie, and logs that claim more than they hold.
 
-Used by ``tests/test_hostile.py`` and by ``benchmarks/bench_hostile.py``. Every builder is cheap
+Used by ``tests/log/test_hostile.py`` and by ``benchmarks/bench_hostile.py``. Every builder is cheap
 in time and memory: a 20000 x 20000 PNG of zeros is assembled from one compressed block
 repeated, never from 400 MB of pixels.
 """

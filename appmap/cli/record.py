@@ -179,7 +179,8 @@ def record_folder(folder: str, poses: str | None, output: str, camera_file: str 
                   radius_inner: float | None, radius_outer: float | None) -> None:
     """Import a folder of panoramic or catadioptric images (sorted by name)."""
     check_writable(output, "log")
-    from recorders.folder import list_images, import_folder, read_image
+    from recorders.importers.common import list_images, read_image
+    from recorders.importers.folder import import_folder
     images = list_images(Path(folder))
     first = read_image(images[0]) if images else None
     if first is None:
@@ -201,7 +202,7 @@ def record_bielefeld(db_file: str, output: str, unit_m: float | None,
                      elevation_min: float | None, elevation_max: float | None) -> None:
     """Import a Bielefeld panoramic database (.db file and cv_<x>_<y>*.pgm images)."""
     check_writable(output, "log")
-    from recorders.folder import import_bielefeld
+    from recorders.importers.bielefeld import import_bielefeld
     _print_import(import_bielefeld(db_file, output, unit_m=unit_m,
                                    elevation_min_deg=elevation_min,
                                    elevation_max_deg=elevation_max))
@@ -219,7 +220,7 @@ def record_bob(folder: str, output: str, camera_file: str | None, elevation_min:
                elevation_max: float | None, heading_clockwise: bool) -> None:
     """Import a BoB robotics image database (database_entries.csv)."""
     check_writable(output, "log")
-    from recorders.folder import import_bob
+    from recorders.importers.bob import import_bob
     _print_import(import_bob(folder, output, camera_of(camera_file),
                              elevation_min_deg=elevation_min, elevation_max_deg=elevation_max,
                              heading_clockwise=heading_clockwise))

@@ -50,6 +50,7 @@ from typing import Any
 
 from appmap.descriptors.registry import DESCRIPTORS, descriptor_params
 from appmap.errors import ConfigError
+from appmap.params import check_keys, from_mapping
 from appmap.image.filters import DEFAULT_FILTER, FILTERS
 from recorders.sim.scene import LIGHTINGS
 from recorders.sim.sets import SET_NAMES, SUBGRID_LETTERS, get_set
@@ -81,10 +82,7 @@ def _freeze(values: dict[str, Any] | None) -> Params:
 
 
 def _check_keys(where: str, values: dict[str, Any], known: set[str] | list[str]) -> None:
-    unknown = sorted(set(values) - set(known))
-    if unknown:
-        raise ConfigError(f"evaluation config [{where}]: unknown keys {unknown}; "
-                          f"known: {sorted(known)}")
+    check_keys(f"evaluation config [{where}]", values, known)
 
 
 def _table(where: str, value: Any) -> dict[str, Any]:
@@ -164,13 +162,6 @@ class QuerySpec:
         if self.frames is not None:
             _int("query.frames", self.frames)
 
-    @classmethod
-    def from_dict(cls, values: dict[str, Any], where: str = "query") -> QuerySpec:
-        _check_keys(where, values, [f.name for f in fields(cls)])
-        try:
-            return cls(**values)
-        except TypeError as exc:
-            raise ConfigError(f"evaluation config [{where}]: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -470,7 +461,8 @@ def _descriptor_study(data: dict[str, Any], logs: dict[str, Path]) -> Descriptor
         _check_keys(where, entry, {f.name for f in fields(Variant)})
         if not isinstance(entry.get("name"), str):
             raise ConfigError(f"evaluation config [{where}] needs a name")
-        query = QuerySpec.from_dict(_table(f"{where}.query", entry.get("query")), f"{where}.query")
+        query = from_mapping(QuerySpec, _table(f"{where}.query", entry.get("query")),
+                             f"evaluation config [{where}.query]")
         v_rot = _int(f"{where}.rotations", entry.get("rotations", rotations))
         if cols % v_rot:
             raise ConfigError(f"{where}.rotations {v_rot} must divide cols {cols}")
@@ -608,9 +600,3 @@ def load_evaluation_config(path: str | Path) -> EvaluationConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"evaluation config {path} is not valid TOML: {exc}") from None
     return parse_evaluation_config(data, path.resolve().parent, path.resolve())
-
-
-def grid_step_m(set_name: str, grid: str) -> float:
-    """Step of sub-grid ``grid`` (A-D: 1-4 times the set's step) of a simulated set."""
-    index = SUBGRID_LETTERS.index(grid)
-    return get_set(set_name).step_m * (index + 1)

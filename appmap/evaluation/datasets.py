@@ -13,13 +13,12 @@ import hashlib
 import json
 import logging
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from appmap.atomic import AtomicFile, atomic_path, atomic_write_text
 from appmap.config import load_config
 from appmap.errors import AppmapError
 from appmap.pipeline import Preprocessor
@@ -118,16 +117,11 @@ def ensure_log(spec: LogSpec, cache: Path, logs: dict[str, Path] | None = None) 
         raise AppmapError(f"no log for {spec.label!r}: it is not a simulated set and "
                           f"[datasets.logs] has no entry with that label")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mcap", dir=path.parent)
-    os.close(fd)
-    try:
-        log.info("recording %s into %s", spec.label, path)
-        _record(spec, Path(tmp))
-        os.replace(tmp, path)
-        path.with_suffix(".json").write_text(json.dumps(asdict(spec), indent=2, sort_keys=True))
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    log.info("recording %s into %s", spec.label, path)
+    with atomic_path(path, suffix=".mcap") as tmp:
+        _record(spec, tmp)
+    atomic_write_text(path.with_suffix(".json"), json.dumps(asdict(spec), indent=2,
+                                                            sort_keys=True))
     return path
 
 
@@ -211,15 +205,9 @@ def load_panoramas(path: Path, cache: Path, rows: int, cols: int,
             return PanoramaSet(data["panoramas"], data["truth"], data["stamps_ns"])
     result = _read_panoramas(Path(path), rows, cols, filter_name)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=".npz", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, panoramas=result.panoramas, truth=result.truth,
-                     stamps_ns=result.stamps_ns)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with AtomicFile(target, "wb") as out:
+        np.savez(out.file, panoramas=result.panoramas, truth=result.truth,
+                 stamps_ns=result.stamps_ns)
     return result
 
 
@@ -260,13 +248,3 @@ def grid_indices(truth_xy: np.ndarray, step_m: float) -> np.ndarray:
     if np.abs(rel - idx).max(initial=0.0) > 0.2:
         raise AppmapError(f"the map log's positions are not on a grid of step {step_m} m")
     return idx.astype(np.int64)
-
-
-def typical_step(truth_xy: np.ndarray) -> float:
-    """The median nearest-neighbour distance of positions (the grid step of a grid)."""
-    from scipy.spatial import cKDTree
-    xy = np.asarray(truth_xy, dtype=np.float64)
-    if len(xy) < 2:
-        return math.nan
-    d, _ = cKDTree(xy).query(xy, k=2)
-    return float(np.median(d[:, 1]))

@@ -44,7 +44,8 @@ import numpy as np
 from appmap.descriptors.base import Descriptor, DescriptorBatch
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError
-from appmap.evaluation.datasets import PanoramaSet, grid_indices, load_panoramas, typical_step
+from appmap.evaluation.datasets import PanoramaSet, grid_indices, load_panoramas
+from appmap.mapping.quality import typical_step
 from appmap.localize.store import DescriptorStore
 from recorders.sim.sets import SUBGRID_LETTERS
 

@@ -63,7 +63,9 @@ from typing import Any
 
 import numpy as np
 
+from appmap.atomic import atomic_path, atomic_write_text
 from appmap.errors import AppmapError, ConfigError
+from appmap.params import check_keys
 from appmap.evaluation.perturb import Perturbation, parse_perturbation, perturb_log
 from appmap.evaluation.sweep import run_tasks
 from appmap.viz.sinks import FrameResult, NullSink
@@ -122,9 +124,7 @@ def is_generalization_config(path: str | Path) -> bool:
 
 
 def _keys(section: str, values: dict, known: set[str]) -> None:
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"[{section}]: unknown keys {unknown}; known: {sorted(known)}")
+    check_keys(f"[{section}]", values, known)
 
 
 def load_generalization_config(path: str | Path) -> GeneralizationConfig:
@@ -337,13 +337,12 @@ def _record(task: SimLog | PerturbedLog) -> Path:
     if task.path.exists():
         return task.path
     task.path.parent.mkdir(parents=True, exist_ok=True)
-    partial = task.path.with_suffix(".partial.mcap")
-    if isinstance(task, SimLog):
-        from recorders.sim.record import SimOptions, record_sim
-        record_sim(SimOptions(**dict(task.options)), partial)
-    else:
-        perturb_log(task.source, partial, task.perturbation)
-    partial.replace(task.path)
+    with atomic_path(task.path, suffix=".mcap") as partial:
+        if isinstance(task, SimLog):
+            from recorders.sim.record import SimOptions, record_sim
+            record_sim(SimOptions(**dict(task.options)), partial)
+        else:
+            perturb_log(task.source, partial, task.perturbation)
     return task.path
 
 
@@ -533,7 +532,6 @@ def run_generalization(config_path: str | Path, out_dir: str | Path, workers: in
     command = f"appmap evaluate {config_path} -o {out_dir}"
     text = report_markdown(results, skipped, command, wall)
     files = [out / "generalization.md", out / "results.json"]
-    from appmap.mapping.mapfile import atomic_write_text
     atomic_write_text(files[0], text)
     atomic_write_text(files[1], json.dumps(
         {"command": command, "wall_s": wall, "skipped": skipped,

@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from appmap.descriptors.registry import make_descriptor
-from appmap.evaluation.datasets import load_panoramas, typical_step
+from appmap.evaluation.datasets import load_panoramas
+from appmap.mapping.quality import typical_step
 from appmap.mapping.quality import align_similarity, evaluate_map
 from appmap.mapping import (
     MapParams,

@@ -29,9 +29,6 @@ class Plan:
 
     prepare: tuple[PrepareTask, ...]
 
-    def spec_paths(self, results: list[tuple[str, int]]) -> dict[LogSpec, Path]:
-        return {t.spec: Path(r[0]) for t, r in zip(self.prepare, results)}
-
 
 def query_spec(set_name: str, query: QuerySpec, seed: int) -> LogSpec:
     """The log of a variant's queries: the map's scene under the query's conditions."""

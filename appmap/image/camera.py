@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from appmap.errors import CameraModelError
+from appmap.params import check_keys
 
 __all__ = ["Projection", "Mirror", "CameraModel", "METADATA_NAME", "MAX_FRAME_PIXELS",
            "load_camera_file"]
@@ -121,10 +122,7 @@ class CameraModel:
     @classmethod
     def from_mapping(cls, values: dict[str, object], source: str = "camera model") -> CameraModel:
         """Build from string keys to string (or number) values, as in the metadata record."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise CameraModelError(f"{source}: unknown keys {unknown}; known keys: {sorted(known)}")
+        check_keys(source, values, [f.name for f in fields(cls)], CameraModelError)
         try:
             projection = Projection(str(values.get("projection", "panoramic")).strip().lower())
         except ValueError:

@@ -64,7 +64,6 @@ class PoseTrack:
                        dtype=np.float64).reshape(-1, 3)
         keep = np.ones(len(stamps), dtype=bool)
         keep[1:] = np.diff(stamps) > 0  # duplicated stamps: keep the first
-        self.duplicates = int((~keep).sum())
         self.stamps = stamps[keep]
         self.values = xyz[keep]
         if len(self.values):

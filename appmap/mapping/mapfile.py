@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from appmap.atomic import atomic_write_bytes
 from appmap.errors import MapFileError
 
-__all__ = ["FORMAT", "VERSION", "MapData", "save_map", "load_map", "is_map_file",
-           "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["FORMAT", "VERSION", "MapData", "save_map", "load_map", "is_map_file"]
 
 FORMAT = "appmap-map"
 VERSION = 2
@@ -73,29 +71,6 @@ class MapData:
 
     def __len__(self) -> int:
         return len(self.stamps_ns)
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename,
-    so that a crash never leaves a half-written file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
 
 
 def save_map(path: str | Path, data: MapData) -> None:

@@ -53,7 +53,7 @@ odometry step.
 
 Solver: GTSAM's Levenberg-Marquardt over the whole graph at every pass (the schedule of the
 appearance map: every ``max(16, n / 4)`` insertions, and at the end). iSAM2 was measured
-against it (``python benchmarks/bench_mapping.py --only solver``; docs/mapping.md): the noise
+against it (``python -m benchmarks.bench_mapping --only solver``; docs/mapping.md): the noise
 model changes at every pass, so every factor would be removed and added again, and fed node by
 node iSAM2 took 138 s over 10,000 nodes (median 4.9 ms an update) against 1.1 s for one warm
 Levenberg-Marquardt solve of the whole graph.

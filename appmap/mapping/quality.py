@@ -8,6 +8,7 @@ without a reflection.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ __all__ = [
     "edge_precision_recall",
     "MapQuality",
     "evaluate_map",
+    "typical_step",
 ]
 
 
@@ -236,3 +238,13 @@ def evaluate_map(est: np.ndarray, truth: np.ndarray, edges: np.ndarray | None = 
     return MapQuality(rmse_m=rmse, scale=scale, disparity=procrustes_disparity(est, truth),
                       neighbours=neighbour_preservation(est, truth, k, step),
                       edge_precision=precision, edge_recall=recall)
+
+
+def typical_step(truth_xy: np.ndarray) -> float:
+    """The typical spacing of true positions (metres): the median nearest-neighbour distance,
+    the grid step for a grid drive; NaN for fewer than two positions."""
+    xy = np.asarray(truth_xy, dtype=np.float64).reshape(-1, 2)
+    if len(xy) < 2:
+        return math.nan
+    d, _ = cKDTree(xy).query(xy, k=2)
+    return float(np.median(d[:, 1]))

@@ -23,7 +23,9 @@ from appmap.image.codec import encode_compressed
 from appmap.log.writer import LogWriter
 from appmap.records import Pose2D
 from recorders.sim import render as sim_render
-from recorders.sim.scene import LIGHTINGS, build_scene, walking_people
+from recorders.sim.build import build_scene
+from recorders.sim.people import walking_people
+from recorders.sim.scene import LIGHTINGS
 from recorders.sim.sets import get_set, grid_positions
 
 __all__ = ["SimOptions", "OdometryNoise", "DRIFTS", "TRAJECTORIES", "drive_poses",

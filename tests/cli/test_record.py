@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 
 from appmap.log.replay import Replay
-from tests.conftest import DATA, smooth_panorama
+from tests.conftest import DATA
+from tests.synthetic import smooth_panorama
 from tests.cli.test_process import appmap
 
 

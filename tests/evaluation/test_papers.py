@@ -35,7 +35,8 @@ from appmap.evaluation.report import (
 )
 from appmap.evaluation.sweep import run_tasks
 from recorders.sim.sets import get_set, grid_positions
-from tests.conftest import ROOT, smooth_panorama
+from tests.conftest import ROOT
+from tests.synthetic import smooth_panorama
 
 SMALL = ROOT / "evaluations" / "small.toml"
 
@@ -233,7 +234,7 @@ def test_subgrids_have_the_papers_image_counts():
 
 def test_config_refuses_unknown_keys_and_bad_values(tmp_path):
     base = tomllib.loads(SMALL.read_text())
-    with pytest.raises(ConfigError, match="unknown keys"):
+    with pytest.raises(ConfigError, match="unknown key"):
         parse_evaluation_config({**base, "extra": {}})
     bad = json.loads(json.dumps(base))
     bad["descriptors"]["sweep"][0]["colour"] = 1

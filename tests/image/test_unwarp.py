@@ -10,7 +10,7 @@ import pytest
 from appmap.image.camera import CameraModel
 from appmap.errors import CameraModelError
 from appmap.image.unwarp import Unwarper, WorkingSize
-from tests.conftest import smooth_panorama
+from tests.synthetic import smooth_panorama
 
 
 def donut_from_panorama(pano: np.ndarray, camera: CameraModel) -> np.ndarray:
@@ -72,7 +72,7 @@ def test_camera_model_round_trip_and_errors(tmp_path) -> None:
     assert CameraModel.from_mapping(cam.to_metadata()) == cam
     with pytest.raises(CameraModelError, match="needs keys"):
         CameraModel.from_mapping({"projection": "catadioptric", "width": "10"})
-    with pytest.raises(CameraModelError, match="unknown keys"):
+    with pytest.raises(CameraModelError, match="unknown key"):
         CameraModel.from_mapping({**cam.to_metadata(), "focal": "3"})
     path = tmp_path / "cam.toml"
     path.write_text('projection = "panoramic"\nrows = 56\ncols = 256\n'

@@ -7,7 +7,7 @@ import numpy as np
 from appmap.descriptors.fourier import FourierSignature
 from appmap.localize.localizer import Localizer
 from appmap.localize.store import DescriptorStore
-from tests.conftest import smooth_panorama
+from tests.synthetic import smooth_panorama
 
 
 def _store(x: np.ndarray, **options) -> DescriptorStore:

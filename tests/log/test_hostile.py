@@ -30,7 +30,9 @@ from appmap.log.damage import Limits
 from appmap.log.replay import Replay
 from appmap.log.scan import LogScanner
 from appmap.log.writer import LogWriter
-from recorders.folder import import_bielefeld, import_bob, import_folder
+from recorders.importers.bielefeld import import_bielefeld
+from recorders.importers.bob import import_bob
+from recorders.importers.folder import import_folder
 from tests.hostile_corpus import (
     BOMB_CAMERA, bomb_log, donut, jpeg_claiming, lying_cdr_log, lying_chunk_log,
     many_channels_log, metadata_log, png_zeros, run_measured,

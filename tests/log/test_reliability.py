@@ -23,7 +23,8 @@ from appmap.log import ros
 from appmap.log.replay import Replay
 from appmap.log.scan import LogScanner
 from appmap.log.writer import LogWriter
-from tests.conftest import smooth_panorama, write_log
+from tests.conftest import write_log
+from tests.synthetic import smooth_panorama
 
 CAM = CameraModel.panoramic(56, 256, -45, 25)
 

@@ -26,7 +26,8 @@ from appmap.log.replay import Replay
 from appmap.log.scan import LogScanner
 from appmap.log.writer import LogWriter
 from appmap.viz.viewer import rerun_binary
-from tests.conftest import smooth_panorama, write_log
+from tests.conftest import write_log
+from tests.synthetic import smooth_panorama
 
 RERUN = rerun_binary()
 

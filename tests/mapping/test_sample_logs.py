@@ -17,7 +17,8 @@ import pytest
 
 from appmap.config import load_config
 from appmap.mapping.quality import evaluate_map
-from appmap.process import run, truth_step
+from appmap.mapping.quality import typical_step
+from appmap.process import run
 from tests.conftest import DATA, ROOT
 from recorders.sim.record import SimOptions, record_sim
 
@@ -28,7 +29,7 @@ def _quality(log: Path, use_odometry: bool):
     config = load_config(None, use_odometry=use_odometry)
     summary = run(log, config).summary
     truth = np.asarray(summary.truth_xy)
-    step = truth_step(truth)
+    step = typical_step(truth)
     xy = np.asarray(summary.node_xy)
     return (evaluate_map(xy, truth, step=step, allow_reflection=not use_odometry),
             truth, step, summary)
@@ -67,7 +68,7 @@ def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
         replay = Replay(log)
         odom = np.array([f.odom.xy for f in replay])
         truth = np.array([(f.truth.x, f.truth.y) for f in replay])
-        dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
+        dead = evaluate_map(odom, truth, step=typical_step(truth), allow_reflection=False)
         assert dead.disparity > floor  # the drift the map has to correct is there
         mapped, _, _, _ = _quality(log, True)
         if verified:
@@ -82,7 +83,7 @@ def _mapped_and_dead_reckoning(log):
     replay = Replay(log)
     odom = np.array([f.odom.xy for f in replay])
     truth = np.array([(f.truth.x, f.truth.y) for f in replay])
-    dead = evaluate_map(odom, truth, step=truth_step(truth), allow_reflection=False)
+    dead = evaluate_map(odom, truth, step=typical_step(truth), allow_reflection=False)
     return _quality(log, True)[0], dead
 
 
@@ -134,7 +135,7 @@ def test_the_seeds_own_map_is_one_config_file_away(hall_log):
     assert config.map.seed.global_period == 0 and config.map.seed.local.damping == 1.0
     summary = run(hall_log, config).summary
     truth = np.asarray(summary.truth_xy)
-    seed = evaluate_map(np.asarray(summary.node_xy), truth, step=truth_step(truth))
+    seed = evaluate_map(np.asarray(summary.node_xy), truth, step=typical_step(truth))
     default, _, _, _ = _quality(hall_log, False)
     assert np.all(np.isfinite(summary.node_xy))
     assert default.disparity < 0.5 * seed.disparity

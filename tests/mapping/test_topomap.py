@@ -18,15 +18,8 @@ from appmap.mapping.noise import NoiseModel, fit_noise, fit_range
 from appmap.mapping.posegraph import PoseGraph
 from appmap.mapping.seed import SeedMap
 from tests.conftest import ROOT, TEST_DATA
+from tests.synthetic import position_features, serpentine
 
-
-
-def serpentine(nx: int, ny: int, step: float) -> np.ndarray:
-    rows = []
-    for iy in range(ny):
-        xs = np.arange(nx) if iy % 2 == 0 else np.arange(nx)[::-1]
-        rows.append(np.column_stack([xs * step, np.full(nx, iy * step)]))
-    return np.vstack(rows)
 
 
 def route(n: int, step: float, seed: int = 0) -> np.ndarray:
@@ -39,15 +32,9 @@ def route(n: int, step: float, seed: int = 0) -> np.ndarray:
     return np.column_stack([np.interp(at, arc, x), np.interp(at, arc, y)])
 
 
-def fourier_features(xy: np.ndarray, d: int = 256, sigma_m: float = 0.5, noise: float = 0.002,
-                     seed: int = 0) -> np.ndarray:
-    """Random Fourier features of the position plus noise: distance about linear near a point,
-    saturating far away (the seed's Fig. 4)."""
-    rng = np.random.default_rng(seed)
-    w = rng.normal(0.0, 1.0 / sigma_m, (2, d))
-    b = rng.uniform(0.0, 2 * math.pi, d)
-    phi = math.sqrt(2.0 / d) * np.cos(xy @ w + b)
-    return (phi + noise * rng.normal(size=phi.shape)).astype(np.float32)
+def fourier_features(xy: np.ndarray, sigma_m: float = 0.5) -> np.ndarray:
+    """Descriptors of the positions (distance about linear near a point, saturating)."""
+    return position_features(xy, d=256, sigma_m=sigma_m, noise=0.002)
 
 
 def headings_along(xy: np.ndarray) -> np.ndarray:

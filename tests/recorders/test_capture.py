@@ -26,7 +26,7 @@ from recorders.mirror import find_mirror, format_camera_toml
 from recorders.odometry import CsvOdometry, NoOdometry
 from recorders.opencv_driver import OpenCVDriver, SourceKind, classify_source
 from appmap.viz.viewer import rerun_binary
-from tests.conftest import smooth_panorama
+from tests.synthetic import smooth_panorama
 
 RERUN = rerun_binary()
 ROWS, COLS = 48, 128
@@ -289,6 +289,17 @@ def test_csv_odometry_interpolates_and_respects_tolerance(tmp_path: Path) -> Non
     assert odo.pose_at(11_200_000_000).x == pytest.approx(2.0)   # nearest within tolerance
     assert odo.pose_at(11_400_000_000) is None                   # beyond tolerance
     assert odo.pose_at(9_000_000_000) is None
+
+
+def test_csv_odometry_times_in_seconds_are_exact(tmp_path: Path) -> None:
+    """A sample at 1700000000.123456789 s is found at exactly that stamp (a float of seconds
+    is 238 ns coarse there): with no tolerance, the pose at its stamp is its own."""
+    odo = CsvOdometry(write_csv(tmp_path / "o.csv", "time,x,y,yaw\n"
+                                "1700000000.123456789,1,2,0\n1700000000.323456789,3,2,0\n"),
+                      tolerance_s=0.0, max_gap_s=0.0)
+    assert odo.span_ns == (1700000000123456789, 1700000000323456789)
+    assert odo.pose_at(1700000000123456789) == Pose2D(1.0, 2.0, 0.0)
+    assert odo.pose_at(1700000000123456790) is None
 
 
 def test_csv_odometry_time_ns_and_relative(tmp_path: Path) -> None:

@@ -31,7 +31,8 @@ from recorders.capture import RECORDING_METADATA, StopReason, record_camera
 from recorders.errors import CameraLost
 from recorders.opencv_driver import OpenCVDriver
 from appmap.viz.viewer import rerun_binary
-from tests.conftest import ROOT, smooth_panorama
+from tests.conftest import ROOT
+from tests.synthetic import smooth_panorama
 
 RERUN = rerun_binary()
 ROWS, COLS = 56, 256

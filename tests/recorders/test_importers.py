@@ -15,10 +15,11 @@ from appmap.image.camera import CameraModel, Projection
 from appmap.log.scan import LogScanner
 from appmap.log.replay import Replay
 from recorders.errors import RecorderError
-from recorders.folder import (
-    import_bielefeld, import_bob, import_folder, panoramic_camera_for, read_bielefeld_db,
-)
-from tests.conftest import smooth_panorama
+from recorders.importers.bielefeld import import_bielefeld, read_bielefeld_db
+from recorders.importers.bob import import_bob
+from recorders.importers.common import panoramic_camera_for
+from recorders.importers.folder import import_folder
+from tests.synthetic import smooth_panorama
 
 ROWS, COLS = 41, 256
 
@@ -45,7 +46,7 @@ def test_folder_with_poses_csv(tmp_path: Path, caplog: pytest.LogCaptureFixture)
         + "p05.jpg,9,9,3\nmissing.png,1,1,0\n")
     cam = CameraModel.panoramic(ROWS, COLS, -20, 20)
     out = tmp_path / "folder.mcap"
-    with caplog.at_level(logging.WARNING, logger="recorders.folder"):
+    with caplog.at_level(logging.WARNING, logger="recorders.importers"):
         stats = import_folder(folder, poses, out, cam, period_s=0.5, start_ns=10**18,
                               odometry_from_truth=True)
     assert (stats.frames_written, stats.unreadable, stats.wrong_size) == (6, 1, 1)
@@ -192,3 +193,36 @@ def test_bob_needs_its_columns(tmp_path: Path) -> None:
                                                                             -10, 10))
     with pytest.raises(RecorderError, match="not a BoB robotics database"):
         import_bob(tmp_path, tmp_path / "x.mcap")
+
+
+def test_table_times_are_exact_integer_nanoseconds(tmp_path: Path) -> None:
+    """Times in a poses CSV (seconds) and a BoB database (milliseconds) with more digits than
+    a float holds are read exactly: frame and pose share the stamp to the nanosecond."""
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for i in range(3):
+        write_grey(folder / f"p{i}.png", i)
+    poses = tmp_path / "poses.csv"
+    times = ["1700000000.123456789", "1700000000.323456791", "1.7000000005234567e9"]
+    poses.write_text("image,x,y,yaw,time\n" + "".join(
+        f"p{i}.png,{i},0,0,{t}\n" for i, t in enumerate(times)))
+    cam = CameraModel.panoramic(ROWS, COLS, -20, 20)
+    import_folder(folder, poses, tmp_path / "f.mcap", cam)
+    frames = list(Replay(tmp_path / "f.mcap", tolerance_ns=0))
+    assert [f.stamp_ns for f in frames] == [1700000000123456789, 1700000000323456791,
+                                            1700000000523456700]
+    assert [f.truth.x for f in frames] == [0.0, 1.0, 2.0]   # paired at exactly that stamp
+    assert float(times[0]) * 1e9 != 1700000000123456789     # what a float would have given
+    bob = tmp_path / "bob"
+    bob.mkdir()
+    write_grey(bob / "a.png", 0, shape=(58, 720))
+    (bob / "database_entries.csv").write_text(
+        "Timestamp [ms],X [mm],Y [mm],Heading [degrees],Filename\n"
+        "1234.567891,0,0,0,a.png\n")
+    import_bob(bob, tmp_path / "b.mcap", elevation_min_deg=-15, elevation_max_deg=15,
+               start_ns=10**18)
+    (frame,) = list(Replay(tmp_path / "b.mcap", tolerance_ns=0))
+    assert frame.stamp_ns == 10**18 + 1_234_567_891 and frame.truth is not None
+    with pytest.raises(RecorderError, match="not a finite time"):
+        poses.write_text("image,x,y,yaw,time\np0.png,0,0,0,nan\n")
+        import_folder(folder, poses, tmp_path / "g.mcap", cam)

@@ -10,12 +10,10 @@ import pytest
 from appmap.errors import AppmapError
 from appmap.records import Pose2D
 from recorders.sim import textures
-from recorders.sim.render import (
-    ELEVATION_MAX_DEG,
-    ELEVATION_MIN_DEG,
-    Renderer,
-)
-from recorders.sim.scene import LIGHTINGS, Person, build_scene, walking_people
+from recorders.sim.render import ELEVATION_MAX_DEG, ELEVATION_MIN_DEG, Renderer
+from recorders.sim.build import build_scene
+from recorders.sim.people import walking_people
+from recorders.sim.scene import LIGHTINGS, Person
 from recorders.sim.sets import IMAGE_SETS, SET_NAMES, get_set, grid_positions
 
 ROWS, COLS = 56, 256

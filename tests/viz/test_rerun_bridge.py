@@ -21,9 +21,7 @@ from appmap.log.replay import Replay
 from appmap.viz.sinks import FrameResult, Summary
 from appmap.viz.rerun_bridge import RerunSink
 from appmap.viz.viewer import rerun_binary
-from tests.conftest import (
-    DATA, angle_errors_deg, heading_arrows, map_rotation,
-)
+from tests.conftest import DATA, angle_errors_deg, heading_arrows, map_rotation
 
 OFFICE = DATA / "office.mcap"
 FRAMES = 48
