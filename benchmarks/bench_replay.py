@@ -1,7 +1,7 @@
 """End-to-end replay speed: frames per second of ``appmap process``, without and with a Rerun
 recording (.rrd) being written, start-up measured apart from the steady state.
 
-    python benchmarks/bench_replay.py [--log LOG.mcap] [--repeat 3]
+    python -m benchmarks.bench_replay [--log LOG.mcap] [--repeat 3]
 
 Each run is a fresh child process (one thread for BLAS, OpenMP and OpenCV) that times:
 
@@ -15,35 +15,30 @@ Each run is a fresh child process (one thread for BLAS, OpenMP and OpenCV) that 
 Besides mapping runs (the default pipeline: every frame becomes a map node) it times a run
 localizing against a fixed map made from the same log (no map insertions), which bounds what
 the stages other than mapping cost, and it times reading the log alone (MCAP chunks, CDR,
-pixels) with the rosbags deserializer against the fast path of ``appmap.mcaplog``.
+pixels) with the rosbags deserializer against the fast path of ``appmap.log.ros``.
 """
 
 from __future__ import annotations
 
 import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-             "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
-os.environ.setdefault("CI", "1")
-
-import time  # noqa: E402
+import time
 
 _T_START = time.perf_counter()
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-from collections import defaultdict  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from collections import defaultdict
+from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from run_all import (  # noqa: E402
-    DEFAULT_CACHE, Measurement, at_least, child_env, sim_log,
+from benchmarks.common import (
+    DEFAULT_CACHE,
+    Measurement,
+    at_least,
+    child_env,
+    sim_log,
 )
 
 SECTION = "replay"
@@ -86,11 +81,11 @@ def child(log: str, rrd: str | None, map_file: str | None) -> dict:
     import cv2
     cv2.setNumThreads(1)
     from appmap.config import load_config
-    from appmap.mapfile import load_map
+    from appmap.mapping.mapfile import load_map
     from appmap.process import run
-    from appmap.sinks import NullSink
+    from appmap.viz.sinks import NullSink
     if rrd:
-        from appmap.viz_rerun import RerunSink
+        from appmap.viz.rerun_bridge import RerunSink
     imported = time.perf_counter()
     rss_imported = _rss_mb()
     config = load_config()
@@ -135,7 +130,7 @@ def _rss_mb(field: str = "VmRSS:") -> float:
 
 
 def run_child(log: Path, rrd: Path | None = None, map_file: Path | None = None) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(log)]
+    cmd = [sys.executable, "-m", "benchmarks.bench_replay", "--child", str(log)]
     if rrd:
         cmd += ["--rrd", str(rrd)]
     if map_file:
@@ -159,26 +154,27 @@ def _best(runs: list[dict]) -> dict:
 def reading_rates(log: Path, repeat: int) -> dict[str, float]:
     """The log alone: ms per frame of the Replay iteration, the first pass (s), and the CDR
     decoding of one Image and of one pose message (rosbags; the fast path for poses)."""
-    from appmap import mcaplog
-    from appmap.replay import Replay
-    from run_all import best_of
+    from appmap.log import ros
+    from appmap.log.replay import Replay
+    from appmap.log.scan import LogScanner
+    from benchmarks.common import best_of
 
     replay = Replay(log)
     n = len(replay)
     iterate = best_of(lambda: sum(1 for _ in replay), repeat) / n
     opened = best_of(lambda: Replay(log), repeat)
-    scanner = mcaplog.LogScanner(log)
+    scanner = LogScanner(log)
     images, poses = [], []
     for channel, _, _, data in scanner.messages():
-        if channel.msgtype == mcaplog.IMAGE:
+        if channel.msgtype == ros.IMAGE:
             images.append(data)
-        elif channel.msgtype in (mcaplog.ODOMETRY, mcaplog.POSE_STAMPED):
+        elif channel.msgtype in (ros.ODOMETRY, ros.POSE_STAMPED):
             poses.append((channel.msgtype, data))
     images, poses = images[:500], poses[:1000]
-    rosbags = best_of(lambda: [mcaplog.decode(mcaplog.IMAGE, d) for d in images], repeat)
-    pose_slow = best_of(lambda: [mcaplog.pose_of(t, mcaplog.decode(t, d)) for t, d in poses],
+    rosbags = best_of(lambda: [ros.decode(ros.IMAGE, d) for d in images], repeat)
+    pose_slow = best_of(lambda: [ros.pose_of(t, ros.decode(t, d)) for t, d in poses],
                         repeat)
-    pose_fast = best_of(lambda: [mcaplog.decode_pose(t, d) for t, d in poses], repeat)
+    pose_fast = best_of(lambda: [ros.decode_pose(t, d) for t, d in poses], repeat)
     return {"iterate_ms": 1e3 * iterate, "open_s": opened,
             "cdr_image_ms": 1e3 * rosbags / len(images),
             "pose_rosbags_us": 1e6 * pose_slow / len(poses),
@@ -227,7 +223,7 @@ def measure(cache: Path = DEFAULT_CACHE, repeat: int = 3, log: Path | None = Non
     out(f"\nReading the log alone: {reading['iterate_ms']:.3f} ms/frame (Replay iteration), "
         f"first pass (Replay()) {reading['open_s']:.3f} s; CDR decoding of one Image message "
         f"(rosbags) {reading['cdr_image_ms']:.3f} ms; of one pose message: rosbags "
-        f"{reading['pose_rosbags_us']:.1f} us, appmap.mcaplog.decode_pose "
+        f"{reading['pose_rosbags_us']:.1f} us, appmap.log.ros.decode_pose "
         f"{reading['pose_fast_us']:.1f} us")
 
     rows = []
@@ -264,7 +260,7 @@ def main() -> None:
     if args.child:
         print(json.dumps(child(args.child, args.rrd, args.map)))
         return
-    from run_all import pin_threads, print_table
+    from benchmarks.common import pin_threads, print_table
     pin_threads()
     print_table(measure(args.cache, args.repeat, args.log))
 
