@@ -21,7 +21,9 @@ from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
 from appmap.image.filters import make_filter
-from appmap.localize.localizer import Localizer
+from appmap.errors import AppmapError
+from appmap.localize.localizer import Localization, Localizer
+from appmap.localize.sequence import SequenceLocalizer
 from appmap.localize.store import DescriptorStore
 from appmap.mapping.mapfile import MapData
 from appmap.mapping import TopologicalMap
@@ -126,10 +128,15 @@ class Pipeline:
     descriptor : a descriptor, already fitted when it needs fitting
     sink : where each stage's output goes (a NullSink by default)
     reference : a map to localize against; without it the frames build a map
+    sequence : localize against ``reference`` with the sequence filter
+        (:mod:`appmap.localize.sequence`): ``localization`` then ranks the nodes by posterior
+        and ``single`` keeps the single-frame answer
+    keep_history : keep what the smoother needs (:func:`appmap.localize.sequence.smooth`)
     """
 
     def __init__(self, config: ProcessConfig, camera: CameraModel, descriptor: Descriptor,
-                 sink: Sink | None = None, reference: MapData | None = None) -> None:
+                 sink: Sink | None = None, reference: MapData | None = None,
+                 sequence: bool = False, keep_history: bool = False) -> None:
         self.config = config
         self.descriptor = descriptor
         self.sink = sink or NullSink()
@@ -147,6 +154,17 @@ class Pipeline:
             self.map = TopologicalMap(config.map, heading=self._heading_to)
         self._edges = _EdgeSet()
         self.localizer: Localizer | None = None
+        self.sequence: SequenceLocalizer | None = None
+        if sequence:
+            if reference is None:
+                raise AppmapError("sequence localization needs a map to localize against: "
+                                  "give --map")
+            if self.verifier is None or self.store.verify is None:
+                raise AppmapError("sequence localization needs the map's verification records: "
+                                  "rebuild the map with [localize] verify = true")
+            self.sequence = SequenceLocalizer(self.store, reference.xy, reference.headings,
+                                              self.verifier, k=config.k,
+                                              keep_history=keep_history)
         self.sink.camera(camera.image_shape)
         if reference is not None:
             self.sink.reference_map(np.asarray(reference.xy), np.asarray(reference.edges))
@@ -174,18 +192,20 @@ class Pipeline:
                                        verifier=self.verifier)
         localization = (self.localizer.localize(frame.stamp_ns, position, orientation, record)
                         if self.store.size else None)
+        single = belief = pose = None
+        if self.sequence is not None and localization is not None:
+            odom = frame.odom if self.config.use_odometry else None
+            estimate = self.sequence.step(frame.stamp_ns, position, record, odom)
+            single = localization
+            localization = Localization(frame.stamp_ns, estimate.candidates,
+                                        float(estimate.posterior[0]))
+            belief, pose = (estimate.nodes, estimate.belief), estimate.pose
         t4 = time.perf_counter()
         timings["localize"] = t4 - t3
 
         best_truth = pos_err = head_err = None
-        if localization is not None and localization.best is not None and frame.truth:
-            best = localization.best
-            best_truth = self.truths.at(best.node)
-            if best_truth is not None:
-                pos_err = float(np.hypot(frame.truth.x - best_truth.x,
-                                         frame.truth.y - best_truth.y))
-                true_heading = frame.truth.yaw_rad - best_truth.yaw_rad
-                head_err = angle_diff_deg(best.heading_rad, true_heading)
+        if localization is not None and localization.best is not None:
+            best_truth, pos_err, head_err = self.errors(localization.best, frame.truth)
 
         snapshot = None
         if self.map is not None:
@@ -210,14 +230,30 @@ class Pipeline:
             if math.isfinite(node_heading):
                 # heading_rad is the frame's yaw less the node's (see head_err above)
                 map_heading = math.remainder(node_heading + best.heading_rad, 2 * math.pi)
+                if self.sequence is None:
+                    x, y = self.node_xy()[best.node]
+                    pose = Pose2D(float(x), float(y), map_heading)
 
         result = FrameResult(frame=frame, panorama=panorama, filtered=filtered,
                              position=position, orientation=orientation,
                              localization=localization, map=snapshot, timings_s=timings,
                              best_truth=best_truth, position_error_m=pos_err,
-                             heading_error_deg=head_err, map_heading_rad=map_heading)
+                             heading_error_deg=head_err, map_heading_rad=map_heading,
+                             pose=pose, single=single, belief=belief)
         self.sink.frame(result)
         return result
+
+    def errors(self, best, truth: Pose2D | None
+               ) -> tuple[Pose2D | None, float | None, float | None]:
+        """(ground truth of the best node, its distance to the frame's truth in metres, the
+        heading error in degrees) for the rank-1 candidate ``best`` of a frame with ground
+        truth ``truth`` (Nones where either truth is unknown)."""
+        best_truth = self.truths.at(best.node) if truth is not None else None
+        if best_truth is None:
+            return None, None, None
+        pos_err = float(np.hypot(truth.x - best_truth.x, truth.y - best_truth.y))
+        head_err = angle_diff_deg(best.heading_rad, truth.yaw_rad - best_truth.yaw_rad)
+        return best_truth, pos_err, head_err
 
     def _heading_to(self, orientation: np.ndarray, node: int) -> float:
         """The frame's yaw less map node ``node``'s, as the descriptor measures it (for the

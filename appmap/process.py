@@ -22,7 +22,10 @@ from appmap.descriptors.base import Descriptor
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError, MapFileError
 from appmap.mapping.mapfile import MapData, is_map_file, load_map
+from appmap.localize.localizer import Localization
+from appmap.localize.sequence import smooth
 from appmap.pipeline import Pipeline, Preprocessor
+from appmap.records import Pose2D
 from appmap.log.replay import Replay
 from appmap.viz.sinks import FrameResult, NullSink, Sink, Summary
 
@@ -79,6 +82,8 @@ class RunResult:
     summary: Summary
     position_errors_m: list[float] = field(default_factory=list)
     heading_errors_deg: list[float] = field(default_factory=list)
+    #: (stamp, the frame's pose in the map frame or None) of every localized frame
+    poses: list[tuple[int, Pose2D | None]] = field(default_factory=list)
 
 
 def _open(log_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
@@ -202,14 +207,60 @@ def describe_quality(q, metric: bool) -> str:
             f"{q.edge_precision:.3f} recall {q.edge_recall:.3f}")
 
 
+SEQUENCE_MODES = ("filter", "smooth")
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """What one localized frame left for the summary, the matches and the trajectory."""
+
+    stamp_ns: int
+    truth: Pose2D | None
+    localization: Localization
+    pose: Pose2D | None
+    position_error_m: float | None
+    heading_error_deg: float | None
+    single: Localization | None = None  # with the sequence filter: the single-frame answer
+
+
+def _smoothed(pipeline: Pipeline, answers: list[_Answer]) -> list[_Answer]:
+    """The answers with the sequence smoother's ranking (the whole log behind every frame)."""
+    estimates = smooth(pipeline.sequence)
+    out = []
+    for answer, est in zip(answers, estimates, strict=True):
+        loc = Localization(answer.stamp_ns, est.candidates, float(est.posterior[0]))
+        _, pos_err, head_err = pipeline.errors(loc.best, answer.truth)
+        out.append(dataclasses.replace(answer, localization=loc, pose=est.pose,
+                                       position_error_m=pos_err, heading_error_deg=head_err))
+    return out
+
+
+def _recall_line(label: str, answers: list[_Answer], truth: np.ndarray, single: bool) -> list[str]:
+    rows = [(a.truth, a.single if single else a.localization) for a in answers
+            if a.truth is not None]
+    if not rows:
+        return []
+    recall = _nearest_truth_recall(np.array([(t.x, t.y, t.yaw_rad) for t, _ in rows]), truth,
+                                   [[c.node for c in loc.candidates] for _, loc in rows])
+    if not recall:
+        return []
+    return [f"{label}recall of the truly nearest node: "
+            + ", ".join(f"@{k} {v:.3f}" for k, v in recall.items())]
+
+
 def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None = None,
         topics: Topics = Topics(), reference: MapData | None = None, sink: Sink | None = None,
         matches: CsvOut | None = None, progress: Callable[[int, int], None] | None = None,
-        descriptor: Descriptor | None = None) -> RunResult:
+        descriptor: Descriptor | None = None, sequence: str | None = None) -> RunResult:
     """Replay ``log_path`` through every stage.
 
     With ``reference`` the frames are localized against that map; without it they build one.
+    ``sequence`` ("filter" or "smooth", with a reference): localize with the sequence filter
+    (:mod:`appmap.localize.sequence`), or rank the nodes by the smoother's posterior given the
+    whole log (the viewer shows the filter as it runs).
     """
+    if sequence is not None and sequence not in SEQUENCE_MODES:
+        raise ValueError(f"sequence must be one of {SEQUENCE_MODES}, got {sequence!r}")
     sink = sink or NullSink()
     replay = _open(log_path, config, camera, topics)
     config = without_missing_odometry(config, replay)
@@ -217,29 +268,30 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
         descriptor = make_fitted_descriptor(
             config, replay if reference is None else None,
             state=reference.state if reference is not None else None)
-    pipeline = Pipeline(config, replay.camera, descriptor, sink=sink, reference=reference)
-    errors: list[tuple[float, float | None]] = []
-    query_truth: list[tuple[float, float, float]] = []
-    ranked: list[list[int]] = []
+    pipeline = Pipeline(config, replay.camera, descriptor, sink=sink, reference=reference,
+                        sequence=sequence is not None, keep_history=sequence == "smooth")
+    answers: list[_Answer] = []
     total = len(replay)
     done = 0
     for frame in replay:
         result: FrameResult = pipeline.process(frame)
         done += 1
-        loc = result.localization
-        if loc is not None:
-            if matches is not None:
-                for cand in loc.candidates:
-                    matches.row((frame.stamp_ns, cand.rank, cand.map_stamp_ns,
-                                 f"{cand.distance:.6g}", f"{math.degrees(cand.heading_rad):.4f}"))
-            if result.position_error_m is not None:
-                errors.append((result.position_error_m, result.heading_error_deg))
-            if reference is not None and frame.truth is not None:  # for the recall summary
-                query_truth.append((frame.truth.x, frame.truth.y, frame.truth.yaw_rad))
-                ranked.append([c.node for c in loc.candidates])
+        if result.localization is not None:
+            answers.append(_Answer(frame.stamp_ns, frame.truth, result.localization,
+                                   result.pose, result.position_error_m,
+                                   result.heading_error_deg, result.single))
         if progress is not None:
             progress(done, total)
     pipeline.finish()
+    if sequence == "smooth" and answers:
+        answers = _smoothed(pipeline, answers)
+    if matches is not None:
+        for answer in answers:
+            for cand in answer.localization.candidates:
+                matches.row((answer.stamp_ns, cand.rank, cand.map_stamp_ns,
+                             f"{cand.distance:.6g}", f"{math.degrees(cand.heading_rad):.4f}"))
+    errors = [(a.position_error_m, a.heading_error_deg) for a in answers
+              if a.position_error_m is not None]
     report = replay.report
     for reason, count in report.skipped.items():
         sink.warning(None, f"skipped {count} frame(s): {reason}")
@@ -255,12 +307,21 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     lines.append(f"map: {len(xy)} nodes, {len(edges)} edges"
                  + (" (reference map)" if reference is not None else ""))
     aligned = None
-    if reference is not None and ranked:
-        recall = _nearest_truth_recall(np.array(query_truth), truth, ranked)
-        if recall:
-            lines.append("recall of the truly nearest node: " + ", ".join(
-                f"@{k} {v:.3f}" for k, v in recall.items()))
+    if reference is not None:
+        label = {None: "", "filter": "sequence filter: ", "smooth": "sequence smoother: "}
+        lines += _recall_line(label[sequence], answers, truth, single=False)
     lines += localization_stats(errors, against_map=reference is not None)
+    if sequence is not None:
+        lines += _recall_line("single frames: ", answers, truth, single=True)
+        single_errors = []
+        for a in answers:
+            _, pos_err, head_err = pipeline.errors(a.single.best, a.truth)
+            if pos_err is not None:
+                single_errors.append((pos_err, head_err))
+        lines += ["single frames: " + line for line in localization_stats(single_errors)]
+        lines.append(f"sequence: every one of {len(answers)} frames answered"
+                     if len(answers) == report.frames_used else
+                     f"sequence: {len(answers)} of {report.frames_used} frames answered")
     if reference is None and len(xy) >= 3 and not np.isnan(truth[:, 0]).any():
         metric = (config.use_odometry and replay.odometry is not None
                   and len(replay.odometry) > 0)
@@ -275,7 +336,8 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
         raise AppmapError(f"{log_path}: none of its {report.frames_in_log} frames could be used "
                           f"({'; '.join(report.skipped) or 'no frames'})")
     return RunResult(pipeline, replay, summary,
-                     [e[0] for e in errors], [e[1] for e in errors if e[1] is not None])
+                     [e[0] for e in errors], [e[1] for e in errors if e[1] is not None],
+                     [(a.stamp_ns, a.pose) for a in answers])
 
 
 def write_nodes(path: str | Path, pipeline: Pipeline) -> None:

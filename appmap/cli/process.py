@@ -47,6 +47,14 @@ def _filters() -> tuple[str, ...]:
               "every frame (CSV).")
 @click.option("--nodes", type=click.Path(dir_okay=False), help="Write the final map's nodes "
               "(CSV).")
+@click.option("--sequence", type=click.Choice(["filter", "smooth"]), is_flag=False,
+              flag_value="filter", default=None, help="With --map: localize the frames as a "
+              "sequence, a Bayes filter over the map's nodes driven by the odometry; "
+              "'--sequence smooth' ranks by the offline smoother (the whole log behind every "
+              "frame). --matches then ranks nodes by posterior.")
+@click.option("--trajectory", type=click.Path(dir_okay=False), help="With --map: write each "
+              "frame's pose in the map frame (TUM format, as evo reads it): the filtered pose "
+              "with --sequence, else the best node's position and the measured heading.")
 @click.option("--save-map", type=click.Path(dir_okay=False), help="Save the map built from "
               "LOG (or the --map) to a file.")
 @click.option("--no-odometry", is_flag=True, help="Build the map from appearance alone.")
@@ -68,7 +76,8 @@ def _filters() -> tuple[str, ...]:
 @handle_errors
 def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             connect: str | None, serve: bool, bind: str, embed_log: bool, matches: str | None,
-            nodes: str | None, save_map: str | None, no_odometry: bool,
+            nodes: str | None, sequence: str | None, trajectory: str | None,
+            save_map: str | None, no_odometry: bool,
             descriptor: str | None, params: tuple[str, ...], filter_name: str | None,
             k: int | None, config_file: str | None, progress: bool | None,
             camera_file: str | None, image_topic: str | None, odom_topic: str | None,
@@ -79,8 +88,11 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     from appmap.process import MATCHES_HEADER, CsvOut, Topics, reference_map, run, write_nodes
 
     for path, what in ((rrd, "recording"), (matches, "matches CSV"), (nodes, "nodes CSV"),
-                       (save_map, "map file")):
+                       (save_map, "map file"), (trajectory, "trajectory")):
         check_writable(path, what)
+    for flag, value in (("--sequence", sequence), ("--trajectory", trajectory)):
+        if value is not None and map_path is None:
+            raise click.UsageError(f"{flag} localizes against a map: give --map MAP too")
     if not Path(log_path).exists():
         raise AppmapError(f"no such log file: {log_path}")
     if map_path is not None and not Path(map_path).exists():
@@ -106,7 +118,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     bar = Progress(Path(log_path).name, progress)
     try:
         result = run(log_path, config, camera=camera, topics=topics, reference=reference,
-                     sink=sink, matches=out, progress=bar)
+                     sink=sink, matches=out, progress=bar, sequence=sequence)
     except BaseException:
         if out is not None:
             out.abort()
@@ -119,6 +131,14 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
         out.commit()
     if nodes:
         write_nodes(nodes, result.pipeline)
+    if trajectory:
+        from appmap.trajectory import write_tum
+        posed = [(stamp, pose) for stamp, pose in result.poses if pose is not None]
+        write_tum(trajectory, posed)
+        if len(posed) < len(result.poses):
+            click.echo(f"warning: {len(result.poses) - len(posed)} frame(s) left out of "
+                       f"{trajectory}: their map node has no heading (a map built without "
+                       "odometry has no metric frame)", err=True)
     if save_map:
         write_map(save_map, result.pipeline.map_data())
     for line in result.summary.lines:

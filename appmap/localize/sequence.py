@@ -73,12 +73,16 @@ class SequenceEstimate:
     pose : the robot's pose in the map frame (posterior mean of the nodes near the best one;
         heading: the best node's heading plus the relative heading), None on a map without
         node headings
+    nodes, belief : (m,) every node the frame was weighed at and its posterior probability
+        (the rest of the map holds none), for the viewer
     """
 
     stamp_ns: int
     candidates: tuple[Candidate, ...]
     posterior: np.ndarray = field(repr=False)
     pose: Pose2D | None = None
+    nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
+    belief: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     @property
     def best(self) -> Candidate | None:
@@ -228,7 +232,7 @@ class SequenceLocalizer:
             x, y = (w[:, None] * self.xy[nodes]).sum(axis=0) / w.sum()
             yaw = math.remainder(self.headings[nodes[best]] + heading[best], 2 * math.pi)
             pose = Pose2D(float(x), float(y), yaw)
-        return SequenceEstimate(stamp_ns, candidates, post[order[: self.k]], pose)
+        return SequenceEstimate(stamp_ns, candidates, post[order[: self.k]], pose, nodes, post)
 
 
 def smooth(localizer: SequenceLocalizer) -> list[SequenceEstimate]:

@@ -49,6 +49,13 @@ class FrameResult:
     #: the frame's heading in the map frame, rad: its best node's heading in the map frame
     #: plus the frame's heading relative to that node (None where the node's is unknown)
     map_heading_rad: float | None = None
+    #: the frame's pose in the map frame: with the sequence filter its filtered pose, else the
+    #: best node's position with ``map_heading_rad`` (None where the heading is unknown)
+    pose: Pose2D | None = None
+    #: with the sequence filter (``localization`` then ranks nodes by posterior): the
+    #: single-frame localization, and the belief as (nodes, probabilities)
+    single: Localization | None = None
+    belief: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True, slots=True)
