@@ -10,6 +10,9 @@ tree that mirrors the stages::
     map/nodes, map/springs, map/current                the spring graph in the map frame
     map/heading                                        the frame's heading in the map frame
     map/candidates                                     the top-k nodes of the frame
+    map/belief, map/pose, map/single                   with --sequence: the belief over the
+                                                       nodes (size and colour), the filtered
+                                                       pose, the single-frame best node
     map/truth, map/truth_links                         ground truth after similarity alignment
     map/eye                                            the Map view's top-down viewpoint
     map/energy                                         the map's energy after each insertion (spring relaxation, pose-graph cost, layout spring energy)
@@ -71,6 +74,10 @@ _SPRING = (120, 120, 160)
 _CURRENT = (255, 80, 40)
 _TRUTH = (60, 200, 90)
 _CAND = (250, 200, 40)
+_POSE = (220, 40, 200)
+_SINGLE = (40, 220, 230)
+#: Belief below this share of the frame's most probable node is not drawn.
+_BELIEF_FLOOR = 1e-3
 
 #: The entity the Map view looks through (a pinhole camera straight above the map).
 MAP_EYE = "map/eye"
@@ -96,7 +103,8 @@ def blueprint() -> rrb.Blueprint:
                 # 3-D, seen from above: a 2-D view would draw the map's +y downwards
                 rrb.Spatial3DView(name="Map", origin="map",
                                   contents=["map/nodes", "map/springs", "map/current",
-                                            "map/heading", "map/candidates", "map/truth",
+                                            "map/heading", "map/candidates", "map/belief",
+                                            "map/pose", "map/single", "map/truth",
                                             "map/truth_links", MAP_EYE],
                                   eye_controls=rrb.EyeControls3D(tracking_entity=MAP_EYE),
                                   line_grid=rrb.LineGrid3D(visible=True, spacing=1.0)),
@@ -241,8 +249,9 @@ class RerunSink:
         self.flush_s = float(flush_s)
         self._images: dict[str, _Rows] = defaultdict(_Rows)
         self._points: dict[str, _Rows] = defaultdict(_Rows)   # (positions, colour, radius, labels)
-        self._arrows = _Rows()                         # map/heading: (origin, vector) or None
-        self._arrow_shown = False                      # an arrow was logged (None: clear it)
+        # map/heading, map/pose: (origin, vector) or None
+        self._arrows: dict[str, _Rows] = defaultdict(_Rows)
+        self._arrow_shown: set[str] = set()            # an arrow was logged (None: clear it)
         self._eyes = _Rows()                                   # map/eye: its position
         self._series: dict[str, _Rows] = defaultdict(_Rows)
         self._pending = 0
@@ -348,12 +357,44 @@ class RerunSink:
                                [str(c.rank) for c in kept]))
             best = loc.candidates[0]
             yaw = result.map_heading_rad
-            if yaw is not None and best.node < len(positions):
-                self._arrow_shown = True
-                self._arrows.add(index, stamp, (positions[best.node],
-                                                (0.3 * math.cos(yaw), 0.3 * math.sin(yaw))))
-            elif self._arrow_shown:  # no heading known: no arrow, not the last one
-                self._arrows.add(index, stamp, None)
+            self._arrow("map/heading", index, stamp,
+                        None if yaw is None or best.node >= len(positions)
+                        else (positions[best.node], yaw))
+        if result.belief is not None and positions is not None:
+            self._collect_belief(result, positions, index, stamp)
+
+    def _arrow(self, path: str, index: int, stamp: int, at: tuple | None) -> None:
+        """An arrow from ``at = (origin, yaw)``; None clears the last one shown."""
+        if at is not None:
+            self._arrow_shown.add(path)
+            yaw = at[1]
+            self._arrows[path].add(index, stamp, (at[0], (0.3 * math.cos(yaw),
+                                                          0.3 * math.sin(yaw))))
+        elif path in self._arrow_shown:  # no heading known: no arrow, not the last one
+            self._arrows[path].add(index, stamp, None)
+
+    def _collect_belief(self, result: FrameResult, positions: np.ndarray, index: int,
+                        stamp: int) -> None:
+        """The sequence filter's belief: every node holding a share of it, sized and coloured
+        by its probability relative to the most probable; the filtered pose; the single-frame
+        best node."""
+        nodes, belief = result.belief
+        nodes = np.asarray(nodes, dtype=np.int64)
+        belief = np.asarray(belief, dtype=np.float64)
+        shown = (nodes < len(positions)) & (belief >= _BELIEF_FLOOR * belief.max())
+        share = np.sqrt(belief[shown] / belief.max())
+        colours = np.stack([255 * share, 60 + 0 * share, 255 * (1 - share)], axis=1)
+        self._points["map/belief"].add(index, stamp, (positions[nodes[shown]],
+                                                      colours.astype(np.uint8),
+                                                      (0.02 + 0.08 * share).astype(np.float32),
+                                                      None))
+        pose = result.pose
+        self._arrow("map/pose", index, stamp,
+                    None if pose is None else (np.array([pose.x, pose.y]), pose.yaw_rad))
+        single = result.single
+        if single is not None and single.best is not None and single.best.node < len(positions):
+            self._points["map/single"].add(index, stamp, (positions[[single.best.node]],
+                                                          _SINGLE, 0.045, None))
 
     def _flush(self) -> None:
         """Send every collected row as columns."""
@@ -364,23 +405,27 @@ class RerunSink:
             if not rows.frames:
                 continue
             lengths = np.array([len(v[0]) for v in rows.values], dtype=np.int64)
-            positions = _xyz(np.concatenate([v[0] for v in rows.values]))
-            colors = np.repeat(np.array([v[1] for v in rows.values], dtype=np.uint8),
-                               lengths, axis=0)
-            radii = np.repeat(np.array([v[2] for v in rows.values], dtype=np.float32), lengths)
+            positions = _xyz(np.concatenate([np.reshape(v[0], (-1, 2)) for v in rows.values]))
+            # a colour and a radius per row, or per point
+            colors = np.concatenate([np.broadcast_to(np.asarray(v[1], dtype=np.uint8),
+                                                     (len(v[0]), 3)) for v in rows.values])
+            radii = np.concatenate([np.broadcast_to(np.asarray(v[2], dtype=np.float32),
+                                                    (len(v[0]),)) for v in rows.values])
             labels = ([label for v in rows.values for label in v[3]]
                       if rows.values[0][3] is not None else None)
             columns = rr.Points3D.columns(positions=positions, colors=colors, radii=radii,
                                           labels=labels).partition(lengths)
             rr.send_columns(path, indexes=rows.indexes(), columns=columns, recording=rec)
-        if self._arrows.frames:
-            rows = self._arrows
+        for path, rows in self._arrows.items():
+            if not rows.frames:
+                continue
             drawn = [v for v in rows.values if v is not None]
             lengths = np.array([v is not None for v in rows.values], dtype=np.int64)
-            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32))
-            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32))
-            colors = np.tile(np.array(_CURRENT, dtype=np.uint8), (len(origins), 1))
-            rr.send_columns("map/heading", indexes=rows.indexes(), recording=rec,
+            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32).reshape(-1, 2))
+            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32).reshape(-1, 2))
+            colour = _POSE if path == "map/pose" else _CURRENT
+            colors = np.tile(np.array(colour, dtype=np.uint8), (len(origins), 1))
+            rr.send_columns(path, indexes=rows.indexes(), recording=rec,
                             columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
                                                         colors=colors).partition(lengths))
         if self._eyes.frames:
@@ -396,7 +441,7 @@ class RerunSink:
                                     scalars=np.asarray(rows.values, dtype=np.float64)))
         self._images.clear()
         self._points.clear()
-        self._arrows = _Rows()
+        self._arrows.clear()
         self._eyes = _Rows()
         self._series.clear()
         self._pending = 0
