@@ -195,7 +195,8 @@ class Pipeline:
         single = belief = pose = None
         if self.sequence is not None and localization is not None:
             odom = frame.odom if self.config.use_odometry else None
-            estimate = self.sequence.step(frame.stamp_ns, position, record, odom)
+            estimate = self.sequence.step(frame.stamp_ns, position, record, odom,
+                                          shortlist=localization.shortlist)
             single = localization
             localization = Localization(frame.stamp_ns, estimate.candidates,
                                         float(estimate.posterior[0]))

@@ -84,6 +84,8 @@ class RunResult:
     heading_errors_deg: list[float] = field(default_factory=list)
     #: (stamp, the frame's pose in the map frame or None) of every localized frame
     poses: list[tuple[int, Pose2D | None]] = field(default_factory=list)
+    #: (stamp, localization) of every localized frame, as --matches writes them
+    localizations: list[tuple[int, Localization]] = field(default_factory=list)
 
 
 def _open(log_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
@@ -337,7 +339,8 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
                           f"({'; '.join(report.skipped) or 'no frames'})")
     return RunResult(pipeline, replay, summary,
                      [e[0] for e in errors], [e[1] for e in errors if e[1] is not None],
-                     [(a.stamp_ns, a.pose) for a in answers])
+                     [(a.stamp_ns, a.pose) for a in answers],
+                     [(a.stamp_ns, a.localization) for a in answers])
 
 
 def write_nodes(path: str | Path, pipeline: Pipeline) -> None:

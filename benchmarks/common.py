@@ -92,15 +92,18 @@ def child_env() -> dict[str, str]:
 
 
 def sim_log(cache: Path, set_name: str, *, frames: int | None = None,
-            trajectory: str = "grid", seed: int = 0) -> Path:
+            trajectory: str = "grid", seed: int = 0, lighting: str = "day") -> Path:
     """A simulated log rendered once into ``cache`` (``appmap record sim``) and reused."""
     cache.mkdir(parents=True, exist_ok=True)
     tag = f"{set_name}_{trajectory}_{frames or 'all'}_s{seed}"
+    if lighting != "day":
+        tag += f"_{lighting}"
     path = cache / f"{tag}.mcap"
     if path.exists():
         return path
     cmd = [sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
-           "--trajectory", trajectory, "--seed", str(seed), "-o", str(path) + ".part"]
+           "--trajectory", trajectory, "--seed", str(seed), "--lighting", lighting,
+           "-o", str(path) + ".part"]
     if frames is not None:
         cmd += ["--frames", str(frames)]
     print(f"rendering {path.name} ...", file=sys.stderr, flush=True)

@@ -37,11 +37,14 @@ class Localization:
 
     ``confidence`` in [0, 1]: 1 - d1 / d2 (the ratio test); 0 when the best two are equally
     close, near 1 when the best node stands out.
+    ``shortlist``: with verification, every verified node and its verified distance, best first
+    (what the sequence filter weighs the frame at, without verifying them again).
     """
 
     stamp_ns: int
     candidates: tuple[Candidate, ...]
     confidence: float
+    shortlist: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def best(self) -> Candidate | None:
@@ -70,12 +73,14 @@ class Localizer:
     def localize(self, stamp_ns: int, position: np.ndarray, orientation: np.ndarray,
                  verify: np.ndarray | None = None) -> Localization:
         records = self.store.verify
+        shortlist = None
         if self.verifier is not None and records is not None and verify is not None:
             idx, _ = self.store.nearest(position, self.shortlist)
             dist = self.verifier.distances(verify, records[idx])
             order = np.argsort(dist, kind="stable")
             idx, dist = idx[order], dist[order]
             headings = self.verifier.headings_rad(verify, records[idx[: self.k]])
+            shortlist = (idx, dist)
         else:
             idx, dist = self.store.nearest(position, max(self.k, 2))
             headings = [self.descriptor.heading_rad(orientation, self.store.orientation[node])
@@ -89,4 +94,4 @@ class Localizer:
             confidence = float(np.clip(1.0 - dist[0] / dist[1], 0.0, 1.0))
         else:
             confidence = 1.0 if len(dist) == 1 else 0.0
-        return Localization(stamp_ns, tuple(candidates), confidence)
+        return Localization(stamp_ns, tuple(candidates), confidence, shortlist)

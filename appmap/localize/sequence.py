@@ -46,7 +46,7 @@ from scipy.spatial import cKDTree
 from appmap.localize.localizer import Candidate
 from appmap.localize.store import DescriptorStore
 from appmap.records import Pose2D
-from appmap.localize.verify import SpectralVerifier
+from appmap.localize.verify import SHORTLIST, SpectralVerifier
 
 __all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "likelihood", "KIDNAP",
            "PROPOSALS", "PRUNE", "GLOBAL"]
@@ -59,8 +59,9 @@ FAST, SLOW = 0.5, 0.05
 PROPOSALS = 20
 #: Belief left behind when the earlier nodes carry it (the smallest set holding the rest).
 PRUNE = 1e-4
-#: The descriptor's best nodes that join every frame's candidates.
-GLOBAL = 50
+#: The descriptor's best nodes that join every frame's candidates: the single-frame localizer's
+#: verified shortlist.
+GLOBAL = SHORTLIST
 
 
 @dataclass(frozen=True)
@@ -165,10 +166,21 @@ class SequenceLocalizer:
         return self.xy[nodes], 2.0 * self.spacing
 
     def step(self, stamp_ns: int, position: np.ndarray, record: np.ndarray,
-             odom: Pose2D | None = None) -> SequenceEstimate:
-        """One frame: its position descriptor, verification record and odometry pose."""
-        shortlist, _ = self.store.nearest(position, GLOBAL)
-        nodes = np.asarray(shortlist, dtype=np.int64)
+             odom: Pose2D | None = None,
+             shortlist: tuple[np.ndarray, np.ndarray] | None = None) -> SequenceEstimate:
+        """One frame: its position descriptor, verification record and odometry pose.
+
+        ``shortlist``: the frame's ``GLOBAL`` nearest nodes by descriptor and their verified
+        distances, when the single-frame localizer has them already
+        (:attr:`~appmap.localize.localizer.Localization.shortlist`); found here otherwise.
+        """
+        if shortlist is None:
+            base, _ = self.store.nearest(position, GLOBAL)
+            base_distance = None
+        else:
+            base, base_distance = shortlist
+        base = np.asarray(base, dtype=np.int64)
+        nodes = base
         transition = carriers = None
         if self._prev is not None:
             carriers = self._carriers
@@ -176,12 +188,30 @@ class SequenceLocalizer:
             belief = self._prev[1]
             near = self.tree.query_ball_point(predicted, 1.5 * width)
             extra = np.fromiter((j for group in near for j in group), dtype=np.int64)
-            nodes = np.unique(np.concatenate([nodes, extra]))
+            nodes = np.concatenate([nodes, extra])
+        nodes = np.unique(nodes)
+        if self._prev is not None:
             gap = np.linalg.norm(self.xy[nodes][None, :, :] - predicted[:, None, :], axis=2)
             transition = np.exp(-0.5 * (gap / width) ** 2) / (2 * math.pi
                                                               * (width / self.spacing) ** 2)
-        records = self.store.verify[nodes]
-        distance = self.verifier.distances(record, records)
+            # of the nodes the motion model adds, those that receive all but PRUNE of the
+            # moved belief (the shortlist's are weighed anyway)
+            moved = belief @ transition
+            order = np.argsort(-moved, kind="stable")
+            enough = int(np.searchsorted(np.cumsum(moved[order]), (1 - PRUNE) * moved.sum()))
+            wanted = np.zeros(len(nodes), dtype=bool)
+            wanted[order[: enough + 1]] = True
+            wanted[np.searchsorted(nodes, base)] = True
+            nodes, transition = nodes[wanted], transition[:, wanted]
+        records = self.store.verify  # indexed where needed: a copy of all m would cost more
+        if base_distance is None:
+            distance = self.verifier.distances(record, records[nodes])
+        else:  # verify only the nodes the motion model added
+            distance = np.full(len(nodes), np.nan)
+            distance[np.searchsorted(nodes, base)] = base_distance
+            todo = np.isnan(distance)
+            if todo.any():
+                distance[todo] = self.verifier.distances(record, records[nodes[todo]])
         like = likelihood(distance)
         jump = 1.0
         if transition is None:
@@ -202,7 +232,7 @@ class SequenceLocalizer:
         keep = order[: min(PROPOSALS, int(np.searchsorted(np.cumsum(post[order]), 1 - PRUNE)) + 1)]
         keep = np.union1d(keep, order[: self.k])
         heading = np.full(len(nodes), np.nan)
-        heading[keep] = self.verifier.headings_rad(record, records[keep])
+        heading[keep] = self.verifier.headings_rad(record, records[nodes[keep]])
         if self.history is not None:
             self.history.append(_Frame(stamp_ns, nodes, distance, heading, like, transition,
                                        carriers, jump, post, record))

@@ -45,6 +45,14 @@ SHORTLIST = 50
 _GRID = 256
 
 
+def _rotations(theta: np.ndarray, harmonics: int) -> np.ndarray:
+    """(m,) angles -> (m, harmonics) ``exp(-i k theta)`` for k = 1 .. harmonics, as running
+    products of ``exp(-i theta)`` (a complex exponential per element costs several times
+    more; the products drift by ~1e-15)."""
+    step = np.exp(-1j * np.asarray(theta, dtype=np.float64))
+    return np.cumprod(np.broadcast_to(step[:, None], (len(step), harmonics)), axis=1)
+
+
 class SpectralVerifier:
     """Builds verification records and compares a query record with candidates' records.
 
@@ -101,12 +109,12 @@ class SpectralVerifier:
         k = np.arange(1, cross.shape[1] + 1, dtype=np.float64)
         c = cross.astype(np.complex128)
         for _ in range(2):
-            phasor = c * np.exp(-1j * np.outer(theta, k))
-            first = (phasor * (-1j * k)).real.sum(axis=1)
-            second = (phasor * -(k * k)).real.sum(axis=1)
+            phasor = c * _rotations(theta, cross.shape[1])
+            first = phasor.imag @ k              # d/dtheta of sum_k Re(c_k e^{-ik theta})
+            second = -(phasor.real @ (k * k))    # and its second derivative
             step = np.where(second < 0, -first / np.where(second < 0, second, -1.0), 0.0)
             theta = theta + np.clip(step, -np.pi / _GRID, np.pi / _GRID)
-        refined = (c * np.exp(-1j * np.outer(theta, k))).real.sum(axis=1)
+        refined = (c * _rotations(theta, cross.shape[1])).real.sum(axis=1)
         return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:

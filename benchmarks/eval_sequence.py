@@ -1,0 +1,298 @@
+"""Sequence localization (``appmap process QUERY --map MAP --sequence``) beside single frames.
+
+For each drive against its map, one frame at a time, with the sequence filter and with the
+smoother, scored as ``../shared/devsets/score.py drive`` scores a drive:
+
+* **within**: the rank-1 node lies within ``radius`` of the frame's true position (0.75 grid
+  steps: 7.5 cm on a 10 cm grid, where some node always does);
+* **recall@1**: the rank-1 node is the truly nearest one (ties within 1 mm);
+* the same two over the first and the second half of the drive (the devsets' a-drive changes
+  lamps half way; the simulator's drives here keep one lighting throughout);
+* **heading**: share of the frames whose rank-1 node is within ``radius`` with the heading
+  within 2 degrees; **answered**: share of the frames with an answer.
+
+Then the re-localization after a kidnap (a drive spliced: its first half, then the robot
+carried to the third quarter, the odometry unaware), and the cost per frame of the filter over
+a 10,000-node map (the real map padded with far-away nodes of the same shapes).
+
+    python -m benchmarks.eval_sequence                   # simulator drives, kidnap, cost
+    python -m benchmarks.eval_sequence --devsets ../shared/devsets   # and a-drive vs a-grid
+    python -m benchmarks.eval_sequence --out docs/sequence-results.md
+
+The simulated logs are rendered once into the benchmarks' cache (``--cache``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appmap.config import load_config
+from appmap.image.camera import METADATA_NAME
+from appmap.localize.sequence import SequenceLocalizer
+from appmap.localize.store import DescriptorStore
+from appmap.localize.verify import SpectralVerifier
+from appmap.log.replay import Replay
+from appmap.log.writer import LogWriter
+from appmap.process import reference_map, run
+from appmap.records import Pose2D
+from benchmarks.common import DEFAULT_CACHE, sim_log
+
+#: Drives of the simulator: (image set, lighting of the drive). The maps are the sets' grids
+#: under day light.
+SIM_DRIVES = [("corridor1", "day"), ("kitchen", "day"), ("hall", "day"), ("office", "day"),
+              ("corridor1", "dim"), ("kitchen", "dim"), ("corridor1", "night"),
+              ("kitchen", "night"), ("hall", "night")]
+MODES = (None, "filter", "smooth")
+
+
+def score(answers: list[tuple[int, list[int], float]], node_truth: np.ndarray,
+          drive_truth: list[Pose2D], radius: float) -> dict[str, float]:
+    """score.py's drive score from (frame, ranked nodes, rank-1 heading deg) per answer."""
+    by_frame = {i: (nodes, heading) for i, nodes, heading in answers}
+    near, nearest, heading_ok = [], [], []
+    for i, truth in enumerate(drive_truth):
+        d = np.hypot(node_truth[:, 0] - truth.x, node_truth[:, 1] - truth.y)
+        nodes, heading = by_frame.get(i, ([], math.nan))
+        dist = d[nodes[0]] if nodes else math.inf
+        near.append(dist <= radius)
+        nearest.append(bool(nodes) and dist <= d.min() + 1e-3)
+        if dist <= radius:
+            true_rel = math.degrees(math.remainder(truth.yaw_rad - node_truth[nodes[0], 2],
+                                                   2 * math.pi))
+            heading_ok.append(abs(math.remainder(heading - true_rel, 360.0)) <= 2.0)
+    near, nearest = np.array(near), np.array(nearest)
+    half = len(drive_truth) // 2
+    return {"within": near.mean(), "within 1st/2nd half": (near[:half].mean(),
+                                                          near[half:].mean()),
+            "recall@1": nearest.mean(), "recall@1 1st/2nd half": (nearest[:half].mean(),
+                                                                  nearest[half:].mean()),
+            "heading<=2deg": float(np.mean(heading_ok)) if heading_ok else 0.0,
+            "answered": len(by_frame) / len(drive_truth)}
+
+
+def grid_step(xy: np.ndarray) -> float:
+    from scipy.spatial import cKDTree
+    return float(np.median(cKDTree(xy).query(xy, 2)[0][:, 1]))
+
+
+def evaluate(map_path: Path, drive: Path, config) -> dict[str | None, dict[str, float]]:
+    reference = reference_map(map_path, config, None, _topics())
+    node_truth = np.asarray(reference.truth, dtype=np.float64)
+    radius = 0.75 * grid_step(node_truth[:, :2])
+    frames = list(Replay(drive))
+    index = {f.stamp_ns: i for i, f in enumerate(frames)}
+    truth = [f.truth for f in frames]
+    out = {}
+    for mode in MODES:
+        result = run(drive, config, reference=reference, sequence=mode)
+        answers = _answers(result, index)
+        out[mode] = score(answers, node_truth, truth, radius)
+    return out
+
+
+def _topics():
+    from appmap.process import Topics
+    return Topics()
+
+
+def _answers(result, index: dict[int, int]) -> list[tuple[int, list[int], float]]:
+    rows = []
+    for stamp, loc in result.localizations:
+        rows.append((index[stamp], [c.node for c in loc.candidates],
+                     math.degrees(loc.candidates[0].heading_rad)))
+    return rows
+
+
+# --------------------------------------------------------------------------- the kidnap
+
+
+def splice(drive: Path, out: Path) -> int:
+    """``drive``'s first half, then its last quarter: the robot carried from the middle of the
+    drive to its third quarter, its odometry continuing from where it was (the wheels did not
+    turn). Returns the index of the first frame after the carry."""
+    replay = Replay(drive)
+    frames = list(replay)
+    n = len(frames)
+    first, second = frames[: n // 2], frames[3 * n // 4:]
+    period = frames[1].stamp_ns - frames[0].stamp_ns
+    last, start = first[-1].odom, second[0].odom
+    with LogWriter(out) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, frame in enumerate(first + second):
+            stamp = frames[0].stamp_ns + i * period
+            odom = frame.odom
+            if i >= len(first):  # the odometry's step from the carry's start, from ``last``
+                fwd, lat = _relative(start, odom)
+                c, s = math.cos(last.yaw_rad), math.sin(last.yaw_rad)
+                odom = Pose2D(last.x + c * fwd - s * lat, last.y + s * fwd + c * lat,
+                              math.remainder(last.yaw_rad + odom.yaw_rad - start.yaw_rad,
+                                             2 * math.pi))
+            w.write_image(stamp, np.asarray(frame.image))
+            w.write_odometry(stamp, odom)
+            w.write_truth(stamp, frame.truth)
+    return len(first)
+
+
+def _relative(before: Pose2D, after: Pose2D) -> tuple[float, float]:
+    c, s = math.cos(before.yaw_rad), math.sin(before.yaw_rad)
+    dx, dy = after.x - before.x, after.y - before.y
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def relocalization_frames(map_path: Path, spliced: Path, carry: int, config) -> int | None:
+    """Frames after the carry until the filter's rank-1 node is within 0.75 grid steps of the
+    truth and stays so for the next 5 frames (None: never)."""
+    reference = reference_map(map_path, config, None, _topics())
+    node_truth = np.asarray(reference.truth, dtype=np.float64)
+    radius = 0.75 * grid_step(node_truth[:, :2])
+    frames = list(Replay(spliced))
+    result = run(spliced, config, reference=reference, sequence="filter")
+    ok = []
+    for (stamp, loc), frame in zip(result.localizations, frames, strict=True):
+        best = node_truth[loc.candidates[0].node]
+        ok.append(math.hypot(best[0] - frame.truth.x, best[1] - frame.truth.y) <= radius)
+    for i in range(carry, len(ok)):
+        if all(ok[i:i + 6]):
+            return i - carry
+    return None
+
+
+# --------------------------------------------------------------------------- the cost
+
+
+def cost_per_frame_ms(map_path: Path, drive: Path, config,
+                      nodes: int = 10_000) -> tuple[float, float]:
+    """Median times (ms) of the single-frame localization and of the filter step on top of it,
+    per frame, over ``nodes`` map nodes: the real map's nodes and far-away copies of them (the
+    same shapes; the motion model never reaches them, the descriptor search weighs them all).
+    As in the pipeline, the filter weighs the frame at the single-frame localizer's verified
+    shortlist and verifies only the nodes its motion model adds."""
+    from appmap.descriptors.registry import make_descriptor
+    from appmap.localize.localizer import Localizer
+    from appmap.pipeline import Preprocessor
+    reference = reference_map(map_path, config, None, _topics())
+    n = len(reference.xy)
+    reps = math.ceil(nodes / n)
+
+    def tiled(a):
+        a = np.asarray(a)
+        return np.tile(a, (reps,) + (1,) * (a.ndim - 1))[:nodes]
+
+    xy = np.concatenate([np.asarray(reference.xy) + 1000.0 * r for r in range(reps)])[:nodes]
+    store = DescriptorStore.from_arrays(tiled(reference.position), tiled(reference.orientation),
+                                        np.arange(nodes, dtype=np.int64),
+                                        tiled(reference.verify))
+    verifier = SpectralVerifier()
+    replay = Replay(drive)
+    prepare = Preprocessor(config, replay.camera)
+    descriptor = make_descriptor(config.descriptor, config.params_of())
+    if descriptor.needs_fit:
+        descriptor.load_state(reference.state)
+    localizer = Localizer(descriptor, store, config.k, verifier=verifier)
+    seq = SequenceLocalizer(store, xy, tiled(reference.headings), verifier, k=config.k)
+    single, step = [], []
+    for frame in replay:
+        filtered = prepare(frame.image)[1]
+        batch = descriptor.describe(filtered[None])
+        record = verifier.records(filtered[None])[0]
+        t0 = time.process_time()
+        loc = localizer.localize(frame.stamp_ns, batch.position[0], batch.orientation[0],
+                                 record)
+        t1 = time.process_time()
+        seq.step(frame.stamp_ns, batch.position[0], record, frame.odom, shortlist=loc.shortlist)
+        t2 = time.process_time()
+        single.append(t1 - t0)
+        step.append(t2 - t1)
+    return 1e3 * float(np.median(single[1:])), 1e3 * float(np.median(step[1:]))
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _fmt(v) -> str:
+    if isinstance(v, tuple):
+        return " / ".join(f"{x:.3f}" for x in v)
+    return f"{v:.3f}"
+
+
+def table(rows: list[tuple[str, dict]]) -> list[str]:
+    keys = ["within", "within 1st/2nd half", "recall@1", "recall@1 1st/2nd half",
+            "heading<=2deg", "answered"]
+    lines = ["| drive | method | " + " | ".join(keys) + " |",
+             "|---|---|" + "---|" * len(keys)]
+    for name, by_mode in rows:
+        for mode, s in by_mode.items():
+            label = {None: "single frames", "filter": "sequence filter",
+                     "smooth": "sequence smoother"}[mode]
+            lines.append(f"| {name} | {label} | " + " | ".join(_fmt(s[k]) for k in keys) + " |")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--devsets", type=Path, help="../shared/devsets: add a-drive vs a-grid")
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    parser.add_argument("--out", type=Path, help="write the report (markdown) here")
+    parser.add_argument("--quick", action="store_true", help="two simulator drives only")
+    args = parser.parse_args()
+    config = load_config()
+    lines = ["# Sequence localization: results", "",
+             "From `python -m benchmarks.eval_sequence"
+             + (" --devsets ../shared/devsets" if args.devsets else "") + "` "
+             f"({time.strftime('%Y-%m-%d')}). Scored as `../shared/devsets/score.py drive` "
+             "scores a drive (docs/sequence.md).", ""]
+    rows = []
+    drives = SIM_DRIVES[:2] if args.quick else SIM_DRIVES
+    for set_name, lighting in drives:
+        map_path = sim_log(args.cache, set_name)
+        drive = sim_log(args.cache, set_name, trajectory="loop", lighting=lighting)
+        rows.append((f"sim {set_name} loop, {lighting}", evaluate(map_path, drive, config)))
+        print("\n".join(table(rows[-1:])[2:]), flush=True)
+    if args.devsets:
+        d = args.devsets
+        rows.append(("devsets a-drive vs a-grid", evaluate(d / "a-grid.mcap",
+                                                           d / "a-drive.mcap", config)))
+        print("\n".join(table(rows[-1:])[2:]), flush=True)
+    lines += ["## Drives", ""] + table(rows) + [""]
+
+    lines += ["## Kidnap", "",
+              "The drive's first half, then the robot carried to its third quarter (the "
+              "odometry unaware): frames after the carry until the filter's rank-1 node is "
+              "within 0.75 grid steps of the truth for 6 frames running.", "",
+              "| drive | frames to re-localize |", "|---|---|"]
+    kidnaps = [("corridor1", "day"), ("kitchen", "night")]
+    for set_name, lighting in kidnaps:
+        map_path = sim_log(args.cache, set_name)
+        drive = sim_log(args.cache, set_name, trajectory="loop", lighting=lighting)
+        spliced = args.cache / f"{drive.stem}_kidnap.mcap"
+        carry = splice(drive, spliced)
+        got = relocalization_frames(map_path, spliced, carry, config)
+        lines.append(f"| sim {set_name} loop, {lighting} | {got if got is not None else 'never'} |")
+    if args.devsets:
+        spliced = args.cache / "a-drive_kidnap.mcap"
+        carry = splice(args.devsets / "a-drive.mcap", spliced)
+        got = relocalization_frames(args.devsets / "a-grid.mcap", spliced, carry, config)
+        lines.append(f"| devsets a-drive vs a-grid | {got if got is not None else 'never'} |")
+    print("\n".join(lines[-len(kidnaps) - 1:]), flush=True)
+
+    map_path = sim_log(args.cache, "corridor1")
+    drive = sim_log(args.cache, "corridor1", trajectory="loop")
+    single_ms, step_ms = cost_per_frame_ms(map_path, drive, config)
+    lines += ["", "## Cost", "",
+              "Per frame over a 10,000-node map (corridor1's nodes and far-away copies), median "
+              "over the drive's frames, one process: the single-frame localization (descriptor "
+              f"search and verification of its shortlist) **{single_ms:.2f} ms**; the filter "
+              f"step on top of it (`--sequence` runs both) **{step_ms:.2f} ms**.", ""]
+    print(lines[-2], flush=True)
+    if args.out:
+        args.out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
