@@ -110,6 +110,8 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     except BaseException:
         if out is not None:
             out.abort()
+        if sink is not None:
+            sink.stop_serving()
         raise
     finally:
         bar.close()

@@ -56,8 +56,10 @@ import rerun.blueprint as rrb
 from rerun.chunk import McapReader
 from rerun.components import LineStrip3DBatch
 
+from appmap.errors import AppmapError
 from appmap.viz.sinks import FrameResult, Summary
-from appmap.viz.viewer import free_port, loopback, start_rerun
+from appmap.viz.viewer import (check_listening, free_port, loopback, start_rerun,
+                               stop_rerun)
 
 __all__ = ["RerunSink", "blueprint"]
 
@@ -212,6 +214,8 @@ class RerunSink:
                  embed_log: str | None = None,
                  map_every: int = 4, max_map_logs: int = 100, flush_frames: int = 32,
                  flush_s: float = 0.25) -> None:
+        if connect:
+            check_listening(connect)  # before any work: the SDK would retry, then fail
         self.rec = rr.RecordingStream("appmap", recording_id=None)
         self.rec.send_recording_name(name)
         bp = blueprint()
@@ -462,9 +466,17 @@ class RerunSink:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
 
     def close(self) -> None:
-        self._flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self._flush()
+            self.rec.flush()
+            self.rec.disconnect()
+        except RuntimeError as exc:  # the SDK's own: a viewer gone, a file not writable
+            raise AppmapError(f"the Rerun recording could not be sent: {exc}") from None
+
+    def stop_serving(self) -> None:
+        """Stop the server of ``serve`` (a spawned viewer stays open)."""
+        if self.serve_url and self._servers:
+            stop_rerun(self._servers[-1])
 
     def wait_while_serving(self) -> None:
         """Keep a served recording available until the user interrupts (Ctrl-C), then stop
@@ -477,8 +489,7 @@ class RerunSink:
         except KeyboardInterrupt:
             pass
         finally:
-            server.terminate()
-            server.wait(timeout=10)
+            stop_rerun(server)
 
 
 def send_evaluation(series: dict[str, tuple[np.ndarray, np.ndarray]], path: str) -> None:
