@@ -88,6 +88,24 @@ class ProcessConfig:
             "verify_harmonics": HARMONICS if self.verify else 0,
         }
 
+    def with_identity(self, saved: dict[str, Any]) -> ProcessConfig:
+        """This configuration with what a saved map fixes (the :meth:`identity` it was made
+        with: working size, filter, descriptor and its parameters, verification) taken from
+        the map, so that a query against it needs none of the map's flags repeated."""
+        import dataclasses
+        name = str(saved.get("descriptor", self.descriptor))
+        params = dict(self.descriptor_params)
+        if "descriptor_params" in saved:
+            params[name] = dict(saved["descriptor_params"])
+        return dataclasses.replace(
+            self,
+            working=WorkingSize(int(saved.get("working_rows", self.working.rows)),
+                                int(saved.get("working_cols", self.working.cols))),
+            filter=str(saved.get("filter", self.filter)), descriptor=name,
+            descriptor_params=params,
+            verify=bool(saved["verify_harmonics"]) if "verify_harmonics" in saved
+            else self.verify)
+
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration, in the file's layout (for writing next to outputs)."""
         return {

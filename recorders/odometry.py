@@ -6,8 +6,10 @@ CSV layout (comma separated, one header line, ``#`` comment lines and blank line
     time_ns,x,y,yaw       # time in integer nanoseconds
 
 ``x``, ``y`` in metres in the ``odom`` frame, ``yaw`` in radians counter-clockwise about +z.
-Extra columns are ignored. Times are since the Unix epoch, like camera stamps, unless
-``relative=True``: then they count from the first camera frame.
+Extra columns are ignored. Times are since the Unix epoch, like camera stamps
+(``times="epoch"``), or count from the first camera frame (``times="relative"``); by default
+(``"auto"``) times that start before 2001 are taken as relative, since no camera recording of
+this project's stamps comes from before then (``appmap record camera --odometry-times``).
 """
 
 from __future__ import annotations
@@ -22,7 +24,12 @@ import numpy as np
 from appmap.records import Pose2D, parse_stamp_ns
 from recorders.errors import RecorderError
 
-__all__ = ["CsvOdometry", "NoOdometry"]
+__all__ = ["CsvOdometry", "NoOdometry", "TIMES", "EPOCH_FLOOR_NS"]
+
+#: How CSV times relate to the frames' stamps (``--odometry-times``).
+TIMES = ("auto", "epoch", "relative")
+#: 2001-09-09: CSV times before it are not Unix times of a recording (``times="auto"``).
+EPOCH_FLOOR_NS = 1_000_000_000 * 1_000_000_000
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +65,12 @@ class CsvOdometry:
     max_gap_s : float
         A frame between two samples at most this far apart (seconds) gets the pose
         interpolated between them (position linearly, yaw along the shorter arc).
+    times : {"auto", "epoch", "relative"}
+        The CSV times are Unix times (``epoch``), or count from the first camera frame
+        (``relative``); ``auto``: relative when they start before :data:`EPOCH_FLOOR_NS` and
+        the frames' stamps do not.
     relative : bool
-        The CSV times count from the first camera frame instead of the Unix epoch.
+        Shorthand for ``times="relative"``.
     time_offset_s : float
         Added to every CSV time (e.g. a known clock offset between the logger and the camera).
 
@@ -71,10 +82,14 @@ class CsvOdometry:
     """
 
     def __init__(self, path: str | Path, *, tolerance_s: float = 0.25, max_gap_s: float = 1.0,
-                 relative: bool = False, time_offset_s: float = 0.0) -> None:
+                 times: str = "auto", relative: bool = False,
+                 time_offset_s: float = 0.0) -> None:
         self.path = Path(path)
         self.description = f"csv:{self.path}"
-        self.relative = relative
+        if times not in TIMES:
+            raise RecorderError(f"odometry times {times!r}: expected one of {', '.join(TIMES)}")
+        self.times = "relative" if relative else times
+        self.relative = self.times == "relative"
         try:
             with self.path.open(newline="") as fh:
                 lines = _content_lines(fh)
@@ -140,12 +155,19 @@ class CsvOdometry:
 
     def start(self, first_stamp_ns: int) -> None:
         """Align relative CSV times to the first frame; warn when the times do not overlap."""
+        if (self.times == "auto" and self.span_ns[0] < EPOCH_FLOOR_NS <= first_stamp_ns):
+            self.relative = True
+            log.info("odometry %s: its times start at %.3f s, before 2001: taken as counted "
+                     "from the first frame (--odometry-times epoch to refuse)",
+                     self.path.name, self.span_ns[0] / 1e9)
         self._offset_ns = int(first_stamp_ns) if self.relative else 0
         first, last = (s + self._offset_ns for s in self.span_ns)
         if not first - self._tolerance_ns <= first_stamp_ns <= last + self._tolerance_ns:
+            hint = ("times since the Unix epoch? --odometry-times epoch" if self.relative else
+                    "times counted from the first frame? --odometry-times relative")
             log.warning("odometry %s covers %.3f..%.3f s but the first frame is at %.3f s: "
-                        "frames outside get no odometry (relative times? use relative=True)",
-                        self.path.name, first / 1e9, last / 1e9, first_stamp_ns / 1e9)
+                        "frames outside get no odometry (%s)",
+                        self.path.name, first / 1e9, last / 1e9, first_stamp_ns / 1e9, hint)
 
     def pose_at(self, stamp_ns: int) -> Pose2D | None:
         """The pose at ``stamp_ns`` (interpolated, or nearest within tolerance), or None."""

@@ -113,7 +113,7 @@ def bomb_log(path: Path, frames: int = 6, bomb: str = "png", side: int = 20000,
 # in a child's peak the memory of the process it was spawned from (until its exec), so the
 # command is spawned from this small launcher (about 10 MB), never from the caller.
 _LAUNCHER = """import os, subprocess, sys
-child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)
+child = subprocess.Popen(sys.argv[1:], stdout=sys.stderr)
 _, status, usage = os.wait4(child.pid, 0)
 print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)
 """
@@ -121,7 +121,8 @@ print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)
 
 def run_measured(cmd: list[str], env: dict[str, str] | None = None, timeout: float = 120
                  ) -> tuple[int, str, float, float]:
-    """Run ``cmd``: (exit status, stderr, peak resident memory of ``cmd`` in MB, wall seconds).
+    """Run ``cmd``: (exit status, its output (stderr and stdout, the summary, together), peak
+    resident memory of ``cmd`` in MB, wall seconds).
 
     The peak is ``ru_maxrss`` of ``cmd`` from ``os.wait4``, in a launcher process of its own
     (its count includes up to the launcher's own 10 MB). A command still running after

@@ -26,6 +26,8 @@ class _OneLine(logging.Handler):
 
 
 def _setup_logging(verbose: int) -> None:
+    """Warnings always; -v adds what the library found out (guesses it made, counts), -vv
+    debugging."""
     level = logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING
     for name in ("appmap", "recorders"):
         logger = logging.getLogger(name)
@@ -46,5 +48,22 @@ def main(verbose: int) -> None:
     _setup_logging(verbose)
 
 
+def _more_verbose(ctx: click.Context, _param: click.Parameter, value: int) -> None:
+    """-v given after the subcommand (``appmap process LOG -v``): adds to the group's."""
+    if value:
+        root = ctx.find_root()
+        _setup_logging(int(root.params.get("verbose") or 0) + value)
+
+
+def _accept_verbose(command: click.Command) -> None:
+    """Give ``command`` (and every subcommand of a group) the group's -v/--verbose."""
+    command.params.append(click.Option(["-v", "--verbose"], count=True, expose_value=False,
+                                       callback=_more_verbose,
+                                       help="More messages (-vv for debugging)."))
+    for sub in getattr(command, "commands", {}).values():
+        _accept_verbose(sub)
+
+
 for _module in (info, process, record, evaluate, recover, route):
+    _accept_verbose(_module.command)
     main.add_command(_module.command)

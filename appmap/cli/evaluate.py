@@ -46,4 +46,4 @@ def command(config_path: str, output: str, scheduler: str | None, workers: int |
     finally:
         bar.close()
     for line in summary.lines:
-        click.echo(line, err=True)
+        click.echo(line)

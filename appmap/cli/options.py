@@ -150,13 +150,18 @@ def camera_from_flags(camera_file: str | None, projection: str | None, shape: tu
     if projection is None:
         return None
     if elevation_min is None or elevation_max is None:
-        raise AppmapError("give --elevation-min and --elevation-max (or --camera FILE)")
+        raise click.UsageError("give --elevation-min and --elevation-max (degrees: the "
+                               "elevation the frames' last and first rows look at), or "
+                               "--camera FILE")
+    if not -90.0 <= elevation_min < elevation_max <= 90.0:
+        raise click.UsageError(f"need -90 <= --elevation-min < --elevation-max <= 90, got "
+                               f"{elevation_min:g} and {elevation_max:g}")
     height, width = shape
     if projection == "panoramic":
         return CameraModel.panoramic(height, width, elevation_min, elevation_max)
     if center is None or radius_inner is None or radius_outer is None:
-        raise AppmapError("a catadioptric camera needs --center X Y, --radius-inner and "
-                          "--radius-outer (appmap record find-mirror IMAGE prints them)")
+        raise click.UsageError("a catadioptric camera needs --center X Y, --radius-inner and "
+                               "--radius-outer (appmap record find-mirror IMAGE prints them)")
     return CameraModel.catadioptric(width, height, center[0], center[1], radius_inner,
                                     radius_outer, elevation_min, elevation_max)
 

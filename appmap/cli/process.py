@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -30,6 +32,39 @@ def _filters() -> tuple[str, ...]:
     return FILTERS
 
 
+def _refuse_other_settings(map_path: str, saved: dict[str, Any], descriptor: str | None,
+                           filter_name: str | None, extra: dict[str, Any]) -> None:
+    """Flags that contradict what a saved map was made with: bad usage, naming the flag."""
+    made = saved.get("descriptor")
+    if descriptor is not None and made is not None and descriptor != made:
+        raise click.UsageError(f"{map_path} was made with --descriptor {made}; drop "
+                               f"--descriptor {descriptor} (a saved map brings its own "
+                               "settings) or rebuild the map")
+    if filter_name is not None and saved.get("filter") not in (None, filter_name):
+        raise click.UsageError(f"{map_path} was made with --filter {saved['filter']}; drop "
+                               f"--filter {filter_name} or rebuild the map")
+    made_params = saved.get("descriptor_params", {})
+    for key, value in extra.items():
+        if key in made_params and made_params[key] != value:
+            raise click.UsageError(f"{map_path} was made with --param {key}="
+                                   f"{made_params[key]!r}; drop --param {key}={value!r} or "
+                                   "rebuild the map")
+
+
+def _with_params(config: Any, extra: dict[str, Any]) -> Any:
+    """``config`` with --param values for its descriptor, checked now (bad usage: exit 2)."""
+    if not extra:
+        return config
+    from appmap.descriptors.registry import make_descriptor
+    merged = {**config.params_of(), **extra}
+    try:
+        make_descriptor(config.descriptor, merged)
+    except AppmapError as exc:
+        raise click.BadParameter(str(exc), param_hint="'--param'") from None
+    return dataclasses.replace(config, descriptor_params={**config.descriptor_params,
+                                                          config.descriptor: merged})
+
+
 @click.command("process")
 @click.argument("log_path", metavar="LOG", type=click.Path(dir_okay=False))
 @click.option("--map", "map_path", type=click.Path(dir_okay=False),
@@ -44,7 +79,8 @@ def _filters() -> tuple[str, ...]:
               "--spawn listen on (this machine only unless told otherwise).")
 @click.option("--embed-log", is_flag=True, help="Embed the log's raw topics in the recording.")
 @click.option("--matches", type=click.Path(dir_okay=False), help="Write the best map nodes of "
-              "every frame (CSV).")
+              "every frame (CSV query_time_ns,rank,map_time_ns,distance,heading_deg; "
+              "heading_deg: the frame's heading relative to that node's, counter-clockwise).")
 @click.option("--nodes", type=click.Path(dir_okay=False), help="Write the final map's nodes "
               "(CSV).")
 @click.option("--save-map", type=click.Path(dir_okay=False), help="Save the map built from "
@@ -75,7 +111,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             truth_topic: str | None) -> None:
     """Replay LOG through every stage: unwarp, filter, describe, map, localize."""
     from appmap.config import load_config
-    from appmap.mapping.mapfile import save_map as write_map
+    from appmap.mapping.mapfile import is_map_file, load_map, save_map as write_map
     from appmap.process import MATCHES_HEADER, CsvOut, Topics, reference_map, run, write_nodes
 
     for path, what in ((rrd, "recording"), (matches, "matches CSV"), (nodes, "nodes CSV"),
@@ -85,9 +121,14 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
         raise AppmapError(f"no such log file: {log_path}")
     if map_path is not None and not Path(map_path).exists():
         raise AppmapError(f"no such map: {map_path}")
-    config = load_config(config_file, descriptor=descriptor,
-                         descriptor_params=parse_params(params), filter=filter_name, k=k,
+    extra = parse_params(params)
+    saved = load_map(map_path) if map_path is not None and is_map_file(map_path) else None
+    config = load_config(config_file, descriptor=descriptor, filter=filter_name, k=k,
                          use_odometry=False if no_odometry else None)
+    if saved is not None:  # the map's own settings: a query repeats none of them
+        _refuse_other_settings(map_path, saved.params, descriptor, filter_name, extra)
+        config = config.with_identity(saved.params)
+    config = _with_params(config, extra)
     camera = camera_of(camera_file)
     topics = Topics(image_topic, odom_topic, truth_topic)
 
@@ -98,8 +139,8 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
                          serve=serve, bind=bind, embed_log=log_path if embed_log else None)
         if sink.serve_url:
             click.echo(f"serving the recording: open {sink.serve_url}", err=True)
-    reference = None
-    if map_path is not None:
+    reference = saved
+    if map_path is not None and saved is None:
         # the map log is read with its own camera record; the same topic choices apply
         reference = reference_map(map_path, config, None, topics)
     out = CsvOut(matches, MATCHES_HEADER) if matches else None
@@ -124,7 +165,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     if save_map:
         write_map(save_map, result.pipeline.map_data())
     for line in result.summary.lines:
-        click.echo(line, err=True)
+        click.echo(line)
     if sink is not None and sink.serve_url:
         click.echo(f"still serving at {sink.serve_url} (Ctrl-C to stop)", err=True)
         sink.wait_while_serving()

@@ -11,6 +11,7 @@ import click
 
 from appmap.cli.options import (
     Names,
+    Progress,
     camera_from_flags,
     camera_model_options,
     camera_of,
@@ -50,13 +51,19 @@ def command() -> None:
 
 @command.command("sim")
 @click.option("--set", "set_name", required=True, type=Names(_sets),
-              help="One of the papers' image sets.")
+              help="One of the papers' image sets (office: 6 x 8 positions 0.5 m apart; "
+              "hall, corridor1/2, living-room, kitchen, combined: 0.1 m grids; lab1 0.3 m, "
+              "lab2 0.5 m).")
 @click.option("--projection", type=click.Choice(["panoramic", "catadioptric"]),
               default="panoramic", show_default=True)
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
 @click.option("--lighting", type=Names(_lightings), default="day", show_default=True,
-              help="Lighting variant.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Scene and noise seed.")
+              help="day: daylight and every other ceiling lamp; night: all lamps at 70 %%, "
+              "warm, the window dark; lamps-off: daylight only; dim: overcast daylight.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Noise seed: sensor "
+              "and odometry noise, random headings and walks, people (the room stays).")
+@click.option("--scene-seed", type=int, default=0, show_default=True, help="Room seed: "
+              "furniture, posters, textures (another seed is another room).")
 @click.option("--trajectory", type=Names(_trajectories),
               default="grid", show_default=True,
               help="Serpentine grid drive, a free random walk, a smooth wiggly route across "
@@ -69,11 +76,14 @@ def command() -> None:
               help="Odometry drift model: 1 deg/m yaw bias (with 0.3 deg/step noise), heading "
               "random walk without bias (1 deg/step), 5 %% scale error, or wheel-slip bursts.")
 @click.option("--rows", type=click.IntRange(2), help="Panorama rows (default: the set's).")
-@click.option("--cols", type=click.IntRange(8), default=256, show_default=True)
+@click.option("--cols", type=click.IntRange(8), default=256, show_default=True,
+              help="Panorama columns (360 degrees of azimuth).")
 @click.option("--size", type=click.IntRange(32), default=400, show_default=True,
               help="Catadioptric image size (pixels).")
 @click.option("--compressed", type=click.Choice(["none", "png", "jpeg"]), default="none",
               show_default=True, help="Write CompressedImage frames.")
+@click.option("--progress/--no-progress", default=None, help="Progress bar (default: on a "
+              "terminal).")
 @click.option("--noise", type=float, default=0.01, show_default=True,
               help="Sensor noise (std, fraction of full scale).")
 @click.option("--heading", type=click.Choice(["drive", "random", "fixed"]), default="drive",
@@ -84,15 +94,20 @@ def command() -> None:
 @click.option("--offset", type=float, nargs=2, default=(0.0, 0.0), show_default=True,
               help="Shift every grid pose by DX DY metres (off-grid queries).")
 @handle_errors
-def record_sim(set_name: str, projection: str, output: str, **options: Any) -> None:
-    """Render a simulated image set into a log."""
+def record_sim(set_name: str, projection: str, output: str, progress: bool | None,
+               **options: Any) -> None:
+    """Render a simulated image set into a log (with noisy odometry and ground truth)."""
     check_writable(output, "log")
     from recorders.sim.record import DRIFTS, SimOptions, record_sim as run_sim
     drift = options.pop("drift")
     opts = SimOptions(set_name=set_name, projection=projection, odometry=DRIFTS[drift],
                       **options)
-    stats = run_sim(opts, output)
-    click.echo(f"wrote {output}: {stats}", err=True)
+    bar = Progress(Path(output).name, progress)
+    try:
+        stats = run_sim(opts, output, progress=bar)
+    finally:
+        bar.close()
+    click.echo(f"wrote {output}: {stats}")
 
 
 @command.command("camera")
@@ -102,7 +117,13 @@ def record_sim(set_name: str, projection: str, output: str, **options: Any) -> N
 @click.option("--driver", default="opencv", show_default=True,
               help="Camera driver (entry point group appmap.drivers).")
 @click.option("--odometry", "odometry_spec", default="none", show_default=True,
-              help="Odometry source: none or csv:PATH (time,x,y,yaw).")
+              help="Odometry source: none or csv:PATH, a CSV with a header time,x,y,yaw "
+              "(time in seconds, or time_ns in integer nanoseconds; x, y in metres; yaw in "
+              "radians, counter-clockwise).")
+@click.option("--odometry-times", type=click.Choice(["auto", "epoch", "relative"]),
+              default="auto", show_default=True, help="The CSV's times: since the Unix epoch "
+              "(as the frames' stamps), or counted from the first frame; auto: relative when "
+              "they start before 2001, since no recording does.")
 @click.option("--frames", type=click.IntRange(1), help="Stop after N frames.")
 @click.option("--duration", type=click.FloatRange(0, min_open=True), help="Stop after S s.")
 @click.option("--fps", type=float, help="Frame rate of a file source (stamps).")
@@ -118,6 +139,7 @@ def record_camera_cmd(source: str, output: str, camera_file: str | None, project
                       elevation_min: float | None, elevation_max: float | None,
                       center: tuple[float, float] | None, radius_inner: float | None,
                       radius_outer: float | None, driver: str, odometry_spec: str,
+                      odometry_times: str,
                       frames: int | None, duration: float | None, fps: float | None,
                       compressed: str | None, equirect: bool, rows: int, cols: int) -> None:
     """Record frames (and odometry) from a camera, a video file, an image sequence
@@ -148,28 +170,36 @@ def record_camera_cmd(source: str, output: str, camera_file: str | None, project
         if tty:
             click.echo("\r" + format_progress(stats), err=True, nl=False)
 
-    stats = record_camera(frame_source, output, camera, odometry=open_odometry(odometry_spec),
+    odometry = (open_odometry(odometry_spec, times=odometry_times)
+                if odometry_spec.strip().startswith("csv:") else open_odometry(odometry_spec))
+    stats = record_camera(frame_source, output, camera, odometry=odometry,
                           frames=frames, duration_s=duration, compressed=compressed,
                           progress=show, equirect=converter)
     if tty:
         click.echo("", err=True)
-    click.echo(f"wrote {output}: {stats.frames_written} frames, {stats.dropped_frames} dropped "
-               f"({stats.stop_reason.value})", err=True)
+    with_odometry = (f", {stats.odometry_written} odometry poses"
+                     if odometry_spec.strip() != "none" else "")
+    click.echo(f"wrote {output}: {stats.frames_written} frames{with_odometry}, "
+               f"{stats.dropped_frames} dropped ({stats.stop_reason.value})")
     if stats.stop_reason.failed:
         fail(f"{stats.message}; the complete chunks of {output} are readable "
              f"(appmap recover {output} -o FIXED.mcap rewrites them as a finished log)")
+    if odometry_spec.strip() != "none" and stats.frames_written and not stats.odometry_written:
+        fail(f"{output} has no odometry: no frame's stamp falls within the times of "
+             f"{odometry_spec} (the warning above says where each is; --odometry-times)")
 
 
 def _print_import(stats: Any) -> None:
     click.echo(f"wrote {stats.output}: {stats.frames_written} frames; skipped "
                f"{stats.unreadable} unreadable, {stats.wrong_size} of another size, "
-               f"{stats.missing_images} missing images", err=True)
+               f"{stats.missing_images} missing images")
 
 
 @command.command("folder")
 @click.argument("folder", type=click.Path(file_okay=False))
-@click.option("--poses", type=click.Path(dir_okay=False), help="CSV image,x,y,yaw (metres, "
-              "radians) of ground-truth poses.")
+@click.option("--poses", type=click.Path(dir_okay=False), help="CSV with a header "
+              "image,x,y,yaw: an image file name, the ground-truth pose in metres and radians "
+              "(counter-clockwise).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
 @camera_model_options
 @handle_errors
@@ -194,13 +224,19 @@ def record_folder(folder: str, poses: str | None, output: str, camera_file: str 
 @command.command("bielefeld")
 @click.argument("db_file", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
-@click.option("--unit-m", type=float, help="Metres per database unit (default: guessed).")
-@click.option("--elevation-min", type=float, help="Lowest elevation, degrees.")
-@click.option("--elevation-max", type=float, help="Highest elevation, degrees.")
+@click.option("--unit-m", type=click.FloatRange(0, min_open=True), help="Metres per unit "
+              "of the .db's grid spacing w (default: 0.01, centimetres, when w >= 1, else 1).")
+@click.option("--elevation-min", type=float, help="Lowest elevation, degrees (default: from "
+              "the .db's vertRes and horizon).")
+@click.option("--elevation-max", type=float, help="Highest elevation, degrees (default: from "
+              "the .db's vertRes and horizon).")
 @handle_errors
 def record_bielefeld(db_file: str, output: str, unit_m: float | None,
                      elevation_min: float | None, elevation_max: float | None) -> None:
-    """Import a Bielefeld panoramic database (.db file and cv_<x>_<y>*.pgm images)."""
+    """Import a Bielefeld panoramic database: DB_FILE's first line of 7 numbers,
+    w xmin xmax ymin ymax vertRes horizon (grid spacing w in db units, the grid index ranges,
+    degrees of elevation per image row, the image row at elevation 0 counted from the top),
+    and the cv_<x>_<y>*.pgm panoramas beside it, at (x w, y w)."""
     check_writable(output, "log")
     from recorders.importers.bielefeld import import_bielefeld
     _print_import(import_bielefeld(db_file, output, unit_m=unit_m,
@@ -211,14 +247,21 @@ def record_bielefeld(db_file: str, output: str, unit_m: float | None,
 @command.command("bob")
 @click.argument("folder", type=click.Path(file_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
-@click.option("--camera", "camera_file", type=click.Path(dir_okay=False))
-@click.option("--elevation-min", type=float, help="Lowest elevation, degrees.")
-@click.option("--elevation-max", type=float, help="Highest elevation, degrees.")
+@click.option("--camera", "camera_file", type=click.Path(dir_okay=False),
+              help="Camera model file (TOML/JSON, docs/conventions.md) of the images; or "
+              "give --elevation-min/--elevation-max for unwrapped panoramas.")
+@click.option("--elevation-min", type=float, help="Lowest elevation, degrees (the last row).")
+@click.option("--elevation-max", type=float, help="Highest elevation, degrees (the first row).")
 @click.option("--heading-clockwise", is_flag=True, help="Headings in the CSV grow clockwise.")
 @handle_errors
 def record_bob(folder: str, output: str, camera_file: str | None, elevation_min: float | None,
                elevation_max: float | None, heading_clockwise: bool) -> None:
-    """Import a BoB robotics image database (database_entries.csv)."""
+    """Import a BoB robotics image database: FOLDER's database_entries.csv (X [mm], Y [mm],
+    Heading [degrees], Filename, optionally Timestamp [ms]; millimetres become metres) and
+    its images."""
+    if camera_file is None and (elevation_min is None or elevation_max is None):
+        raise click.UsageError("give --camera FILE, or --elevation-min and --elevation-max "
+                               "(degrees) for panoramas sized from the images")
     check_writable(output, "log")
     from recorders.importers.bob import import_bob
     _print_import(import_bob(folder, output, camera_of(camera_file),

@@ -18,5 +18,4 @@ def command(in_path: str, output: str) -> None:
     check_writable(output, "log")
     from appmap.log.recover import recover_log
     kept, damage = recover_log(in_path, output)
-    click.echo(f"wrote {output}: {kept} messages kept" + (f"; {damage}" if damage else ""),
-               err=True)
+    click.echo(f"wrote {output}: {kept} messages kept" + (f"; {damage}" if damage else ""))

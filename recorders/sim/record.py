@@ -12,6 +12,7 @@ per CONVENTIONS section 1 with the ``appmap.camera`` record.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,6 +91,7 @@ class SimOptions:
     set_name: str
     projection: str = "panoramic"
     lighting: str = "day"
+    #: the noise seed: sensor noise, odometry noise, random headings and walks, people
     seed: int = 0
     trajectory: str = "grid"
     frames: int | None = None
@@ -103,6 +105,13 @@ class SimOptions:
     offset: tuple[float, float] = (0.0, 0.0)
     odometry: OdometryNoise = OdometryNoise()
     camera_height_m: float = sim_render.CAMERA_HEIGHT_M
+    #: the room's seed (geometry, furniture, textures); None: ``seed``, as before there was
+    #: a seed of its own for it (the evaluations' logs stay the same)
+    scene_seed: int | None = None
+
+    @property
+    def room_seed(self) -> int:
+        return self.seed if self.scene_seed is None else int(self.scene_seed)
 
 
 def _grid_drive(image_set, heading: str, rng: np.random.Generator,
@@ -235,8 +244,11 @@ def sim_camera(options: SimOptions) -> CameraModel:
     raise AppmapError(f"unknown projection {options.projection!r}; use panoramic or catadioptric")
 
 
-def record_sim(options: SimOptions, output: str | Path) -> str:
-    """Render the drive into ``output``; returns a one-line description of what was written."""
+def record_sim(options: SimOptions, output: str | Path,
+               progress: Callable[[int, int], None] | None = None) -> str:
+    """Render the drive into ``output``; returns a one-line description of what was written.
+
+    ``progress(done, total)`` is called after each frame."""
     if options.lighting not in LIGHTINGS:
         raise AppmapError(f"unknown lighting {options.lighting!r}; choose one of {list(LIGHTINGS)}")
     image_set = get_set(options.set_name)
@@ -244,7 +256,7 @@ def record_sim(options: SimOptions, output: str | Path) -> str:
     truth = drive_poses(options)
     rng = np.random.default_rng(options.seed + 2)
     odom = integrate_odometry(truth, options.odometry, rng)
-    scene = build_scene(image_set, options.lighting, options.seed)
+    scene = build_scene(image_set, options.lighting, options.room_seed)
     renderer = sim_render.Renderer(scene)
     noise_rng = np.random.default_rng(options.seed + 3)
     people = walking_people(scene, options.occluders, options.seed) \
@@ -258,6 +270,8 @@ def record_sim(options: SimOptions, output: str | Path) -> str:
             "offset_m": f"{options.offset[0]},{options.offset[1]}",
             "occluders": options.occluders, "noise": options.noise,
             "odometry": _describe(options.odometry),
+            # only when it differs, so that the logs made before it existed stay the same
+            **({"scene_seed": options.room_seed} if options.room_seed != options.seed else {}),
         })
         for i, (pose, odo) in enumerate(zip(truth, odom)):
             stamp = START_NS + i * FRAME_PERIOD_NS
@@ -280,5 +294,7 @@ def record_sim(options: SimOptions, output: str | Path) -> str:
                                               options.compressed)
             writer.write_odometry(stamp, odo)
             writer.write_truth(stamp, pose)
+            if progress is not None:
+                progress(i + 1, len(truth))
     return (f"{len(truth)} frames of set {image_set.name} ({options.projection}, "
             f"{options.lighting} light)")

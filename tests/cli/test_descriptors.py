@@ -40,19 +40,25 @@ def test_saved_map_round_trip_and_parameter_check(tmp_path: Path) -> None:
     rank1 = [r for r in read_matches(matches) if r["rank"] == "1"]
     assert all(r["map_time_ns"] == r["query_time_ns"] for r in rank1) and len(rank1) == 48
     out = appmap("process", OFFICE, "--map", saved, "--param", "coefficients=8")
-    assert out.returncode == 1 and "other parameters" in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
+    assert out.returncode == 2, out.stderr  # bad usage: the flag contradicts the map
+    assert "was made with --param coefficients=16" in out.stderr
+    assert "Traceback" not in out.stderr
 
 
-def test_saved_pca_map_keeps_its_basis(tmp_path: Path) -> None:
+def test_saved_pca_map_keeps_its_basis_and_its_settings(tmp_path: Path) -> None:
+    """A map saved with --descriptor pca and --param values localizes queries that repeat
+    none of them (the map brings its own settings), or that repeat them."""
     saved = tmp_path / "pca.map"
     args = ["--descriptor", "pca", "--param", "rotations=32", "--param", "components=30"]
     assert appmap("process", OFFICE, *args, "--save-map", saved).returncode == 0
-    matches = tmp_path / "m.csv"
-    out = appmap("process", OFFICE, "--map", saved, *args, "--matches", matches)
-    assert out.returncode == 0, out.stderr
-    rank1 = [r for r in read_matches(matches) if r["rank"] == "1"]
-    assert sum(r["map_time_ns"] == r["query_time_ns"] for r in rank1) == 48
+    for query_args in ([], args):
+        matches = tmp_path / "m.csv"
+        out = appmap("process", OFFICE, "--map", saved, *query_args, "--matches", matches)
+        assert out.returncode == 0, out.stderr
+        rank1 = [r for r in read_matches(matches) if r["rank"] == "1"]
+        assert sum(r["map_time_ns"] == r["query_time_ns"] for r in rank1) == 48
+    out = appmap("process", OFFICE, "--map", saved, "--descriptor", "fourier")
+    assert out.returncode == 2 and "was made with --descriptor pca" in out.stderr
 
 
 def test_route_on_a_saved_map(tmp_path: Path) -> None:

@@ -60,8 +60,8 @@ def test_process_writes_verified_rrd_and_csvs(tmp_path: Path) -> None:
     rrd, matches, nodes = tmp_path / "o.rrd", tmp_path / "m.csv", tmp_path / "n.csv"
     out = appmap("process", OFFICE, "--rrd", rrd, "--matches", matches, "--nodes", nodes)
     assert out.returncode == 0, out.stderr
-    assert "frames: 48 used, 0 skipped" in out.stderr
-    assert "map: 48 nodes" in out.stderr
+    assert "frames: 48 used, 0 skipped" in out.stdout
+    assert "map: 48 nodes" in out.stdout
     verify = subprocess.run([rerun_binary(), "rrd", "verify", str(rrd)], capture_output=True,
                             text=True, timeout=120, env=ENV)
     assert verify.returncode == 0, verify.stdout + verify.stderr

@@ -379,7 +379,7 @@ def test_process_cli_goes_on_past_damaged_chunk_headers(damage_source: DamageSou
     assert out.returncode == 0, out.stderr
     assert "Traceback" not in out.stderr
     images = len([m for m in _expected(src, {k}, True) if m[0] == src.chunks[0].messages[0][0]])
-    assert f"frames: {images} used" in out.stderr
+    assert f"frames: {images} used" in out.stdout
     line = (f"1 damaged region(s) of {9 + mid.length} bytes skipped, "
             f"{len(mid.messages)} message(s) lost")
-    assert sum(line in row for row in out.stderr.splitlines()) >= 1
+    assert sum(line in row for row in (out.stdout + out.stderr).splitlines()) >= 1
