@@ -66,9 +66,9 @@ def _with_params(config: Any, extra: dict[str, Any]) -> Any:
 
 
 @click.command("process")
-@click.argument("log_path", metavar="LOG", type=click.Path(dir_okay=False))
-@click.option("--map", "map_path", type=click.Path(dir_okay=False),
-              help="Localize against this map: an MCAP log (built first) or a saved map file.")
+@click.argument("log_path", metavar="LOG", type=click.Path())
+@click.option("--map", "map_path", type=click.Path(),
+              help="Localize against this map: a log (built first) or a saved map file.")
 @click.option("--rrd", type=click.Path(dir_okay=False), help="Write a Rerun recording here.")
 @click.option("--spawn", is_flag=True, help="Stream to a native Rerun viewer it starts.")
 @click.option("--connect", metavar="URL", help="Stream to a running Rerun viewer "
@@ -109,8 +109,12 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             k: int | None, config_file: str | None, progress: bool | None,
             camera_file: str | None, image_topic: str | None, odom_topic: str | None,
             truth_topic: str | None) -> None:
-    """Replay LOG through every stage: unwarp, filter, describe, map, localize."""
+    """Replay LOG through every stage: unwarp, filter, describe, map, localize.
+
+    LOG is an MCAP file or a ROS 2 bag folder (metadata.yaml and its .mcap files, split
+    bags read in order)."""
     from appmap.config import load_config
+    from appmap.log.bag import is_log
     from appmap.mapping.mapfile import is_map_file, load_map, save_map as write_map
     from appmap.process import MATCHES_HEADER, CsvOut, Topics, reference_map, run, write_nodes
 
@@ -121,6 +125,9 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
         raise AppmapError(f"no such log file: {log_path}")
     if map_path is not None and not Path(map_path).exists():
         raise AppmapError(f"no such map: {map_path}")
+    if map_path is not None and not (is_map_file(map_path) or is_log(map_path)):
+        raise AppmapError(f"--map {map_path} is neither an MCAP log nor a saved map "
+                          "(appmap process LOG --save-map FILE)")
     extra = parse_params(params)
     saved = load_map(map_path) if map_path is not None and is_map_file(map_path) else None
     config = load_config(config_file, descriptor=descriptor, filter=filter_name, k=k,

@@ -23,7 +23,8 @@ from appmap.image.camera import METADATA_NAME, CameraModel
 from appmap.image.codec import FrameDecodeError, decode_compressed, decode_raw, image_size
 from appmap.log import ros
 from appmap.log.damage import Damage
-from appmap.log.scan import ChannelInfo, LogScanner
+from appmap.log.bag import open_log
+from appmap.log.scan import ChannelInfo
 from appmap.records import Frame, Pose2D
 
 __all__ = ["Replay", "PoseTrack", "ReadReport"]
@@ -148,7 +149,7 @@ class Replay:
                  use_odometry: bool = True) -> None:
         self.path = Path(path)
         self.report = ReadReport()
-        scanner = LogScanner(self.path)
+        scanner = open_log(self.path)  # a file, or a ROS 2 bag folder of split files
         self._scanner = scanner
         counts: Counter = Counter()
         small: dict[int, tuple[list[int], list[Pose2D]]] = {}

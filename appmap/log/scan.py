@@ -508,8 +508,10 @@ def kept_bytes(strings: tuple[str | bytes, ...], entries: dict[str, str]) -> int
 
 
 def scan_summary(path: str | Path) -> tuple[LogScanner, Counter, int, int]:
-    """Scan a whole log: (scanner, message count per channel id, first and last log time)."""
-    scanner = LogScanner(path)
+    """Scan a whole log (a file or a ROS 2 bag folder): (scanner, message count per channel
+    id, first and last log time)."""
+    from appmap.log.bag import open_log
+    scanner = open_log(path)
     counts: Counter = Counter()
     first, last = None, None
     for channel, log_time, _, _ in scanner.messages():

@@ -107,6 +107,18 @@ def load_map(path: str | Path) -> MapData:
     """Read and validate a saved map; raises :class:`MapFileError` with what is wrong."""
     path = Path(path)
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(5)
+    except FileNotFoundError:
+        raise MapFileError(f"no such map file: {path}") from None
+    except OSError as exc:
+        raise MapFileError(f"cannot read map file {path}: {exc.strerror or exc}") from None
+    if magic[:4] != b"PK\x03\x04":  # not a zip: numpy would offer to unpickle it
+        what = ("an MCAP log, not a saved map" if magic == b"\x89MCAP"
+                else "not a saved appmap map")
+        raise MapFileError(f"{path} is {what}; save one with appmap process LOG "
+                           "--save-map FILE")
+    try:
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise MapFileError(f"no such map file: {path}") from None
