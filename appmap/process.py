@@ -156,9 +156,14 @@ def localization_stats(results: list[tuple[float, float | None]],
             "matching each frame against the earlier nodes (true distance to the best)")
     lines = [f"{what}: rank-1 position error median {np.median(pos):.3f} m,"
              f" 90th percentile {np.percentile(pos, 90):.3f} m over {len(pos)} frames"]
-    if head.size:
+    if head.size and against_map:
         lines.append(f"heading error of rank-1 matches: median {np.median(head):.2f} deg, "
                      f"{np.mean(head <= 2.0) * 100:.1f}% within 2 deg")
+    elif head.size:  # a node a step away sees the room from elsewhere: not a heading error
+        lines.append(f"heading of each frame against that earlier node: median "
+                     f"{np.median(head):.2f} deg from the truth, parallax of the "
+                     f"{np.median(pos):.2f} m included (headings are judged against a map: "
+                     "--map)")
     return lines
 
 

@@ -135,10 +135,10 @@ def import_bielefeld(db_file: str | Path, output: str | Path, *,
                     db.ymax, outside[0])
     if unit_m is None:
         unit_m = 0.01 if db.w >= 1 else 1.0
-        log.info("Bielefeld db: grid spacing w=%g taken as %s (give unit_m to change)", db.w,
-                 "centimetres" if unit_m == 0.01 else "metres")
+        log.warning("Bielefeld db: grid spacing w=%g taken as %s (--unit-m to say otherwise)",
+                    db.w, "centimetres" if unit_m == 0.01 else "metres")
     if not unit_m > 0:
-        raise RecorderError(f"unit_m must be positive, got {unit_m}")
+        raise RecorderError(f"--unit-m (unit_m) must be positive, got {unit_m}")
     first = None
     for _, _, p in entries:
         first = read_image(p)
@@ -152,7 +152,8 @@ def import_bielefeld(db_file: str | Path, output: str | Path, *,
         if derived is None:
             raise RecorderError(
                 f"{db_path}: vertRes={db.vert_res:g}, horizon={db.horizon:g} give no valid "
-                f"elevation range for {rows} rows; give elevation_min_deg and elevation_max_deg")
+                f"elevation range for {rows} rows; give --elevation-min and --elevation-max "
+                f"(elevation_min_deg, elevation_max_deg)")
         lo, hi = derived
         log.info("Bielefeld db: elevation %.2f..%.2f deg from vertRes=%g deg/row and horizon "
                  "row %g", lo, hi, db.vert_res, db.horizon)

@@ -84,8 +84,9 @@ def import_bob(folder: str | Path, output: str | Path, camera: CameraModel | Non
         raise RecorderError(f"{entries_path} has no entries")
     if camera is None:
         if elevation_min_deg is None or elevation_max_deg is None:
-            raise RecorderError("a BoB database needs a camera model, or elevation_min_deg and "
-                                "elevation_max_deg for a panoramic one sized from the images")
+            raise RecorderError("a BoB database needs a camera model (--camera FILE), or "
+                                "--elevation-min and --elevation-max (elevation_min_deg, "
+                                "elevation_max_deg) for panoramas sized from the images")
         camera = None
         for _, fields in rows:
             if len(fields) > cf and (image := read_image(folder / fields[cf])) is not None:

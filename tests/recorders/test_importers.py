@@ -140,7 +140,7 @@ def test_bielefeld_database(tmp_path: Path) -> None:
 
 def test_bielefeld_needs_an_elevation_range(tmp_path: Path) -> None:
     db = make_bielefeld(tmp_path / "b", "30 0 2 0 1 5 1")  # 5 deg/row: -195 deg at the bottom
-    with pytest.raises(RecorderError, match="give elevation_min_deg and elevation_max_deg"):
+    with pytest.raises(RecorderError, match="give --elevation-min and --elevation-max"):
         import_bielefeld(db, tmp_path / "x.mcap")
     (tmp_path / "b" / "bad.db").write_text("hello\n")
     with pytest.raises(RecorderError, match="7 numbers"):
