@@ -12,7 +12,7 @@ import logging
 
 import click
 
-from appmap.cli import evaluate, info, process, record, recover, route
+from appmap.cli import evaluate, export_truth, info, process, record, recover, route
 
 __all__ = ["main"]
 
@@ -64,6 +64,6 @@ def _accept_verbose(command: click.Command) -> None:
         _accept_verbose(sub)
 
 
-for _module in (info, process, record, evaluate, recover, route):
+for _module in (info, process, record, evaluate, export_truth, recover, route):
     _accept_verbose(_module.command)
     main.add_command(_module.command)
