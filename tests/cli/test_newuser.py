@@ -189,3 +189,22 @@ def test_help_says_what_values_mean(args: tuple, said: list[str]) -> None:
     text = " ".join(out.stdout.split())
     missing = [s for s in said if s not in text]
     assert not missing, missing
+
+
+# ------------------------------------------------------------------ 13: the README stands alone
+
+def test_the_readme_links_only_what_a_clone_has() -> None:
+    import re
+    text = (ROOT / "README.md").read_text()
+    assert "../shared" not in text
+    links = re.findall(r"\]\(([^)#]+)\)", text) + re.findall(r"`(docs/[\w./-]+\.md)`", text)
+    local = [link for link in links if "://" not in link]
+    assert "docs/conventions.md" in local
+    missing = [link for link in local if not (ROOT / link).exists()]
+    assert not missing, missing
+    assert "venv" in text  # a plain pip install needs a virtual environment on most systems
+    conventions = (ROOT / "docs" / "conventions.md").read_text()
+    for needed in ("appmap.camera", "elevation_max_deg", "centre", "time_ns,x,y",
+                   "query_time_ns,rank,map_time_ns,distance,heading_deg", "Exit status",
+                   "metadata.yaml", "stamp_s x y z qx qy qz qw"):
+        assert needed in conventions, needed
