@@ -129,6 +129,16 @@ def _to_u8(image: np.ndarray) -> np.ndarray:
     return ((image - lo) * scale).astype(np.uint8)
 
 
+def _readable(image: np.ndarray, aspect: float = 4.0) -> np.ndarray:
+    """``image`` (h, w) with its columns or rows repeated (nearest neighbour, whole pixels)
+    to about ``aspect`` times as wide as high, the panorama's shape: a 56 x 16 Fourier
+    signature or a 1 x 100 vector would be a sliver in its panel."""
+    h, w = image.shape[:2]
+    if w < aspect * h:
+        return np.repeat(image, max(1, round(aspect * h / w)), axis=1)
+    return np.repeat(image, max(1, round(w / (aspect * h))), axis=0)
+
+
 def _xyz(xy: np.ndarray) -> np.ndarray:
     """Map points (n, 2) as 3-D points (n, 3) on the floor, z = 0."""
     xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
@@ -253,6 +263,10 @@ class RerunSink:
         self._flushed_at = time.monotonic()
         self._map_logged_at = -10**9
         self._last_map = None
+        self._shown: np.ndarray | None = None   # the node positions map/nodes shows now
+        # the last frame's markers (current node, ranked candidates, heading arrow), drawn
+        # again on the final map by finish()
+        self._marks: tuple[int | None, list[tuple[int, int]], float | None] | None = None
         self._eye_static = False
         self._last_frame = -1
         self._last_stamp = 0
@@ -317,15 +331,36 @@ class RerunSink:
         images = self._images
         if np.iscomplexobj(orient) and orient.ndim == 2:
             mag = np.log1p(np.abs(orient))
-            images["descriptor/magnitude"].add(index, stamp, _to_u8(mag.astype(np.float32)))
+            images["descriptor/magnitude"].add(index, stamp,
+                                               _readable(_to_u8(mag.astype(np.float32))))
             phase = (np.angle(orient) + math.pi) / (2 * math.pi)
-            images["descriptor/phase"].add(index, stamp, _to_u8(phase.astype(np.float32)))
+            images["descriptor/phase"].add(index, stamp,
+                                           _readable(_to_u8(phase.astype(np.float32))))
         else:
             pos = np.asarray(result.position, dtype=np.float32)
-            images["descriptor/magnitude"].add(index, stamp, _to_u8(pos[None, :]))
+            images["descriptor/magnitude"].add(index, stamp, _readable(_to_u8(pos[None, :])))
+
+    def _moved(self, positions: np.ndarray) -> bool:
+        """The nodes shown have moved visibly (a loop closure, a new layout): more than 5 cm
+        or 2 % of the map's size."""
+        shown = self._shown
+        if shown is None or not len(shown):
+            return False
+        n = min(len(shown), len(positions))
+        moved = float(np.max(np.abs(positions[:n] - shown[:n]))) if n else 0.0
+        size = float(np.max(np.ptp(shown, axis=0))) if len(shown) > 1 else 0.0
+        return moved > max(0.05, 0.02 * size)
+
+    def _at(self, nodes: list[int]) -> np.ndarray:
+        """Where the map view draws ``nodes`` now: at the positions of the graph it shows
+        (logged every few frames), newer nodes at their current positions; (k, 2)."""
+        shown, current = self._shown, self._last_map
+        out = [shown[i] if shown is not None and i < len(shown) else current[i] for i in nodes]
+        return np.asarray(out, dtype=np.float32).reshape(-1, 2)
 
     def _collect_map(self, result: FrameResult, index: int, stamp: int) -> None:
         snap = result.map
+        current = None
         if snap is not None:
             positions = np.asarray(snap.positions, dtype=np.float32).reshape(-1, 2)
             self._last_map = positions
@@ -334,30 +369,38 @@ class RerunSink:
                 self._series["map/energy/final"].add(index, stamp, float(snap.energy[-1]))
                 self._series["map/energy/steps"].add(index, stamp, float(snap.energy.size))
             every = max(self.map_every, math.ceil(n / self.max_map_logs))
-            if index - self._map_logged_at >= every:
+            # the graph is logged every few frames, and at once when its nodes moved: the
+            # markers below are drawn where the view shows their nodes, not off the map
+            if index - self._map_logged_at >= every or self._moved(positions):
                 self._map_logged_at = index
                 self._time(index, stamp)
                 self._log_graph(positions, np.asarray(snap.edges).reshape(-1, 2))
                 if not self._eye_static:
                     self._eyes.add(index, stamp, eye_position(positions))
             if n:
+                current = int(snap.new_node)
                 self._points["map/current"].add(
-                    index, stamp, (positions[snap.new_node][None], _CURRENT, 0.06, None))
+                    index, stamp, (self._at([current]), _CURRENT, 0.06, None))
         loc = result.localization
         positions = self._last_map
+        ranked: list[tuple[int, int]] = []
+        arrow_yaw = None
         if loc is not None and positions is not None and loc.candidates:
             kept = [c for c in loc.candidates if c.node < len(positions)]
+            ranked = [(c.node, c.rank) for c in kept]
             self._points["map/candidates"].add(
-                index, stamp, (positions[[c.node for c in kept]].reshape(-1, 2), _CAND, 0.05,
+                index, stamp, (self._at([c.node for c in kept]), _CAND, 0.05,
                                [str(c.rank) for c in kept]))
             best = loc.candidates[0]
             yaw = result.map_heading_rad
             if yaw is not None and best.node < len(positions):
                 self._arrow_shown = True
-                self._arrows.add(index, stamp, (positions[best.node],
+                arrow_yaw = float(yaw)
+                self._arrows.add(index, stamp, (self._at([best.node])[0],
                                                 (0.3 * math.cos(yaw), 0.3 * math.sin(yaw))))
             elif self._arrow_shown:  # no heading known: no arrow, not the last one
                 self._arrows.add(index, stamp, None)
+        self._marks = (current, ranked, arrow_yaw)
 
     def _flush(self) -> None:
         """Send every collected row as columns."""
@@ -428,12 +471,33 @@ class RerunSink:
 
     def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
         """The whole graph at the current time (the eye is moved apart)."""
+        self._shown = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
         self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
         if edges.size:
             self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
                                                         colors=[_SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
+
+    def _log_last_marks(self, nodes: np.ndarray) -> None:
+        """The last frame's markers again, on the final map (its last global pass may have
+        moved every node), so that the view's last frame shows them at their nodes."""
+        if self._marks is None:
+            return
+        current, ranked, yaw = self._marks
+        if current is not None and current < len(nodes):
+            self.rec.log("map/current", rr.Points3D(_xyz(nodes[[current]]), colors=[_CURRENT],
+                                                    radii=[0.06]))
+        ranked = [(node, rank) for node, rank in ranked if node < len(nodes)]
+        if ranked:
+            self.rec.log("map/candidates", rr.Points3D(
+                _xyz(nodes[[node for node, _ in ranked]]), colors=[_CAND], radii=[0.05],
+                labels=[str(rank) for _, rank in ranked]))
+            if yaw is not None:
+                self.rec.log("map/heading", rr.Arrows3D(
+                    origins=_xyz(nodes[[ranked[0][0]]]),
+                    vectors=[[0.3 * math.cos(yaw), 0.3 * math.sin(yaw), 0.0]],
+                    colors=[_CURRENT]))
 
     @staticmethod
     def _eye_transform(points: np.ndarray) -> rr.Transform3D:
@@ -462,6 +526,7 @@ class RerunSink:
             if not self._eye_static:  # frame the final map and its ground truth
                 framed = nodes if truth is None else np.concatenate([nodes, truth])
                 rec.log(MAP_EYE, self._eye_transform(framed))
+            self._log_last_marks(nodes)
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
 

@@ -18,7 +18,7 @@ from appmap.localize.localizer import Candidate, Localization
 from appmap.process import run
 from appmap.records import Frame
 from appmap.log.replay import Replay
-from appmap.viz.sinks import FrameResult, Summary
+from appmap.viz.sinks import FrameResult, MapSnapshot, Summary
 from appmap.viz.rerun_bridge import RerunSink
 from appmap.viz.viewer import rerun_binary
 from tests.conftest import DATA, angle_errors_deg, heading_arrows, map_rotation
@@ -36,6 +36,8 @@ PER_MATCH = {  # one row per frame that had an earlier node to match (all but th
     "/descriptor/distance/best": "Scalars", "/errors/position_m": "Scalars",
     "/errors/heading_deg": "Scalars",
 }
+#: the last frame's markers, drawn once more on the final map by finish()
+AGAIN = {"/map/current", "/map/candidates", "/map/heading"}
 PRESENT = {"/map/nodes": "Points3D", "/map/springs": "LineStrips3D", "/map/truth": "Points3D",
            "/map/truth_links": "LineStrips3D", "/map/eye": "Transform3D", "/log": "TextLog",
            "/timing/unwarp_ms": "Scalars", "/timing/map_ms": "Scalars",
@@ -82,10 +84,10 @@ def test_rrd_verifies(recording: Path) -> None:
 def test_every_stage_is_in_the_recording(recording: Path) -> None:
     rows, archetypes = _rows(recording)
     for entity, archetype in PER_FRAME.items():
-        assert rows[entity] == FRAMES, (entity, rows[entity])
+        assert rows[entity] == FRAMES + (entity in AGAIN), (entity, rows[entity])
         assert archetype in archetypes[entity], (entity, archetypes[entity])
     for entity, archetype in PER_MATCH.items():
-        assert rows[entity] == FRAMES - 1, (entity, rows[entity])
+        assert rows[entity] == FRAMES - 1 + (entity in AGAIN), (entity, rows[entity])
         assert archetype in archetypes[entity], (entity, archetypes[entity])
     for entity, archetype in PRESENT.items():
         assert rows[entity] >= 1, entity
@@ -224,7 +226,7 @@ def test_no_heading_arrow_without_odometry(tmp_path) -> None:
     run(OFFICE, load_config(use_odometry=False), sink=sink)
     sink.close()
     rows, _ = _rows(path)
-    assert rows["/map/candidates"] == FRAMES - 1
+    assert rows["/map/candidates"] == FRAMES  # and once more on the final map
     assert heading_arrows(path) == {} and rows["/map/heading"] == 0
 
 
@@ -254,3 +256,77 @@ def test_unknown_heading_clears_the_arrow(tmp_path) -> None:
         np.testing.assert_allclose(origin, [1.0, 2.0, 0.0])
         np.testing.assert_allclose(vector, [0.3 * math.cos(yaw), 0.3 * math.sin(yaw), 0.0],
                                    atol=1e-6)
+
+
+def _per_frame(path: Path, entity: str, component: str) -> dict[int, list]:
+    """``component`` of ``entity`` by frame (the last row logged at a frame wins)."""
+    out: dict[int, list] = {}
+    for chunk in RrdReader(path).store().stream():
+        if str(chunk.entity_path) != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names:
+            continue
+        for frame, value in zip(batch.column("frame").to_pylist(),
+                                batch.column(component).to_pylist()):
+            out[frame] = value
+    return out
+
+
+def _snapshot_result(index: int, positions: np.ndarray, nodes: list[int]) -> FrameResult:
+    image = np.zeros((4, 8), np.float32)
+    frame = Frame(index=index, stamp_ns=1000 + index, image=np.zeros((4, 8), np.uint8))
+    candidates = tuple(Candidate(rank=r + 1, node=n, map_stamp_ns=n, distance=1.0 + r,
+                                 heading_rad=0.0) for r, n in enumerate(nodes))
+    edges = np.array([[i, i + 1] for i in range(len(positions) - 1)], dtype=np.int64)
+    snap = MapSnapshot(positions=positions, edges=edges.reshape(-1, 2), energy=np.zeros(0),
+                       new_node=len(positions) - 1)
+    return FrameResult(frame=frame, panorama=image, filtered=image, position=np.zeros(4),
+                       orientation=np.zeros(4), localization=Localization(0, candidates, 1.0),
+                       map=snap, timings_s={}, map_heading_rad=0.5)
+
+
+def test_matched_node_markers_are_drawn_on_their_nodes(tmp_path) -> None:
+    """The markers of the matched nodes (1-3) and the current node lie on the nodes the Map
+    view shows at that frame, though the graph is logged only every few frames, its nodes
+    jump (a loop closure, a new layout) between two of them, and the last global pass moves
+    every node at the end."""
+    path = tmp_path / "markers.rrd"
+    sink = RerunSink("synthetic", rrd=str(path), map_every=4, flush_frames=3)
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0, 5, size=(40, 2))
+    frames = 30
+    for index in range(frames):
+        positions = base[:index + 10].copy()
+        if index >= 13:  # everything moves by 2 m at frame 13, and drifts slowly after it
+            positions += [2.0, -1.0]
+        positions += 0.001 * index
+        sink.frame(_snapshot_result(index, positions, [3, 0, index + 5]))
+    final = base[:frames + 9] @ np.array([[0.0, -1.0], [1.0, 0.0]])  # the last pass turns it
+    sink.finish(Summary(frames, frames, {}, len(final), len(final) - 1, (), node_xy=final,
+                        edges=np.array([[0, 1]])))
+    sink.close()
+    nodes = _per_frame(path, "/map/nodes", "Points3D:positions")
+    marks = _per_frame(path, "/map/candidates", "Points3D:positions")
+    arrows = _per_frame(path, "/map/heading", "Arrows3D:origins")
+    assert sorted(marks) == list(range(frames))
+    for index in range(frames):
+        shown = np.asarray(nodes[max(f for f in nodes if f <= index)])
+        drawn = np.asarray(marks[index])
+        for node, point in zip([3, 0, index + 5], drawn):
+            np.testing.assert_allclose(point, shown[node], atol=1e-5, err_msg=str(index))
+        np.testing.assert_allclose(arrows[index][0], shown[3], atol=1e-5)
+    # the last frame, where the viewer opens: on the final map
+    np.testing.assert_allclose(np.asarray(marks[frames - 1])[:, :2],
+                               final[[3, 0, frames + 4]], atol=1e-5)
+
+
+def test_the_descriptor_panel_is_not_a_sliver(replay) -> None:
+    path, _ = replay
+    for chunk in RrdReader(path).store().stream():
+        if str(chunk.entity_path) != "/descriptor/magnitude":
+            continue
+        formats = chunk.to_record_batch().column("Image:format").to_pylist()
+        for fmt in formats:
+            width, height = fmt[0]["width"], fmt[0]["height"]
+            assert 3.0 <= width / height <= 6.0, (width, height)  # 56 x 16 would be 0.29
