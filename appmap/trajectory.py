@@ -20,7 +20,7 @@ from appmap.atomic import AtomicFile
 from appmap.errors import AppmapError
 from appmap.records import Pose2D, parse_stamp_ns
 
-__all__ = ["TUM_HEADER", "write_tum", "read_tum"]
+__all__ = ["TUM_HEADER", "read_tum", "write_tum"]
 
 TUM_HEADER = "# stamp_s x y z qx qy qz qw"
 

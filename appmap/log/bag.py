@@ -19,7 +19,7 @@ from appmap.errors import LogError
 from appmap.log.damage import Damage, Limits
 from appmap.log.scan import ChannelInfo, LogScanner
 
-__all__ = ["BAG_METADATA", "bag_files", "is_log", "open_log", "SplitScanner"]
+__all__ = ["BAG_METADATA", "SplitScanner", "bag_files", "is_log", "open_log"]
 
 BAG_METADATA = "metadata.yaml"
 _MCAP_MAGIC = b"\x89MCAP"

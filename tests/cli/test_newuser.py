@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 import pytest
 
+from appmap.image.camera import METADATA_NAME
 from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
-from appmap.image.camera import METADATA_NAME
 from tests.conftest import DATA
 
 OFFICE = DATA / "office.mcap"
@@ -27,7 +27,7 @@ ENV = {**os.environ, "CI": "1",
 
 def appmap(*args: object, umask: int | None = None, timeout: float = 300,
            cwd: Path | None = None) -> subprocess.CompletedProcess:
-    preexec = (lambda: os.umask(umask)) if umask is not None else None  # noqa: E731
+    preexec = (lambda: os.umask(umask)) if umask is not None else None
     return subprocess.run([sys.executable, "-m", "appmap", *map(str, args)],
                           capture_output=True, text=True, timeout=timeout, env=ENV,
                           preexec_fn=preexec, cwd=cwd)
