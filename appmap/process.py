@@ -134,8 +134,16 @@ def reference_map(map_path: str | Path, config: ProcessConfig, camera: CameraMod
 
 
 def check_compatible(saved: dict, wanted: dict, path: str | Path) -> None:
-    diffs = [f"{key}: map {saved.get(key)!r}, query {wanted[key]!r}"
-             for key in wanted if saved.get(key) != wanted[key]]
+    """Refuse a map made with other settings than ``wanted``, naming only the values that
+    differ (``descriptor_params.coefficients: map 16, query 8``), not whole tables."""
+    diffs = []
+    for key in wanted:
+        mine, theirs = saved.get(key), wanted[key]
+        if isinstance(mine, dict) and isinstance(theirs, dict):
+            diffs += [f"{key}.{k}: map {mine.get(k)!r}, query {theirs.get(k)!r}"
+                      for k in sorted(set(mine) | set(theirs)) if mine.get(k) != theirs.get(k)]
+        elif mine != theirs:
+            diffs.append(f"{key}: map {mine!r}, query {theirs!r}")
     if diffs:
         raise MapFileError(f"{path} was made with other parameters than this query uses "
                            f"({'; '.join(diffs)}); rebuild the map or use the same settings")

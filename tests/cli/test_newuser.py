@@ -208,3 +208,17 @@ def test_the_readme_links_only_what_a_clone_has() -> None:
                    "query_time_ns,rank,map_time_ns,distance,heading_deg", "Exit status",
                    "metadata.yaml", "stamp_s x y z qx qy qz qw"):
         assert needed in conventions, needed
+
+
+def test_a_map_made_otherwise_names_only_what_differs() -> None:
+    from appmap.config import load_config
+    from appmap.errors import MapFileError
+    from appmap.process import check_compatible
+    made = load_config().identity()
+    wanted = load_config(descriptor_params={"coefficients": 8}).identity()
+    with pytest.raises(MapFileError) as caught:
+        check_compatible(made, wanted, "office.map")
+    message = str(caught.value)
+    assert "descriptor_params.coefficients: map 16, query 8" in message
+    assert "heading_grid" not in message  # not the whole parameter table
+    check_compatible(made, load_config().identity(), "office.map")  # the same: no error
