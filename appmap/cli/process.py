@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,10 @@ def _descriptors() -> list[str]:
 def _filters() -> tuple[str, ...]:
     from appmap.image.filters import FILTERS
     return FILTERS
+
+
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _refuse_other_settings(map_path: str, saved: dict[str, Any], descriptor: str | None,
@@ -146,6 +151,8 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
                          serve=serve, bind=bind, embed_log=log_path if embed_log else None)
         if sink.serve_url:
             click.echo(f"serving the recording: open {sink.serve_url}", err=True)
+            # `kill PID` while serving stops the server too, as Ctrl-C does
+            signal.signal(signal.SIGTERM, _interrupt)
     reference = saved
     if map_path is not None and saved is None:
         # the map log is read with its own camera record; the same topic choices apply

@@ -44,6 +44,7 @@ logged less often as it grows. Timelines: ``frame`` (sequence) and ``message_log
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import time
 from collections import defaultdict
@@ -544,16 +545,23 @@ class RerunSink:
             stop_rerun(self._servers[-1])
 
     def wait_while_serving(self) -> None:
-        """Keep a served recording available until the user interrupts (Ctrl-C), then stop
-        the server. Returns at once when nothing is served; leaves a spawned viewer open."""
+        """Keep a served recording available until the user interrupts (Ctrl-C, or SIGTERM as
+        ``kill PID`` sends it), then stop the server. Returns at once when nothing is served;
+        leaves a spawned viewer open."""
         server = self._servers[-1] if self.serve_url else None
         if server is None:
             return
+
+        def interrupt(_signum: int, _frame: object) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, interrupt)
         try:
             server.wait()
         except KeyboardInterrupt:
             pass
         finally:
+            signal.signal(signal.SIGTERM, previous)
             stop_rerun(server)
 
 

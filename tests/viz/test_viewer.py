@@ -32,7 +32,8 @@ def _listening(pid: int) -> list[tuple[str, int]]:
     return out
 
 
-def test_serve_binds_loopback_and_serves_the_web_viewer() -> None:
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
+def test_serve_binds_loopback_and_serves_the_web_viewer(stop: signal.Signals) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "appmap", "process", str(DATA / "office.mcap"),
                              "--serve"], stderr=subprocess.PIPE, text=True, env=ENV)
     try:
@@ -54,12 +55,12 @@ def test_serve_binds_loopback_and_serves_the_web_viewer() -> None:
         started = psutil.Process(proc.pid).children(recursive=True)
         assert started, "no viewer process found"
     finally:
-        proc.send_signal(signal.SIGINT)  # to appmap's pid only, as `kill -INT PID` does
+        proc.send_signal(stop)  # to appmap's pid only, as `kill -INT PID` does
         try:
             proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
-            pytest.fail("appmap did not stop on Ctrl-C")
+            pytest.fail(f"appmap did not stop on {stop.name}")
     assert proc.returncode == 0
     _, alive = psutil.wait_procs(started, timeout=10)
     for left in alive:
