@@ -141,8 +141,16 @@ def reference_map(map_path: str | Path, config: ProcessConfig, camera: CameraMod
 
 
 def check_compatible(saved: dict, wanted: dict, path: str | Path) -> None:
-    diffs = [f"{key}: map {saved.get(key)!r}, query {wanted[key]!r}"
-             for key in wanted if saved.get(key) != wanted[key]]
+    """Refuse a map made with other settings than ``wanted``, naming only the values that
+    differ (``descriptor_params.coefficients: map 16, query 8``), not whole tables."""
+    diffs = []
+    for key in wanted:
+        mine, theirs = saved.get(key), wanted[key]
+        if isinstance(mine, dict) and isinstance(theirs, dict):
+            diffs += [f"{key}.{k}: map {mine.get(k)!r}, query {theirs.get(k)!r}"
+                      for k in sorted(set(mine) | set(theirs)) if mine.get(k) != theirs.get(k)]
+        elif mine != theirs:
+            diffs.append(f"{key}: map {mine!r}, query {theirs!r}")
     if diffs:
         raise MapFileError(f"{path} was made with other parameters than this query uses "
                            f"({'; '.join(diffs)}); rebuild the map or use the same settings")
@@ -163,9 +171,14 @@ def localization_stats(results: list[tuple[float, float | None]],
             "matching each frame against the earlier nodes (true distance to the best)")
     lines = [f"{what}: rank-1 position error median {np.median(pos):.3f} m,"
              f" 90th percentile {np.percentile(pos, 90):.3f} m over {len(pos)} frames"]
-    if head.size:
+    if head.size and against_map:
         lines.append(f"heading error of rank-1 matches: median {np.median(head):.2f} deg, "
                      f"{np.mean(head <= 2.0) * 100:.1f}% within 2 deg")
+    elif head.size:  # a node a step away sees the room from elsewhere: not a heading error
+        lines.append(f"heading of each frame against that earlier node: median "
+                     f"{np.median(head):.2f} deg from the truth, parallax of the "
+                     f"{np.median(pos):.2f} m included (headings are judged against a map: "
+                     "--map)")
     return lines
 
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 import math
 
 from appmap.records import Pose2D
-from appmap.trajectory import read_tum, tum_line, write_tum
+from appmap.trajectory import read_tum, write_tum
 
 
-def test_line_format_and_exact_stamp() -> None:
-    line = tum_line(1_700_000_000_000_000_123, Pose2D(1.5, -2.0, math.pi / 2))
-    fields = line.split()
+def test_line_format_and_exact_stamp(tmp_path) -> None:
+    path = tmp_path / "t.tum"
+    write_tum(path, [(1_700_000_000_000_000_123, Pose2D(1.5, -2.0, math.pi / 2))])
+    lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
+    fields = lines[0].split()
     assert fields[0] == "1700000000.000000123"
     assert len(fields) == 8
     assert [float(f) for f in fields[3:6]] == [0.0, 0.0, 0.0]
@@ -23,8 +25,8 @@ def test_round_trip(tmp_path) -> None:
              for i in range(20)]
     path = tmp_path / "t.tum"
     assert write_tum(path, poses) == 20
-    back = read_tum(path)
-    assert [s for s, _ in back] == [s for s, _ in poses]
-    for (_, a), (_, b) in zip(poses, back):
+    stamps, back = read_tum(path)
+    assert stamps.tolist() == [s for s, _ in poses]
+    for (_, a), b in zip(poses, back, strict=True):
         assert math.isclose(a.x, b.x, abs_tol=1e-6) and math.isclose(a.y, b.y, abs_tol=1e-6)
         assert abs(math.remainder(a.yaw_rad - b.yaw_rad, 2 * math.pi)) < 1e-8

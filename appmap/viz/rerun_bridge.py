@@ -47,6 +47,7 @@ logged less often as it grows. Timelines: ``frame`` (sequence) and ``message_log
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import time
 from collections import defaultdict
@@ -59,8 +60,10 @@ import rerun.blueprint as rrb
 from rerun.chunk import McapReader
 from rerun.components import LineStrip3DBatch
 
+from appmap.errors import AppmapError
 from appmap.viz.sinks import FrameResult, Summary
-from appmap.viz.viewer import free_port, loopback, start_rerun
+from appmap.viz.viewer import (check_listening, free_port, loopback, start_rerun,
+                               stop_rerun)
 
 __all__ = ["RerunSink", "blueprint"]
 
@@ -133,6 +136,16 @@ def _to_u8(image: np.ndarray) -> np.ndarray:
     lo, hi = float(np.min(image)), float(np.max(image))
     scale = 255.0 / (hi - lo) if hi > lo else 0.0
     return ((image - lo) * scale).astype(np.uint8)
+
+
+def _readable(image: np.ndarray, aspect: float = 4.0) -> np.ndarray:
+    """``image`` (h, w) with its columns or rows repeated (nearest neighbour, whole pixels)
+    to about ``aspect`` times as wide as high, the panorama's shape: a 56 x 16 Fourier
+    signature or a 1 x 100 vector would be a sliver in its panel."""
+    h, w = image.shape[:2]
+    if w < aspect * h:
+        return np.repeat(image, max(1, round(aspect * h / w)), axis=1)
+    return np.repeat(image, max(1, round(w / (aspect * h))), axis=0)
 
 
 def _xyz(xy: np.ndarray) -> np.ndarray:
@@ -220,6 +233,8 @@ class RerunSink:
                  embed_log: str | None = None,
                  map_every: int = 4, max_map_logs: int = 100, flush_frames: int = 32,
                  flush_s: float = 0.25) -> None:
+        if connect:
+            check_listening(connect)  # before any work: the SDK would retry, then fail
         self.rec = rr.RecordingStream("appmap", recording_id=None)
         self.rec.send_recording_name(name)
         bp = blueprint()
@@ -258,6 +273,10 @@ class RerunSink:
         self._flushed_at = time.monotonic()
         self._map_logged_at = -10**9
         self._last_map = None
+        self._shown: np.ndarray | None = None   # the node positions map/nodes shows now
+        # the last frame's markers (current node, ranked candidates, heading arrow), drawn
+        # again on the final map by finish()
+        self._marks: tuple[int | None, list[tuple[int, int]], float | None] | None = None
         self._eye_static = False
         self._last_frame = -1
         self._last_stamp = 0
@@ -322,15 +341,36 @@ class RerunSink:
         images = self._images
         if np.iscomplexobj(orient) and orient.ndim == 2:
             mag = np.log1p(np.abs(orient))
-            images["descriptor/magnitude"].add(index, stamp, _to_u8(mag.astype(np.float32)))
+            images["descriptor/magnitude"].add(index, stamp,
+                                               _readable(_to_u8(mag.astype(np.float32))))
             phase = (np.angle(orient) + math.pi) / (2 * math.pi)
-            images["descriptor/phase"].add(index, stamp, _to_u8(phase.astype(np.float32)))
+            images["descriptor/phase"].add(index, stamp,
+                                           _readable(_to_u8(phase.astype(np.float32))))
         else:
             pos = np.asarray(result.position, dtype=np.float32)
-            images["descriptor/magnitude"].add(index, stamp, _to_u8(pos[None, :]))
+            images["descriptor/magnitude"].add(index, stamp, _readable(_to_u8(pos[None, :])))
+
+    def _moved(self, positions: np.ndarray) -> bool:
+        """The nodes shown have moved visibly (a loop closure, a new layout): more than 5 cm
+        or 2 % of the map's size."""
+        shown = self._shown
+        if shown is None or not len(shown):
+            return False
+        n = min(len(shown), len(positions))
+        moved = float(np.max(np.abs(positions[:n] - shown[:n]))) if n else 0.0
+        size = float(np.max(np.ptp(shown, axis=0))) if len(shown) > 1 else 0.0
+        return moved > max(0.05, 0.02 * size)
+
+    def _at(self, nodes: list[int]) -> np.ndarray:
+        """Where the map view draws ``nodes`` now: at the positions of the graph it shows
+        (logged every few frames), newer nodes at their current positions; (k, 2)."""
+        shown, current = self._shown, self._last_map
+        out = [shown[i] if shown is not None and i < len(shown) else current[i] for i in nodes]
+        return np.asarray(out, dtype=np.float32).reshape(-1, 2)
 
     def _collect_map(self, result: FrameResult, index: int, stamp: int) -> None:
         snap = result.map
+        current = None
         if snap is not None:
             positions = np.asarray(snap.positions, dtype=np.float32).reshape(-1, 2)
             self._last_map = positions
@@ -339,27 +379,36 @@ class RerunSink:
                 self._series["map/energy/final"].add(index, stamp, float(snap.energy[-1]))
                 self._series["map/energy/steps"].add(index, stamp, float(snap.energy.size))
             every = max(self.map_every, math.ceil(n / self.max_map_logs))
-            if index - self._map_logged_at >= every:
+            # the graph is logged every few frames, and at once when its nodes moved: the
+            # markers below are drawn where the view shows their nodes, not off the map
+            if index - self._map_logged_at >= every or self._moved(positions):
                 self._map_logged_at = index
                 self._time(index, stamp)
                 self._log_graph(positions, np.asarray(snap.edges).reshape(-1, 2))
                 if not self._eye_static:
                     self._eyes.add(index, stamp, eye_position(positions))
             if n:
+                current = int(snap.new_node)
                 self._points["map/current"].add(
-                    index, stamp, (positions[snap.new_node][None], _CURRENT, 0.06, None))
+                    index, stamp, (self._at([current]), _CURRENT, 0.06, None))
         loc = result.localization
         positions = self._last_map
+        ranked: list[tuple[int, int]] = []
+        arrow_yaw = None
         if loc is not None and positions is not None and loc.candidates:
             kept = [c for c in loc.candidates if c.node < len(positions)]
+            ranked = [(c.node, c.rank) for c in kept]
             self._points["map/candidates"].add(
-                index, stamp, (positions[[c.node for c in kept]].reshape(-1, 2), _CAND, 0.05,
+                index, stamp, (self._at([c.node for c in kept]), _CAND, 0.05,
                                [str(c.rank) for c in kept]))
             best = loc.candidates[0]
             yaw = result.map_heading_rad
-            self._arrow("map/heading", index, stamp,
-                        None if yaw is None or best.node >= len(positions)
-                        else (positions[best.node], yaw))
+            if yaw is not None and best.node < len(positions):
+                arrow_yaw = float(yaw)
+                self._arrow("map/heading", index, stamp, (self._at([best.node])[0], yaw))
+            else:
+                self._arrow("map/heading", index, stamp, None)
+        self._marks = (current, ranked, arrow_yaw)
         if result.belief is not None and positions is not None:
             self._collect_belief(result, positions, index, stamp)
 
@@ -469,12 +518,33 @@ class RerunSink:
 
     def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
         """The whole graph at the current time (the eye is moved apart)."""
+        self._shown = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
         self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
         if edges.size:
             self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
                                                         colors=[_SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
+
+    def _log_last_marks(self, nodes: np.ndarray) -> None:
+        """The last frame's markers again, on the final map (its last global pass may have
+        moved every node), so that the view's last frame shows them at their nodes."""
+        if self._marks is None:
+            return
+        current, ranked, yaw = self._marks
+        if current is not None and current < len(nodes):
+            self.rec.log("map/current", rr.Points3D(_xyz(nodes[[current]]), colors=[_CURRENT],
+                                                    radii=[0.06]))
+        ranked = [(node, rank) for node, rank in ranked if node < len(nodes)]
+        if ranked:
+            self.rec.log("map/candidates", rr.Points3D(
+                _xyz(nodes[[node for node, _ in ranked]]), colors=[_CAND], radii=[0.05],
+                labels=[str(rank) for _, rank in ranked]))
+            if yaw is not None:
+                self.rec.log("map/heading", rr.Arrows3D(
+                    origins=_xyz(nodes[[ranked[0][0]]]),
+                    vectors=[[0.3 * math.cos(yaw), 0.3 * math.sin(yaw), 0.0]],
+                    colors=[_CURRENT]))
 
     @staticmethod
     def _eye_transform(points: np.ndarray) -> rr.Transform3D:
@@ -503,27 +573,42 @@ class RerunSink:
             if not self._eye_static:  # frame the final map and its ground truth
                 framed = nodes if truth is None else np.concatenate([nodes, truth])
                 rec.log(MAP_EYE, self._eye_transform(framed))
+            self._log_last_marks(nodes)
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
 
     def close(self) -> None:
-        self._flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self._flush()
+            self.rec.flush()
+            self.rec.disconnect()
+        except RuntimeError as exc:  # the SDK's own: a viewer gone, a file not writable
+            raise AppmapError(f"the Rerun recording could not be sent: {exc}") from None
+
+    def stop_serving(self) -> None:
+        """Stop the server of ``serve`` (a spawned viewer stays open)."""
+        if self.serve_url and self._servers:
+            stop_rerun(self._servers[-1])
 
     def wait_while_serving(self) -> None:
-        """Keep a served recording available until the user interrupts (Ctrl-C), then stop
-        the server. Returns at once when nothing is served; leaves a spawned viewer open."""
+        """Keep a served recording available until the user interrupts (Ctrl-C, or SIGTERM as
+        ``kill PID`` sends it), then stop the server. Returns at once when nothing is served;
+        leaves a spawned viewer open."""
         server = self._servers[-1] if self.serve_url else None
         if server is None:
             return
+
+        def interrupt(_signum: int, _frame: object) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, interrupt)
         try:
             server.wait()
         except KeyboardInterrupt:
             pass
         finally:
-            server.terminate()
-            server.wait(timeout=10)
+            signal.signal(signal.SIGTERM, previous)
+            stop_rerun(server)
 
 
 def send_evaluation(series: dict[str, tuple[np.ndarray, np.ndarray]], path: str) -> None:

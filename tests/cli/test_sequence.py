@@ -49,11 +49,11 @@ def test_matches_rank_every_frame_by_posterior(filtered) -> None:
     for stamp in stamps:
         ranks = [int(r["rank"]) for r in rows if int(r["query_time_ns"]) == stamp]
         assert ranks == [1, 2, 3]
-    lines = out.stderr.splitlines()
+    lines = out.stdout.splitlines()
     assert any(line.startswith("sequence filter: recall of the truly nearest node: @1")
-               for line in lines), out.stderr
-    assert any(line.startswith("single frames: recall") for line in lines), out.stderr
-    assert f"sequence: every one of {FRAMES} frames answered" in out.stderr
+               for line in lines), out.stdout
+    assert any(line.startswith("single frames: recall") for line in lines), out.stdout
+    assert f"sequence: every one of {FRAMES} frames answered" in out.stdout
 
 
 def test_trajectory_is_the_drive_in_the_map_frame(filtered, drive: Path) -> None:
@@ -73,7 +73,8 @@ def test_trajectory_is_the_drive_in_the_map_frame(filtered, drive: Path) -> None
         np.array([(node_truth[s].x, node_truth[s].y) for s in stamps]), allow_reflection=False)
     turn = math.atan2(rot[1, 0], rot[0, 0])
 
-    poses = read_tum(out_dir / "t.tum")
+    stamps, tum = read_tum(out_dir / "t.tum")
+    poses = list(zip(stamps.tolist(), tum))
     truth = {f.stamp_ns: f.truth for f in Replay(drive)}
     assert [stamp for stamp, _ in poses] == sorted(truth)  # the frames' stamps, exactly
     xy = scale * np.array([(p.x, p.y) for _, p in poses]) @ rot.T + shift
@@ -97,8 +98,10 @@ def test_recording_shows_belief_pose_and_single_frame_match(filtered) -> None:
         if entity == "/map/belief":
             batch = chunk.to_record_batch()
             sizes += [len(r) for r in batch.column("Points3D:radii").to_pylist() if r]
-    for entity in ("/map/belief", "/map/pose", "/map/single", "/map/candidates"):
+    for entity in ("/map/belief", "/map/pose", "/map/single"):
         assert rows.get(entity) == FRAMES, (entity, rows.get(entity))
+    # one more: the last frame's candidates again on the final map
+    assert rows.get("/map/candidates") == FRAMES + 1, rows.get("/map/candidates")
     assert max(sizes) > 1  # the belief is drawn over several nodes, not only the best one
     out = subprocess.run([rerun_binary(), "rrd", "verify", str(rrd)], capture_output=True,
                          text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"},
@@ -110,7 +113,7 @@ def test_smoother_answers_every_frame(drive: Path, tmp_path: Path) -> None:
     out = appmap("process", drive, "--map", OFFICE, "--sequence", "smooth", "--matches",
                  tmp_path / "m.csv")
     assert out.returncode == 0, out.stderr
-    assert "sequence smoother: recall" in out.stderr
+    assert "sequence smoother: recall" in out.stdout
     with (tmp_path / "m.csv").open() as fh:
         assert len({r["query_time_ns"] for r in csv.DictReader(fh)}) == FRAMES
 
