@@ -8,8 +8,8 @@ import math
 import numpy as np
 import scipy.ndimage
 
-__all__ = ["smooth_panorama", "smooth_panoramas", "serpentine", "random_walk",
-           "position_features"]
+__all__ = ["smooth_panorama", "smooth_panoramas", "harmonic_panoramas", "blocky_panoramas",
+           "serpentine", "random_walk", "position_features"]
 
 
 def smooth_panorama(rows: int = 56, cols: int = 256, seed: int = 0) -> np.ndarray:
@@ -75,3 +75,28 @@ def position_features(xy: np.ndarray, d: int = 896, sigma_m: float = 1.0,
         out[lo:lo + 4096] = (math.sqrt(2.0 / d) * np.cos(chunk @ w + b)
                              + noise * rng.normal(size=(chunk.shape[0], d)))
     return out
+
+
+def harmonic_panoramas(n: int, rows: int = 12, cols: int = 64, seed: int = 0) -> np.ndarray:
+    """Panoramas made of a few low azimuthal harmonics per row (smooth, periodic, band-
+    limited, so that a turn by any angle is exact): (n, rows, cols) float32 in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(1, 9)
+    spectrum = rng.normal(size=(n, rows, k.size)) + 1j * rng.normal(size=(n, rows, k.size))
+    spectrum /= k**1.2
+    az = 2 * np.pi * np.arange(cols) / cols
+    waves = np.exp(1j * np.outer(k, az))  # (K, cols)
+    images = 0.5 + 0.08 * np.einsum("nrk,kc->nrc", spectrum, waves).real
+    return np.clip(images, 0.0, 1.0).astype(np.float32)
+
+
+def blocky_panoramas(n: int, rows: int = 32, cols: int = 128, seed: int = 0) -> np.ndarray:
+    """Blocky panoramas with smooth shading, structure at several Gabor scales:
+    (n, rows, cols) float32 in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    blocks = np.kron(rng.uniform(0.2, 0.8, size=(n, rows // 8, cols // 8)), np.ones((8, 8)))
+    az = 2 * np.pi * np.arange(cols) / cols
+    shade = 0.1 * np.cos(az[None, None, :] * rng.integers(1, 4, size=(n, 1, 1)))
+    return np.clip(blocks + shade + rng.normal(scale=0.02, size=blocks.shape), 0, 1).astype(
+        np.float32
+    )

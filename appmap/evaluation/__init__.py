@@ -25,20 +25,19 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from appmap.errors import AppmapError
-from appmap.evaluation.config import EvaluationConfig, load_evaluation_config
+from appmap.evaluation.config import EvaluationConfig
+from appmap.evaluation.config_file import load_evaluation_config
 from appmap.evaluation.datasets import log_path
 from appmap.evaluation.descriptors import DescriptorResult
 from appmap.evaluation.mapping import MappingResult
 from appmap.evaluation.plan import plan_logs, plan_tasks, run_task
-from appmap.evaluation.report import (
-    claims,
+from appmap.evaluation.markdown import claims, write_results_md
+from appmap.evaluation.plots import write_plots
+from appmap.evaluation.results import (
     deterministic,
     evaluation_series,
     results_document,
     write_json,
-    write_plots,
-    write_results_md,
 )
 from appmap.evaluation.sweep import default_workers, run_tasks
 
@@ -58,7 +57,7 @@ class Summary:
     files : tuple of Path
         Every file written (JSON, Markdown, PNGs, the resolved config).
     document : dict
-        The JSON document (see :func:`appmap.evaluation.report.results_document`).
+        The JSON document (see :func:`appmap.evaluation.results.results_document`).
     wall_s : float
     lines : tuple of str
         A few lines for the terminal: what ran and the headline figures.
@@ -121,7 +120,7 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
         Local processes (default: one per CPU; 1 runs everything in this process).
     rrd : str or Path or None
         Also write the curves to a Rerun recording through ``appmap.viz.rerun_bridge.
-        send_evaluation(series, path)``; refused up front when the bridge lacks it.
+        send_evaluation(series, path)``.
     progress : callable (done, total) or None
         Called as tasks finish (recording logs first, then the experiments).
 
@@ -139,14 +138,6 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
     started = time.perf_counter()
     config = load_evaluation_config(config_path)
     out = Path(out_dir)
-    writer = None
-    if rrd is not None:
-        import importlib
-        bridge = importlib.import_module("appmap.viz.rerun_bridge")  # the one module importing rerun
-        writer = getattr(bridge, "send_evaluation", None)
-        if writer is None:
-            raise AppmapError("--rrd: appmap.viz.rerun_bridge has no send_evaluation(series, path) "
-                              "yet; run without --rrd")
     out.mkdir(parents=True, exist_ok=True)
     config_file = out / "config.json"
     config_file.write_text(config.to_json() + "\n")
@@ -196,8 +187,9 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
     document["meta"]["wall_s"] = wall
     write_json(results_json, document)
     write_results_md(results_json, results_md)
-    if writer is not None:
-        writer(evaluation_series(document), str(rrd))
+    if rrd is not None:
+        from appmap.viz.rerun_bridge import send_evaluation  # the one module importing rerun
+        send_evaluation(evaluation_series(document), str(rrd))
         files.append(Path(rrd))
     lines = [f"{len(descriptor_results)} descriptor and {len(mapping_results)} mapping "
              f"results in {wall:.0f} s; report: {results_md}"]

@@ -20,6 +20,7 @@ import numpy as np
 
 from appmap.atomic import AtomicFile, atomic_path, atomic_write_text
 from appmap.config import load_config
+from appmap.evaluation.config import QuerySpec
 from appmap.errors import AppmapError
 from appmap.pipeline import Preprocessor
 from appmap.records import readonly
@@ -42,32 +43,28 @@ class LogSpec:
     ----------
     set_name : str
         One of the simulator's sets, or a label of ``[datasets.logs]``.
-    lighting, noise, occluders, trajectory, heading : see :class:`~appmap.evaluation.config.QuerySpec`
-    offset_steps : (float, float)
-        Grid shift as a fraction of the set's step.
-    frames : int or None
+    query : QuerySpec
+        The conditions (lighting, noise, people, trajectory, heading, grid offset, frames);
+        the default is the map's.
     seed : int
         The simulator's seed: the scene's geometry and textures, and the trajectory, sensor
         noise and people drawn in it (a query log of the same seed shows the same scene).
     """
 
     set_name: str
-    lighting: str = "day"
-    noise: float = 0.01
-    occluders: int = 0
-    trajectory: str = "grid"
-    heading: str = "fixed"
-    offset_steps: tuple[float, float] = (0.0, 0.0)
-    frames: int | None = None
+    query: QuerySpec = QuerySpec()
     seed: int = 0
+
+    def plain(self) -> dict:
+        """The spec as one flat mapping (set name, the conditions, seed)."""
+        return {"set_name": self.set_name, **asdict(self.query), "seed": self.seed}
 
     @property
     def label(self) -> str:
         """The set name followed by what differs from the map conditions, e.g.
         ``living-room:lighting=night`` (the key of ``[datasets.logs]``)."""
-        base = LogSpec(self.set_name)
-        diffs = [f"{k}={v}" for k, v in asdict(self).items()
-                 if k not in ("set_name", "seed") and getattr(base, k) != v]
+        base = QuerySpec()
+        diffs = [f"{k}={v}" for k, v in asdict(self.query).items() if getattr(base, k) != v]
         if self.seed:
             diffs.insert(0, f"seed={self.seed}")
         return ":".join([self.set_name, *diffs])
@@ -75,7 +72,7 @@ class LogSpec:
     @property
     def key(self) -> str:
         """A short stable hash of the spec (the cache file name)."""
-        text = json.dumps({"v": _CACHE_VERSION, **asdict(self)}, sort_keys=True)
+        text = json.dumps({"v": _CACHE_VERSION, **self.plain()}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def sim_options(self):
@@ -83,10 +80,11 @@ class LogSpec:
         from recorders.sim.record import SimOptions
         from recorders.sim.sets import get_set
         step = get_set(self.set_name).step_m
-        return SimOptions(self.set_name, lighting=self.lighting, seed=self.seed,
-                          trajectory=self.trajectory, frames=self.frames, noise=self.noise,
-                          heading=self.heading, occluders=self.occluders,
-                          offset=(self.offset_steps[0] * step, self.offset_steps[1] * step))
+        q = self.query
+        return SimOptions(self.set_name, lighting=q.lighting, seed=self.seed,
+                          trajectory=q.trajectory, frames=q.frames, noise=q.noise,
+                          heading=q.heading, occluders=q.occluders,
+                          offset=(q.offset_steps[0] * step, q.offset_steps[1] * step))
 
 
 def log_path(spec: LogSpec, cache: Path, logs: dict[str, Path] | None = None) -> Path:
@@ -120,7 +118,7 @@ def ensure_log(spec: LogSpec, cache: Path, logs: dict[str, Path] | None = None) 
     log.info("recording %s into %s", spec.label, path)
     with atomic_path(path, suffix=".mcap") as tmp:
         _record(spec, tmp)
-    atomic_write_text(path.with_suffix(".json"), json.dumps(asdict(spec), indent=2,
+    atomic_write_text(path.with_suffix(".json"), json.dumps(spec.plain(), indent=2,
                                                             sort_keys=True))
     return path
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,7 @@ from appmap.localize.store import DescriptorStore
 from recorders.sim.sets import SUBGRID_LETTERS
 
 __all__ = [
+    "DescriptorSetting",
     "DescriptorTask",
     "GridScores",
     "GridTimes",
@@ -72,8 +73,9 @@ TIE_TOLERANCE_M = 0.01
 
 
 @dataclass(frozen=True)
-class DescriptorTask:
-    """One descriptor setting on one set under one variant, for some sub-grids.
+class DescriptorSetting:
+    """Which setting a task runs and its result reports: one descriptor setting on one set
+    under one variant.
 
     Attributes
     ----------
@@ -88,6 +90,24 @@ class DescriptorTask:
     axis : str or None
         The swept parameter (x axis of the plots).
     axis_value : float or None
+    """
+
+    key: tuple[str, ...]
+    variant: str
+    study: str
+    set_name: str
+    descriptor: str
+    params: tuple[tuple[str, Any], ...]
+    axis: str | None
+    axis_value: float | None
+
+
+@dataclass(frozen=True)
+class DescriptorTask(DescriptorSetting):
+    """A :class:`DescriptorSetting` to run, for some sub-grids.
+
+    Attributes
+    ----------
     map_log, query_log : Path
     base_step_m : float
         Step of grid A; NaN to take it from the map log's positions.
@@ -104,14 +124,6 @@ class DescriptorTask:
         Rough relative cost (the pool starts expensive tasks first).
     """
 
-    key: tuple[str, ...]
-    variant: str
-    study: str
-    set_name: str
-    descriptor: str
-    params: tuple[tuple[str, Any], ...]
-    axis: str | None
-    axis_value: float | None
     map_log: Path
     query_log: Path
     base_step_m: float
@@ -186,17 +198,10 @@ class GridTimes:
 
 
 @dataclass(frozen=True)
-class DescriptorResult:
-    """What a :class:`DescriptorTask` gives."""
+class DescriptorResult(DescriptorSetting):
+    """What a :class:`DescriptorTask` gives: its setting, with the scores and times of each
+    sub-grid."""
 
-    key: tuple[str, ...]
-    variant: str
-    study: str
-    set_name: str
-    descriptor: str
-    params: tuple[tuple[str, Any], ...]
-    axis: str | None
-    axis_value: float | None
     rotations: int
     bins_deg: tuple[float, ...]
     scores: tuple[GridScores, ...]
@@ -444,8 +449,6 @@ def run_descriptor_task(task: DescriptorTask) -> DescriptorResult:
         scores.append(s)
         times.append(t)
         log.debug("%s grid %s: recall@1 %.3f", task.key, grid, s.recall[0])
-    return DescriptorResult(key=task.key, variant=task.variant, study=task.study,
-                            set_name=task.set_name, descriptor=task.descriptor,
-                            params=task.params, axis=task.axis, axis_value=task.axis_value,
-                            rotations=task.rotations, bins_deg=task.bins_deg,
+    setting = {f.name: getattr(task, f.name) for f in fields(DescriptorSetting)}
+    return DescriptorResult(**setting, rotations=task.rotations, bins_deg=task.bins_deg,
                             scores=tuple(scores), times=tuple(times))

@@ -10,53 +10,53 @@ from __future__ import annotations
 
 import numpy as np
 
-from appmap.evaluation.report import (
-    _fmt,
-    _grid,
-    _point,
-    _pooled,
-    _records,
-    _setting,
-    _sweep_of,
+from appmap.evaluation.results import (
+    fmt,
+    grid_scores,
+    point_records,
+    pooled_over,
+    records_of,
+    setting_records,
+    sweep_of,
 )
 
 __all__ = ["explanations"]
 
 
 def _recall1(recs: list[dict], grid: str) -> float | None:
-    pooled = _pooled(recs, grid)
+    pooled = pooled_over(recs, grid)
     return pooled["recall"][0] if pooled else None
 
 
 def _set_recall1(doc: dict, study: str, value: float, set_name: str, grid: str) -> float | None:
-    recs = [r for r in _point(doc, study, value) if r["set_name"] == set_name]
-    got = _grid(recs[0], grid) if recs else None
+    recs = [r for r in point_records(doc, study, value) if r["set_name"] == set_name]
+    got = grid_scores(recs[0], grid) if recs else None
     return got[0]["recall"][0] if got else None
 
 
 def _pct(value: float | None) -> str:
-    return _fmt(value, pct=True)
+    return fmt(value, pct=True)
 
 
 def _descriptor_notes(doc: dict) -> list[str]:
     out: list[str] = []
     grids = doc["config"]["descriptors"]["grids"]
     sets = doc["config"]["descriptors"]["sets"]
-    pca = _sweep_of(doc, "pca", "rotations")
+    pca = sweep_of(doc, "pca", "rotations")
     text = ("**Grid A is an exact test here, as it nearly is in the seed.** A grid-A query is a "
             "map image turned by whole columns (the seed's 11,936 test images are likewise its "
             "746 images and 15 artificial rotations of each). Rotation-invariant position "
             "vectors do not change under such a turn, so every descriptor finds the image "
             "itself (100% recall@1) and recovers the turn to well under half a degree")
-    if pca and _point(doc, pca["name"], 8.0):
+    if pca and point_records(doc, pca["name"], 8.0):
         text += (f" — except rotational PCA with 8 rotations, whose eigenspace is invariant only "
                  f"to 45° turns: the odd multiples of 22.5° fall between its steps and recall@1 "
-                 f"on grid A drops to {_pct(_recall1(_point(doc, pca['name'], 8.0), 'A'))} "
+                 f"on grid A drops to {_pct(_recall1(point_records(doc, pca['name'], 8.0), 'A'))} "
                  "(the seed: \"the worst position recovering results\", which it too blames on "
                  "too few rotations)")
     out.append(text + ".")
 
-    fourier = _sweep_of(doc, "fourier", "coefficients")
+    fourier = sweep_of(doc, "fourier", "coefficients")
     if fourier and "kitchen" in sets:
         lr = [_set_recall1(doc, fourier["name"], 8.0, "living-room", g) for g in grids]
         kt = [_set_recall1(doc, fourier["name"], 15.0, "kitchen", g) for g in grids]
@@ -78,17 +78,17 @@ def _descriptor_notes(doc: dict) -> list[str]:
             "Gist-Gabor, which averages each filter's response over bands of rows, is far less "
             "affected by the floor (see its tables). The pooled figures mix the three sets "
             "with their numbers of images (living-room 242, kitchen 108, combined 396).")
-        values = sorted({r["axis_value"] for r in _records(doc, "self", fourier["name"])})
+        values = sorted({r["axis_value"] for r in records_of(doc, "self", fourier["name"])})
         if values and max(values) > 15:
-            best = max(values, key=lambda v: _recall1(_point(doc, fourier["name"], v), "D") or 0)
+            best = max(values, key=lambda v: _recall1(point_records(doc, fourier["name"], v), "D") or 0)
             out.append(
                 "**More Fourier coefficients are not better on coarse grids**: recall@1 on grid "
                 f"D peaks at {best:g} coefficients per row "
-                f"({_pct(_recall1(_point(doc, fourier['name'], best), 'D'))}) and falls to "
-                f"{_pct(_recall1(_point(doc, fourier['name'], max(values)), 'D'))} at "
+                f"({_pct(_recall1(point_records(doc, fourier['name'], best), 'D'))}) and falls to "
+                f"{_pct(_recall1(point_records(doc, fourier['name'], max(values)), 'D'))} at "
                 f"{max(values):g}: the high harmonics change fastest with position, which is "
                 "why the first seed keeps only the first 16.")
-        d5 = _pooled(_point(doc, fourier["name"], 5.0), "D") if 5.0 in values else None
+        d5 = pooled_over(point_records(doc, fourier["name"], 5.0), "D") if 5.0 in values else None
         if d5:
             c = d5["heading_counts"]
             out.append(
@@ -99,8 +99,8 @@ def _descriptor_notes(doc: dict) -> list[str]:
                 "near objects shift by tens of degrees while far walls do not; the phase of the "
                 "low harmonics averages these shifts.")
     if pca:
-        v16 = _point(doc, pca["name"], 16.0)
-        a8 = _pooled(_point(doc, pca["name"], 8.0), "A")
+        v16 = point_records(doc, pca["name"], 16.0)
+        a8 = pooled_over(point_records(doc, pca["name"], 8.0), "A")
         if v16 and a8:
             out.append(
                 "**Rotational PCA recovers headings better than in the seed** "
@@ -117,13 +117,13 @@ def _descriptor_notes(doc: dict) -> list[str]:
     gist = next((c for c in doc["config"]["descriptors"]["compare"]
                  if c["descriptor"] == "gist"), None)
     if gist:
-        recs = _setting(doc, gist["name"])
+        recs = setting_records(doc, gist["name"])
         low = [g for g in grids if (_recall1(recs, g) or 0) < 0.88]
         out.append(
             f"**Gist-Gabor ({gist['name']})** is close to the seed: recall@1 "
             + ", ".join(f"{g} {_pct(_recall1(recs, g))}" for g in grids)
             + ", within three "
-            + ", ".join(f"{g} {_pct((_pooled(recs, g) or {'recall': [None]})['recall'][-1])}"
+            + ", ".join(f"{g} {_pct((pooled_over(recs, g) or {'recall': [None]})['recall'][-1])}"
                         for g in grids)
             + " (seed: above 88% and about 98%)"
             + (f"; below 88% on grid{'s' if len(low) > 1 else ''} {', '.join(low)}"
@@ -159,7 +159,7 @@ def _variant_notes(doc: dict) -> list[str]:
 
     def r1(variant: str, descriptor: str, grid: str = "A") -> str:
         name = compare.get(descriptor)
-        return _pct(_recall1(_setting(doc, name, variant), grid)) if name else "–"
+        return _pct(_recall1(setting_records(doc, name, variant), grid)) if name else "–"
 
     out = []
     if {"lamps-off", "dim"} <= names:

@@ -32,9 +32,7 @@ class Plan:
 
 def query_spec(set_name: str, query: QuerySpec, seed: int) -> LogSpec:
     """The log of a variant's queries: the map's scene under the query's conditions."""
-    return LogSpec(set_name, lighting=query.lighting, noise=query.noise,
-                   occluders=query.occluders, trajectory=query.trajectory, heading=query.heading,
-                   offset_steps=query.offset_steps, frames=query.frames, seed=seed)
+    return LogSpec(set_name, query, seed)
 
 
 def _descriptor_specs(config: EvaluationConfig) -> list[LogSpec]:

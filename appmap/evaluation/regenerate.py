@@ -6,7 +6,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from appmap.evaluation.report import read_json, write_plots, write_results_md
+from appmap.evaluation.markdown import write_results_md
+from appmap.evaluation.plots import write_plots
+from appmap.evaluation.results import read_json
 
 __all__ = ["main"]
 

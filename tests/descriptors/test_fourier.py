@@ -11,20 +11,9 @@ from appmap.descriptors import maximise_trig_poly
 from appmap.descriptors.fourier import FourierParams, FourierSignature
 from appmap.descriptors.registry import descriptor_params
 from appmap.errors import ConfigError
+from tests.synthetic import harmonic_panoramas
 
 ROWS, COLS = 12, 64
-
-
-def smooth_panoramas(n: int, rows: int = ROWS, cols: int = COLS, seed: int = 0) -> np.ndarray:
-    """Panoramas made of a few low azimuthal harmonics per row (smooth, periodic)."""
-    rng = np.random.default_rng(seed)
-    k = np.arange(1, 9)
-    spectrum = rng.normal(size=(n, rows, k.size)) + 1j * rng.normal(size=(n, rows, k.size))
-    spectrum /= k**1.2
-    az = 2 * np.pi * np.arange(cols) / cols
-    waves = np.exp(1j * np.outer(k, az))  # (K, cols)
-    images = 0.5 + 0.08 * np.einsum("nrk,kc->nrc", spectrum, waves).real
-    return np.clip(images, 0.0, 1.0).astype(np.float32)
 
 
 def fourier_rotate(image: np.ndarray, shift_cols: float) -> np.ndarray:
@@ -38,7 +27,7 @@ def fourier_rotate(image: np.ndarray, shift_cols: float) -> np.ndarray:
 
 
 def test_matches_rfft() -> None:
-    pano = smooth_panoramas(3)
+    pano = harmonic_panoramas(3)
     expected = np.fft.rfft(pano.astype(np.float64), axis=-1)[..., :10]
     # the seeds' position vector: the raw moduli of k = 0 .. K-1
     paper = FourierSignature(FourierParams(coefficients=10, paper=True)).describe(pano)
@@ -61,7 +50,7 @@ def test_matches_rfft() -> None:
 @pytest.mark.parametrize("shift", [1, 5, -7, 20, 31, 32])
 def test_integer_roll_invariance_and_heading(shift: int) -> None:
     desc = FourierSignature(FourierParams(coefficients=8))
-    ref = smooth_panoramas(1)[0]
+    ref = harmonic_panoramas(1)[0]
     query = np.roll(ref, -shift, axis=1)  # query[:, c] = ref[:, c + shift]
     batch = desc.describe(np.stack([ref, query]))
     np.testing.assert_allclose(batch.position[0], batch.position[1], rtol=1e-4, atol=1e-4)
@@ -86,7 +75,7 @@ def test_convention_sign_counter_clockwise_positive() -> None:
 @pytest.mark.parametrize("shift", [0.25, 0.5, 3.3, -2.71, 17.9])
 def test_subpixel_heading(shift: float) -> None:
     desc = FourierSignature(FourierParams(coefficients=8))
-    ref = smooth_panoramas(1, seed=3)[0]
+    ref = harmonic_panoramas(1, seed=3)[0]
     query = fourier_rotate(ref, shift)
     batch = desc.describe(np.stack([ref, query]))
     heading = desc.heading_rad(batch.orientation[1], batch.orientation[0])
@@ -97,7 +86,7 @@ def test_subpixel_heading(shift: float) -> None:
 def test_random_headings_full_range() -> None:
     rng = np.random.default_rng(7)
     desc = FourierSignature(FourierParams(coefficients=8))
-    ref = smooth_panoramas(1, seed=5)[0]
+    ref = harmonic_panoramas(1, seed=5)[0]
     for theta in rng.uniform(-math.pi, math.pi, size=20):
         query = fourier_rotate(ref, theta * COLS / (2 * math.pi))
         batch = desc.describe(np.stack([ref, query]))
@@ -108,7 +97,7 @@ def test_random_headings_full_range() -> None:
 
 def test_heading_of_identical_is_zero() -> None:
     desc = FourierSignature()
-    batch = desc.describe(smooth_panoramas(1))
+    batch = desc.describe(harmonic_panoramas(1))
     assert abs(desc.heading_rad(batch.orientation[0], batch.orientation[0])) < 1e-6
 
 
@@ -126,7 +115,7 @@ def test_params_refuse_unknown_and_bad() -> None:
     with pytest.raises(ConfigError):
         FourierParams(coefficients=0)
     with pytest.raises(ConfigError):
-        FourierSignature(FourierParams(coefficients=40)).describe(smooth_panoramas(1))
+        FourierSignature(FourierParams(coefficients=40)).describe(harmonic_panoramas(1))
 
 
 def test_no_state() -> None:

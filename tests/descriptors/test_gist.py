@@ -14,6 +14,7 @@ from appmap.descriptors.registry import descriptor_params, make_descriptor
 from appmap.errors import ConfigError
 from tests.conftest import TEST_DATA
 from tests.descriptors.lear_gist import lear_gabor_bank, lear_gist, read_pnm
+from tests.synthetic import blocky_panoramas
 
 ORACLE = TEST_DATA / "lear-gist"
 
@@ -78,22 +79,33 @@ def test_gabor_bank_is_lears_on_square_images(size: int) -> None:
 ROWS, COLS = 32, 128
 
 
-def panoramas(n: int, seed: int = 0) -> np.ndarray:
-    """Blocky panoramas with smooth shading: structure at several Gabor scales."""
-    rng = np.random.default_rng(seed)
-    blocks = np.kron(rng.uniform(0.2, 0.8, size=(n, ROWS // 8, COLS // 8)), np.ones((8, 8)))
-    az = 2 * np.pi * np.arange(COLS) / COLS
-    shade = 0.1 * np.cos(az[None, None, :] * rng.integers(1, 4, size=(n, 1, 1)))
-    return np.clip(blocks + shade + rng.normal(scale=0.02, size=blocks.shape), 0, 1).astype(
-        np.float32
-    )
-
-
-def test_shapes_and_bank() -> None:
-    params = GistParams(scales=2, orientations=4, horizontal_cells=4, vertical_cells=16)
-    batch = GistGabor(params).describe(panoramas(3))
+def test_descriptor_is_the_band_and_window_means_of_the_gabor_magnitudes() -> None:
+    """Without prefilter and padding, every value recomputed the plain way (float64 numpy FFT,
+    loops): ``position`` the mean Gabor magnitude of each filter over each of the horizontal
+    bands, ``orientation`` over each circular window of ``2 * spacing`` columns starting at
+    ``c * spacing``."""
+    params = GistParams(scales=2, orientations=4, horizontal_cells=4, vertical_cells=16,
+                        prefilter=False, vertical_padding=0)
+    images = blocky_panoramas(3)
+    batch = GistGabor(params).describe(images)
     assert batch.position.shape == (3, 8 * 4) and batch.position.dtype == np.float32
     assert batch.orientation.shape == (3, 8, 16) and batch.orientation.dtype == np.float32
+    bank = gabor_bank(2, 4, (ROWS, COLS), params.frequency)
+    spacing, bands = COLS // 16, ROWS // 4
+    for i, image in enumerate(images.astype(np.float64)):
+        spectrum = np.fft.fft2(image)
+        for f in range(8):
+            magnitude = np.abs(np.fft.ifft2(spectrum * bank[f]))
+            for b in range(4):
+                assert batch.position[i, f * 4 + b] == pytest.approx(
+                    magnitude[b * bands:(b + 1) * bands].mean(), rel=1e-4)
+            for c in range(16):
+                window = np.take(magnitude, range(c * spacing, c * spacing + 2 * spacing),
+                                 axis=1, mode="wrap")
+                assert batch.orientation[i, f, c] == pytest.approx(window.mean(), rel=1e-4)
+
+
+def test_gabor_bank_shape_and_envelope() -> None:
     bank = gabor_bank(2, 4, (48, COLS))
     assert bank.shape == (8, 48, COLS)
     assert bank.max() <= 1.0 and bank[:, 0, 0].max() <= math.exp(-3.5) + 1e-6  # as createGabor
@@ -102,7 +114,7 @@ def test_shapes_and_bank() -> None:
 @pytest.mark.parametrize("cells", [1, 3, 7, 15])
 def test_position_invariant_to_whole_cell_rotations(cells: int) -> None:
     desc = GistGabor(GistParams(vertical_cells=16))
-    ref = panoramas(1, seed=2)[0]
+    ref = blocky_panoramas(1, seed=2)[0]
     spacing = COLS // 16
     query = np.roll(ref, -cells * spacing, axis=1)
     batch = desc.describe(np.stack([ref, query]))
@@ -117,7 +129,7 @@ def test_position_invariant_to_whole_cell_rotations(cells: int) -> None:
 
 def test_position_invariant_to_any_integer_roll() -> None:
     desc = GistGabor()
-    ref = panoramas(1, seed=3)[0]
+    ref = blocky_panoramas(1, seed=3)[0]
     batch = desc.describe(np.stack([ref, np.roll(ref, 13, axis=1)]))
     np.testing.assert_allclose(batch.position[1], batch.position[0], rtol=1e-4, atol=1e-6)
 
@@ -127,7 +139,7 @@ def test_heading_within_resolution_for_any_roll(width: int | None) -> None:
     desc = GistGabor(GistParams(vertical_cells=16, vertical_cell_width=width))
     resolution_deg = 360 / 16
     rng = np.random.default_rng(5)
-    ref = panoramas(1, seed=4)[0]
+    ref = blocky_panoramas(1, seed=4)[0]
     for shift in rng.integers(-COLS // 2, COLS // 2, size=8):
         query = np.roll(ref, -int(shift), axis=1)  # CCW turn of `shift` columns
         batch = desc.describe(np.stack([ref, query]))
@@ -139,7 +151,7 @@ def test_heading_within_resolution_for_any_roll(width: int | None) -> None:
 def test_without_prefilter_the_responses_scale_with_the_image() -> None:
     """No prefilter: the Gabor magnitudes are linear in the image, so a gain of 2 doubles
     every band and cell; with it (log and local contrast), the gain mostly drops out."""
-    images = panoramas(2)
+    images = blocky_panoramas(2)
     plain = GistGabor(GistParams(prefilter=False, vertical_cells=8))
     one, two = plain.describe(images), plain.describe(2 * images)
     np.testing.assert_allclose(two.position, 2 * one.position, rtol=1e-4)
@@ -152,7 +164,7 @@ def test_without_prefilter_the_responses_scale_with_the_image() -> None:
 def test_without_padding_the_rows_wrap() -> None:
     """``vertical_padding = 0``: the filtering is circular in both axes, so rolling the rows
     leaves the vertical cells (full-height means) unchanged; with padding it does not."""
-    images = panoramas(2)
+    images = blocky_panoramas(2)
     rolled = np.roll(images, 5, axis=1)
     flat = GistGabor(GistParams(vertical_padding=0, vertical_cells=8))
     np.testing.assert_allclose(flat.describe(rolled).orientation,
@@ -166,7 +178,7 @@ def test_params_validation() -> None:
     with pytest.raises(ConfigError, match="valid keys"):
         descriptor_params("gist", {"masks": 4})
     with pytest.raises(ConfigError, match="divide"):
-        GistGabor(GistParams(vertical_cells=10)).describe(panoramas(1))
+        GistGabor(GistParams(vertical_cells=10)).describe(blocky_panoramas(1))
     with pytest.raises(ConfigError):
         GistParams(scales=0)
     assert descriptor_params("gist", {"scales": 1}).filters == 4
@@ -183,6 +195,6 @@ def test_registry_builds_gist() -> None:
 
 def test_out_of_range_pixels_stay_finite() -> None:
     """Resampling ringing can push pixels slightly below 0; the log must not give NaN."""
-    images = panoramas(1) - 0.05
+    images = blocky_panoramas(1) - 0.05
     batch = GistGabor().describe(images)
     assert np.all(np.isfinite(batch.position)) and np.all(np.isfinite(batch.orientation))

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from appmap.descriptors.registry import make_descriptor
-from appmap.errors import AppmapError, ConfigError
+from appmap.errors import ConfigError
 from appmap.evaluation import evaluate
-from appmap.evaluation.config import load_evaluation_config, parse_evaluation_config
+from appmap.evaluation.config_file import load_evaluation_config, parse_evaluation_config
 from appmap.evaluation.datasets import LogSpec, log_path
 from appmap.evaluation.descriptors import (
     correct_nodes,
@@ -26,13 +26,8 @@ from appmap.evaluation.descriptors import (
     subgrid_nodes,
 )
 from appmap.evaluation.plan import plan_logs, plan_tasks, run_task
-from appmap.evaluation.report import (
-    _plain,
-    deterministic,
-    markdown_report,
-    read_json,
-    write_results_md,
-)
+from appmap.evaluation.markdown import markdown_report, write_results_md
+from appmap.evaluation.results import deterministic, read_json, to_plain
 from appmap.evaluation.sweep import run_tasks
 from recorders.sim.sets import get_set, grid_positions
 from tests.conftest import ROOT
@@ -57,9 +52,7 @@ def small_run(tmp_path_factory):
     cache = tmp / "cache"
     config = _config_file(tmp, cache)
     calls = []
-    import appmap.viz.rerun_bridge as bridge
-    rrd = tmp / "evaluation.rrd" if hasattr(bridge, "send_evaluation") else None
-    summary = evaluate(config, tmp / "out", workers=2, rrd=rrd,
+    summary = evaluate(config, tmp / "out", workers=2, rrd=tmp / "evaluation.rrd",
                        progress=lambda d, t: calls.append((d, t)))
     return summary, config, cache, calls
 
@@ -82,9 +75,8 @@ def test_small_evaluation_writes_json_markdown_and_plots(small_run):
     assert "The papers' figures beside the measured ones" in text
     assert "python -m appmap.evaluation.regenerate" in text
     assert "(./recall_fourier-coefficients.png)" in text
-    rrd = [f for f in summary.files if f.suffix == ".rrd"]
-    if rrd:
-        assert rrd[0].is_file() and rrd[0].stat().st_size > 0
+    (rrd,) = [f for f in summary.files if f.suffix == ".rrd"]
+    assert rrd.read_bytes()[:4] == b"RRF2"  # a Rerun recording file
 
 
 def test_small_evaluation_numbers_are_sane(small_run):
@@ -157,18 +149,9 @@ def test_local_and_dask_runs_agree(small_run):
                            progress=lambda d, t: done.append(d))
     assert done[-1] == len(chosen)
     assert [r.key for r in local] == sorted(t.key for t in chosen)
-    assert deterministic(_plain(local)) == deterministic(_plain(remote))
+    assert deterministic(to_plain(local)) == deterministic(to_plain(remote))
     one = run_tasks(chosen, run_task, workers=1)
-    assert deterministic(_plain(one)) == deterministic(_plain(local))
-
-
-def test_rrd_without_the_bridge_function_is_refused_before_running(tmp_path):
-    import appmap.viz.rerun_bridge as bridge
-    if hasattr(bridge, "send_evaluation"):
-        pytest.skip("the Rerun bridge has send_evaluation")
-    with pytest.raises(AppmapError, match="send_evaluation"):
-        evaluate(SMALL, tmp_path / "out", rrd=tmp_path / "x.rrd")
-    assert not (tmp_path / "out").exists()
+    assert deterministic(to_plain(one)) == deterministic(to_plain(local))
 
 
 def test_the_package_imports_no_viewer_cli_or_plotting_library():
