@@ -237,7 +237,8 @@ class GistGabor:
             yield start, magnitude[:count]
 
     def describe(self, panoramas: np.ndarray) -> DescriptorBatch:
-        """Describe panoramas.
+        """Describe panoramas by their Gabor magnitudes averaged over horizontal bands
+        (position) and over circular vertical windows (orientation).
 
         Parameters
         ----------
