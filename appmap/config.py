@@ -30,13 +30,12 @@ Unknown sections and keys are refused with the list of known ones.
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from appmap.errors import ConfigError
-from appmap.params import check_keys, to_plain
+from appmap.params import check_keys, read_toml, to_plain
 from appmap.image.filters import DEFAULT_FILTER, FILTERS
 from appmap.mapping.params import MapParams
 from appmap.image.unwarp import WorkingSize
@@ -120,14 +119,7 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConf
     """
     data: dict[str, Any] = {}
     if path is not None:
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"no such config file: {path}") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"cannot read config file {path}: {exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+        data = read_toml(path, "config file")
     check_keys("config (top level)", data, set(_SECTIONS))
     unwarp = data.get("unwarp", {})
     check_keys("config [unwarp]", unwarp, {"rows", "cols"})

@@ -1,11 +1,13 @@
 """Typed records to and from plain values (TOML tables, JSON documents, ``--param``, metadata
 records): the one place that refuses unknown keys, for every frozen params dataclass of the
-project, and the one conversion of records to plain values and back.
+project, the one conversion of records to plain values and back, and the one reader of a
+TOML settings file.
 """
 
 from __future__ import annotations
 
 import math
+import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import MISSING, fields, is_dataclass
 from enum import Enum
@@ -17,7 +19,7 @@ import numpy as np
 
 from appmap.errors import AppmapError, ConfigError
 
-__all__ = ["check_keys", "from_mapping", "to_plain", "from_plain"]
+__all__ = ["check_keys", "from_mapping", "to_plain", "from_plain", "read_toml"]
 
 P = TypeVar("P")
 
@@ -132,3 +134,25 @@ def from_plain(hint: Any, value: Any, where: str = "value") -> Any:
     if hint is np.ndarray:
         return None if value is None else np.asarray(value)
     return value
+
+
+def read_toml(path: str | Path, what: str, error: type[AppmapError] = ConfigError
+              ) -> dict[str, Any]:
+    """The tables of the TOML file at ``path``; ``what`` names it in the errors (``"config
+    file"``, ``"evaluation config"``).
+
+    Raises
+    ------
+    ConfigError (or ``error``)
+        ``no such {what}: PATH``, ``cannot read {what} PATH: ...`` or ``{what} PATH is not
+        valid TOML: ...``.
+    """
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(f"no such {what}: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"cannot read {what} {path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {path} is not valid TOML: {exc}") from None

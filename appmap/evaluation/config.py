@@ -44,13 +44,14 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from appmap.descriptors.registry import descriptor_params
 from appmap.errors import ConfigError
 from appmap.image.filters import DEFAULT_FILTER
+from appmap.params import to_plain
 from recorders.sim.scene import LIGHTINGS
 from recorders.sim.sets import SUBGRID_LETTERS
 
@@ -328,15 +329,7 @@ class EvaluationConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain values (for writing next to the outputs)."""
-        def plain(value: Any) -> Any:
-            if isinstance(value, Path):
-                return str(value)
-            if isinstance(value, dict):
-                return {k: plain(v) for k, v in value.items()}
-            if isinstance(value, (list, tuple)):
-                return [plain(v) for v in value]
-            return value
-        return plain(asdict(self))
+        return to_plain(self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)

@@ -6,7 +6,6 @@ ones), relative paths read against the file's folder. The format is described in
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ from appmap.evaluation.config import (
     check_int,
 )
 from appmap.image.filters import FILTERS
-from appmap.params import check_keys, from_mapping
+from appmap.params import check_keys, from_mapping, read_toml
 from recorders.sim.sets import SET_NAMES, SUBGRID_LETTERS
 
 __all__ = ["load_evaluation_config", "parse_evaluation_config"]
@@ -277,12 +276,5 @@ def load_evaluation_config(path: str | Path) -> EvaluationConfig:
         When the file is missing, not TOML, or has unknown keys or bad values.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"no such evaluation config: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read evaluation config {path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"evaluation config {path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "evaluation config")
     return parse_evaluation_config(data, path.resolve().parent, path.resolve())

@@ -65,7 +65,7 @@ import numpy as np
 
 from appmap.atomic import atomic_path, atomic_write_text
 from appmap.errors import AppmapError, ConfigError
-from appmap.params import check_keys
+from appmap.params import check_keys, read_toml
 from appmap.evaluation.generalization_report import report_markdown
 from appmap.evaluation.perturb import Perturbation, parse_perturbation, perturb_log
 from appmap.evaluation.sweep import run_tasks
@@ -130,12 +130,7 @@ def _keys(section: str, values: dict, known: set[str]) -> None:
 
 def load_generalization_config(path: str | Path) -> GeneralizationConfig:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"no such evaluation config: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "evaluation config")
     _keys("top level", data, {"generalization"})
     g = dict(data["generalization"])
     base = path.resolve().parent

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from appmap.atomic import atomic_write_text
+from appmap.params import to_plain
 
 __all__ = [
     "results_document",
@@ -24,7 +25,7 @@ __all__ = [
     "write_json",
     "read_json",
     "evaluation_series",
-    "to_plain",
+    "json_value",
     "records_of",
     "grid_scores",
     "sweeps_of",
@@ -47,29 +48,21 @@ SCHEMA = 1
 TIMING_FIELDS = ("times", "seconds", "meta")
 
 
-def to_plain(value: Any) -> Any:
+def json_value(value: Any) -> Any:
+    """A result record (or a list, a table of them) as a value of the JSON document:
+    :func:`appmap.params.to_plain` with non-finite floats as null, and a record's ``params``
+    pairs as a table."""
     if is_dataclass(value) and not isinstance(value, type):
-        out = {}
-        for f in fields(value):
-            item = getattr(value, f.name)
-            if isinstance(item, np.ndarray):  # layouts and truth: for plots only
-                continue
-            out[f.name] = to_plain(item)
-        if "params" in out and isinstance(getattr(value, "params"), tuple):
-            out["params"] = {k: to_plain(v) for k, v in getattr(value, "params")}
+        out = {f.name: json_value(getattr(value, f.name)) for f in fields(value)
+               if not isinstance(getattr(value, f.name), np.ndarray)}  # layouts: plots only
+        if "params" in out and isinstance(value.params, tuple):
+            out["params"] = {k: json_value(v) for k, v in value.params}
         return out
     if isinstance(value, dict):
-        return {str(k): to_plain(v) for k, v in value.items()}
+        return {str(k): json_value(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [to_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    return value
+        return [json_value(v) for v in value]
+    return to_plain(value, strict_json=True)
 
 
 def _merge_descriptor(records: list[dict]) -> list[dict]:
@@ -109,9 +102,9 @@ def results_document(config: dict, descriptor_results: Iterable, mapping_results
         ``schema``, ``meta``, ``config``, ``descriptors`` (one record per setting, set and
         variant with its per-grid ``scores`` and ``times``) and ``mapping``.
     """
-    desc = _merge_descriptor([to_plain(r) for r in descriptor_results])
-    return {"schema": SCHEMA, "meta": to_plain(meta), "config": to_plain(config),
-            "descriptors": desc, "mapping": [to_plain(r) for r in mapping_results]}
+    desc = _merge_descriptor([json_value(r) for r in descriptor_results])
+    return {"schema": SCHEMA, "meta": json_value(meta), "config": json_value(config),
+            "descriptors": desc, "mapping": [json_value(r) for r in mapping_results]}
 
 
 def deterministic(document: Any) -> Any:

@@ -27,7 +27,7 @@ from appmap.evaluation.descriptors import (
 )
 from appmap.evaluation.plan import plan_logs, plan_tasks, run_task
 from appmap.evaluation.markdown import markdown_report, write_results_md
-from appmap.evaluation.results import deterministic, read_json, to_plain
+from appmap.evaluation.results import deterministic, read_json, json_value
 from appmap.evaluation.sweep import run_tasks
 from recorders.sim.sets import get_set, grid_positions
 from tests.conftest import ROOT
@@ -149,9 +149,9 @@ def test_local_and_dask_runs_agree(small_run):
                            progress=lambda d, t: done.append(d))
     assert done[-1] == len(chosen)
     assert [r.key for r in local] == sorted(t.key for t in chosen)
-    assert deterministic(to_plain(local)) == deterministic(to_plain(remote))
+    assert deterministic(json_value(local)) == deterministic(json_value(remote))
     one = run_tasks(chosen, run_task, workers=1)
-    assert deterministic(to_plain(one)) == deterministic(to_plain(local))
+    assert deterministic(json_value(one)) == deterministic(json_value(local))
 
 
 def test_the_package_imports_no_viewer_cli_or_plotting_library():
