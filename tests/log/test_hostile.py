@@ -83,12 +83,16 @@ def test_the_bombs_are_what_they_claim() -> None:
 # --------------------------------------------------------------------------- sizes from headers
 
 
-@pytest.mark.parametrize("ext", [".png", ".jpg", ".pgm", ".bmp", ".tif"])
-@pytest.mark.parametrize("channels,dtype", [(1, np.uint8), (3, np.uint8), (1, np.uint16)])
+#: (format, channels, dtype): every format in grey and colour, 16 bits where it has them.
+HEADER_CASES = [(ext, channels, dtype)
+                for ext in (".png", ".jpg", ".pgm", ".bmp", ".tif")
+                for channels, dtype in ((1, np.uint8), (3, np.uint8), (1, np.uint16))
+                if not (dtype == np.uint16 and ext in (".jpg", ".bmp"))]  # 8-bit formats
+
+
+@pytest.mark.parametrize("ext,channels,dtype", HEADER_CASES)
 def test_header_size_is_the_decoded_size(ext: str, channels: int, dtype: type,
                                          tmp_path: Path) -> None:
-    if dtype == np.uint16 and ext in (".jpg", ".bmp"):
-        pytest.skip("8-bit format")
     ext = ".ppm" if ext == ".pgm" and channels == 3 else ext
     rng = np.random.default_rng(1)
     shape = (37, 53) if channels == 1 else (37, 53, 3)
