@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from appmap.atomic import atomic_path
 from benchmarks import THREAD_VARIABLES
 
 __all__ = ["ROOT", "DEFAULT_CACHE", "Measurement", "at_least", "at_most", "pin_threads",
@@ -99,13 +100,13 @@ def sim_log(cache: Path, set_name: str, *, frames: int | None = None,
     path = cache / f"{tag}.mcap"
     if path.exists():
         return path
-    cmd = [sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
-           "--trajectory", trajectory, "--seed", str(seed), "-o", str(path) + ".part"]
-    if frames is not None:
-        cmd += ["--frames", str(frames)]
     print(f"rendering {path.name} ...", file=sys.stderr, flush=True)
-    subprocess.run(cmd, check=True, env=child_env(), stdout=subprocess.DEVNULL)
-    os.replace(str(path) + ".part", path)
+    with atomic_path(path, suffix=".mcap") as part:
+        cmd = [sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
+               "--trajectory", trajectory, "--seed", str(seed), "-o", str(part)]
+        if frames is not None:
+            cmd += ["--frames", str(frames)]
+        subprocess.run(cmd, check=True, env=child_env(), stdout=subprocess.DEVNULL)
     return path
 
 
