@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from appmap.atomic import atomic_write_text
 from appmap.evaluation.config import EvaluationConfig
 from appmap.evaluation.config_file import load_evaluation_config
 from appmap.evaluation.datasets import log_path
@@ -140,7 +141,7 @@ def evaluate(config_path: str | Path, out_dir: str | Path, scheduler: str | None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     config_file = out / "config.json"
-    config_file.write_text(config.to_json() + "\n")
+    atomic_write_text(config_file, config.to_json() + "\n")
 
     plan = plan_logs(config)
     logs = dict(config.logs)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from appmap.atomic import atomic_path
 from appmap.evaluation.results import (
     bin_labels,
     bins_of,
@@ -212,7 +213,8 @@ def _plot_mapping(doc: dict, mapping_results: list | None, out: Path) -> list[Pa
 
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=72)
+    with atomic_path(path, suffix=path.suffix) as tmp:
+        fig.savefig(tmp, dpi=72)
     _pyplot().close(fig)
     return path
 
