@@ -37,9 +37,11 @@ def _pair(est, truth) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def align_similarity(est: np.ndarray, truth: np.ndarray, allow_reflection: bool = True
+def align_similarity(est: np.ndarray, truth: np.ndarray, allow_reflection: bool = True,
+                     with_scale: bool = True
                      ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-    """Best similarity transform of ``est`` onto ``truth`` (Umeyama 1991, least squares).
+    """Best similarity transform of ``est`` onto ``truth`` (Umeyama 1991, least squares); with
+    ``with_scale=False`` the best rigid one (Kabsch: rotation, or mirror, and shift).
 
     Parameters
     ----------
@@ -51,6 +53,8 @@ def align_similarity(est: np.ndarray, truth: np.ndarray, allow_reflection: bool 
         Let ``R`` be a reflection (det -1) when that fits better: an appearance-only map is
         only defined up to a mirror image. False forces a proper rotation (Umeyama's sign
         correction), right for maps built with odometry.
+    with_scale : bool
+        False keeps the scale at 1 (a layout moved onto an earlier one of the same map).
 
     Returns
     -------
@@ -67,14 +71,15 @@ def align_similarity(est: np.ndarray, truth: np.ndarray, allow_reflection: bool 
     ac, bc = a - mu_a, b - mu_b
     var_a = float(np.sum(ac * ac)) / a.shape[0]
     if var_a == 0:
-        return np.tile(mu_b, (a.shape[0], 1)), 0.0, np.eye(2), mu_b.copy()
+        return (np.tile(mu_b, (a.shape[0], 1)), 0.0 if with_scale else 1.0, np.eye(2),
+                mu_b.copy())
     cov = bc.T @ ac / a.shape[0]
     u, s, vt = np.linalg.svd(cov)
     sign = np.eye(2)
     if not allow_reflection and np.linalg.det(u) * np.linalg.det(vt) < 0:
         sign[1, 1] = -1.0
     rot = u @ sign @ vt
-    scale = float(np.trace(np.diag(s) @ sign)) / var_a
+    scale = float(np.trace(np.diag(s) @ sign)) / var_a if with_scale else 1.0
     t = mu_b - scale * rot @ mu_a
     return scale * a @ rot.T + t, scale, rot, t
 

@@ -61,6 +61,24 @@ def test_a_mirror_image_aligns_only_with_reflection():
     assert np.linalg.det(rot) == pytest.approx(-1.0)
 
 
+def test_rigid_alignment_keeps_the_scale_and_is_scipys_orthogonal_procrustes():
+    """``with_scale=False``: the best rotation (or mirror) and shift, as
+    :func:`scipy.linalg.orthogonal_procrustes` finds it on the centred points."""
+    from scipy.linalg import orthogonal_procrustes
+    truth = grid()
+    rng = np.random.default_rng(4)
+    moved = rotate(truth, 0.7) + [3.0, -1.0]
+    aligned, scale, rot, _ = align_similarity(moved, truth, with_scale=False)
+    assert scale == 1.0 and np.allclose(aligned, truth)
+    est = 1.5 * rotate(truth, -0.4)[:, ::-1] + rng.normal(0, 0.05, truth.shape)  # mirrored
+    aligned, scale, rot, _ = align_similarity(est, truth, with_scale=False)
+    a, b = est - est.mean(axis=0), truth - truth.mean(axis=0)
+    r, _ = orthogonal_procrustes(a, b)
+    assert scale == 1.0
+    np.testing.assert_allclose(aligned, a @ r + truth.mean(axis=0), atol=1e-12)
+    np.testing.assert_allclose(rot, r.T, atol=1e-12)
+
+
 def test_disparity_is_scipys():
     rng = np.random.default_rng(0)
     truth = grid()
