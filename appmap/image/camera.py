@@ -23,7 +23,7 @@ METADATA_NAME = "appmap.camera"
 
 #: The largest frame read anywhere (2^25 pixels, 33.5 Mpx): an 8K equirectangular panorama
 #: (7680 x 3840, 29.5 Mpx) fits, and a raw RGB frame of this size (96 MiB) fits in a log message
-#: (``appmap.mcaplog.MAX_MESSAGE_BYTES``). Larger images are refused before they are decoded.
+#: (``appmap.log.damage.MAX_MESSAGE_BYTES``). Larger images are refused before they are decoded.
 MAX_FRAME_PIXELS = 1 << 25
 
 
