@@ -12,6 +12,18 @@ Two studies, each a set of independent tasks run on a local process pool or a Da
 
 :func:`evaluate` writes ``results.json``, PNG plots and a Markdown report into the output
 folder and returns a :class:`Summary`.
+
+Modules, one concept each: the config's records (:mod:`~appmap.evaluation.config`) and its
+reader (:mod:`~appmap.evaluation.config_file`); the logs and their panoramas
+(:mod:`~appmap.evaluation.datasets`); the tasks (:mod:`~appmap.evaluation.plan`) and their
+runner (:mod:`~appmap.evaluation.sweep`); the JSON document and its lookups
+(:mod:`~appmap.evaluation.results`), the plots (:mod:`~appmap.evaluation.plots`), the Markdown
+report (:mod:`~appmap.evaluation.markdown`, with the explanations of
+:mod:`~appmap.evaluation.notes`). The generalization study
+(:mod:`~appmap.evaluation.generalization`, its page in
+:mod:`~appmap.evaluation.generalization_report`) measures localization off the simulator beside
+a plain reference (:mod:`~appmap.evaluation.reference`) under perturbations
+(:mod:`~appmap.evaluation.perturb`).
 """
 
 from __future__ import annotations
