@@ -10,8 +10,9 @@ with::
 
 A change that is meant to change what these commands give (a better map, another default)
 rewrites them the same way, in the same commit, and says why; a change of layout or of speed
-must leave them as they are. Text is compared exactly; CSV numbers to 1e-9 relative (the last
-digits of a float may differ between machines' maths libraries), everything else exactly.
+must leave them as they are. Text is compared exactly; a CSV number to within one and a half
+units of its last printed digit (the last digits of a float may differ between machines'
+maths libraries), everything else exactly.
 """
 
 from __future__ import annotations
@@ -90,8 +91,13 @@ def _same_csv(got: str, expected: str) -> bool:
         for u, v in zip(x, y):
             if u == v:
                 continue
+            if "." not in v:  # integers (stamps, ranks, nodes) and words: exactly
+                return False
             try:
-                if not math.isclose(float(u), float(v), rel_tol=1e-9, abs_tol=1e-12):
+                # within one and a half units of the expected value's last printed digit
+                digits = len(v.partition(".")[2]) if "e" not in v.lower() else 0
+                tolerance = 1.5 * 10.0 ** -digits if digits else 0.0
+                if not math.isclose(float(u), float(v), rel_tol=1e-9, abs_tol=tolerance):
                     return False
             except ValueError:
                 return False
