@@ -1,48 +1,5 @@
-"""The Rerun bridge: the only module that imports ``rerun`` (the SDK).
-
-:class:`RerunSink` receives each stage's output from the pipeline and logs it into one entity
-tree that mirrors the stages::
-
-    camera/raw, camera/panorama, camera/filtered       images
-    descriptor/magnitude, descriptor/phase             the descriptor as images
-    descriptor/distance/best, .../second               distance to the best two nodes
-    map                                                the map frame (RIGHT_HAND_Z_UP, metres)
-    map/nodes, map/springs, map/current                the spring graph in the map frame
-    map/heading                                        the frame's heading in the map frame
-    map/candidates                                     the top-k nodes of the frame
-    map/belief, map/pose, map/single                   with --sequence: the belief over the
-                                                       nodes (size and colour), the filtered
-                                                       pose, the single-frame best node
-    map/truth, map/truth_links                         ground truth after similarity alignment
-    map/eye                                            the Map view's top-down viewpoint
-    map/energy                                         the map's energy after each insertion (spring relaxation, pose-graph cost, layout spring energy)
-    errors/position_m, errors/heading_deg              against ground truth
-    timing/<stage>_ms                                  per-stage timing
-    log                                                warnings and the summary
-
-The map is drawn in a 3-D view, not a 2-D one: a 2-D view draws +y down (the image
-convention), which would mirror the map (x right, y up, heading counter-clockwise). So the map
-entities are 3-D (``Points3D``, ``LineStrips3D``, ``Arrows3D``) at z = 0 under
-``ViewCoordinates.RIGHT_HAND_Z_UP`` and are logged in true map coordinates (y is never negated,
-so hovering shows map coordinates). The Map view looks at them through ``map/eye``, a pinhole
-camera above the map looking down -z with +y up on screen, which the view tracks
-(``EyeControls3D(tracking_entity=...)``); it is moved with every logged graph so that the whole
-map (and the ground truth) stays framed as it grows (over a reference map it stays put).
-Dragging in the view takes the eye over from ``map/eye``.
-
-``map/heading`` is an arrow at the frame's best node pointing the way the frame faces in the
-map frame (``FrameResult.map_heading_rad``): the node's heading in the map frame (with
-odometry, its bias-corrected odometry yaw; ``TopologicalMap.headings``, ``MapData.headings``)
-plus the frame's heading relative to the node from the descriptors. It is not drawn where the
-node's heading is unknown: an appearance-only map (its frame is arbitrary up to a rotation and
-a reflection), a map file saved without headings, nodes without odometry; once an arrow was
-drawn, such a frame logs an empty one so that no earlier arrow stays on screen.
-
-Per-frame rows and time series are collected for a few frames and sent as columns
-(``send_columns``), which costs a fraction of one ``log`` call per row; the whole map graph is
-logged less often as it grows. Timelines: ``frame`` (sequence) and ``message_log_time``
-(timestamp, so the log's raw topics line up when embedded with ``--embed-log``).
-"""
+"""The Rerun sink: each stage's output of a replay logged into the entity tree of
+:mod:`appmap.viz.rerun_bridge`, to a file, a spawned viewer, a running viewer or a server."""
 
 from __future__ import annotations
 
@@ -51,134 +8,37 @@ import signal
 import subprocess
 import time
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import rerun as rr
-import rerun.blueprint as rrb
 from rerun.chunk import McapReader
-from rerun.components import LineStrip3DBatch
 
 from appmap.errors import AppmapError
+from appmap.viz.rerun_bridge.layout import (
+    BELIEF_FLOOR,
+    CAND,
+    CURRENT,
+    EYE_FOV_Y,
+    EYE_ROTATION,
+    LOG_TIME,
+    MAP_EYE,
+    NODE,
+    POSE,
+    SINGLE,
+    SPRING,
+    TRUTH,
+    blueprint,
+    eye_position,
+    readable,
+    strips,
+    to_u8,
+    xyz,
+)
 from appmap.viz.sinks import FrameResult, Summary
 from appmap.viz.viewer import (check_listening, free_port, loopback, start_rerun,
                                stop_rerun)
 
-__all__ = ["RerunSink", "blueprint"]
-
-#: The timestamp timeline: the name Rerun's MCAP reader gives the messages' log time, so that
-#: the stages and the log's raw topics (``--embed-log``) share one time axis.
-LOG_TIME = "message_log_time"
-
-_GREY = (150, 150, 150)
-_NODE = (70, 130, 230)
-_SPRING = (120, 120, 160)
-_CURRENT = (255, 80, 40)
-_TRUTH = (60, 200, 90)
-_CAND = (250, 200, 40)
-_POSE = (220, 40, 200)
-_SINGLE = (40, 220, 230)
-#: Belief below this share of the frame's most probable node is not drawn.
-_BELIEF_FLOOR = 1e-3
-
-#: The entity the Map view looks through (a pinhole camera straight above the map).
-MAP_EYE = "map/eye"
-_EYE_FOV_Y = math.radians(50.0)
-#: The eye's pose in the map frame: its RDF axes (right, down, forward) are +x, -y, -z, i.e. it
-#: looks down at the floor with +x to the right and +y up on screen (not mirrored).
-_EYE_ROTATION = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
-_EYE_MARGIN_M = 0.3
-
-
-def blueprint() -> rrb.Blueprint:
-    """The default layout: frames and panoramas left, the map centre, plots right."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial2DView(name="Raw frame", origin="camera/raw"),
-                rrb.Spatial2DView(name="Panorama", origin="camera/panorama"),
-                rrb.Spatial2DView(name="Filtered", origin="camera/filtered"),
-                rrb.Spatial2DView(name="Descriptor magnitude", origin="descriptor/magnitude"),
-                row_shares=[3, 1, 1, 1],
-            ),
-            rrb.Vertical(
-                # 3-D, seen from above: a 2-D view would draw the map's +y downwards
-                rrb.Spatial3DView(name="Map", origin="map",
-                                  contents=["map/nodes", "map/springs", "map/current",
-                                            "map/heading", "map/candidates", "map/belief",
-                                            "map/pose", "map/single", "map/truth",
-                                            "map/truth_links", MAP_EYE],
-                                  eye_controls=rrb.EyeControls3D(tracking_entity=MAP_EYE),
-                                  line_grid=rrb.LineGrid3D(visible=True, spacing=1.0)),
-                rrb.TextLogView(name="Log", origin="log"),
-                row_shares=[4, 1],
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name="Position error (m)", origin="errors/position_m"),
-                rrb.TimeSeriesView(name="Heading error (deg)", origin="errors/heading_deg"),
-                rrb.TimeSeriesView(name="Descriptor distance", origin="descriptor/distance"),
-                rrb.TimeSeriesView(name="Map energy", origin="map/energy/final"),
-                rrb.TimeSeriesView(name="Stage timing (ms)", origin="timing"),
-            ),
-            column_shares=[2, 3, 2],
-        ),
-        rrb.TimePanel(state="collapsed"),
-        collapse_panels=True,
-    )
-
-
-def _to_u8(image: np.ndarray) -> np.ndarray:
-    if image.dtype == np.uint8:
-        return image
-    if image.dtype == np.uint16:
-        return (image >> 8).astype(np.uint8)
-    lo, hi = float(np.min(image)), float(np.max(image))
-    scale = 255.0 / (hi - lo) if hi > lo else 0.0
-    return ((image - lo) * scale).astype(np.uint8)
-
-
-def _readable(image: np.ndarray, aspect: float = 4.0) -> np.ndarray:
-    """``image`` (h, w) with its columns or rows repeated (nearest neighbour, whole pixels)
-    to about ``aspect`` times as wide as high, the panorama's shape: a 56 x 16 Fourier
-    signature or a 1 x 100 vector would be a sliver in its panel."""
-    h, w = image.shape[:2]
-    if w < aspect * h:
-        return np.repeat(image, max(1, round(aspect * h / w)), axis=1)
-    return np.repeat(image, max(1, round(w / (aspect * h))), axis=0)
-
-
-def _xyz(xy: np.ndarray) -> np.ndarray:
-    """Map points (n, 2) as 3-D points (n, 3) on the floor, z = 0."""
-    xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
-    out = np.zeros((len(xy), 3), dtype=np.float32)
-    out[:, :2] = xy
-    return out
-
-
-def _strips(positions: np.ndarray, edges: np.ndarray) -> pa.Array:
-    """The springs as two-point 3-D line strips at z = 0, built as one Arrow array (no loop
-    per strip)."""
-    points = _xyz(positions)[edges].reshape(-1)
-    kind = LineStrip3DBatch._ARROW_DATATYPE
-    inner = pa.FixedSizeListArray.from_arrays(pa.array(points, type=pa.float32()),
-                                              type=kind.value_type)
-    offsets = pa.array(np.arange(0, 2 * len(edges) + 1, 2, dtype=np.int32))
-    return pa.ListArray.from_arrays(offsets, inner, type=kind)
-
-
-def eye_position(points: np.ndarray, fov_y: float = _EYE_FOV_Y,
-                 margin: float = _EYE_MARGIN_M) -> np.ndarray:
-    """Where ``map/eye`` goes to frame ``points`` (n, 2) from above: (x, y, height) over the
-    centre of their bounding box, high enough that the larger side plus a margin fits the
-    vertical field of view (the Map view is about as wide as high, or wider)."""
-    points = np.asarray(points).reshape(-1, 2)
-    if not len(points):
-        points = np.zeros((1, 2), dtype=np.float32)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    half = max(float(max(hi[0] - lo[0], hi[1] - lo[1])) / 2.0 + margin, 0.5)
-    return np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0,
-                     half / math.tan(fov_y / 2.0)], dtype=np.float32)
+__all__ = ["RerunSink"]
 
 
 class _Rows:
@@ -282,7 +142,7 @@ class RerunSink:
         self._last_stamp = 0
         # the map frame: x, y on the floor, z up (right-handed), and the Map view's eye
         self.rec.log("map", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self.rec.log(MAP_EYE, rr.Pinhole(fov_y=_EYE_FOV_Y, aspect_ratio=1.0,
+        self.rec.log(MAP_EYE, rr.Pinhole(fov_y=EYE_FOV_Y, aspect_ratio=1.0,
                                          camera_xyz=rr.ViewCoordinates.RDF,
                                          image_plane_distance=0.01, color=(0, 0, 0, 0),
                                          line_width=0.0), static=True)
@@ -312,9 +172,9 @@ class RerunSink:
         index, stamp = frame.index, int(frame.stamp_ns)
         self._last_frame, self._last_stamp = index, stamp
         images = self._images
-        images["camera/raw"].add(index, stamp, _to_u8(np.asarray(frame.image)))
-        images["camera/panorama"].add(index, stamp, _to_u8(result.panorama))
-        images["camera/filtered"].add(index, stamp, _to_u8(result.filtered))
+        images["camera/raw"].add(index, stamp, to_u8(np.asarray(frame.image)))
+        images["camera/panorama"].add(index, stamp, to_u8(result.panorama))
+        images["camera/filtered"].add(index, stamp, to_u8(result.filtered))
         self._collect_descriptor(result, index, stamp)
         series = self._series
         for stage, seconds in result.timings_s.items():
@@ -342,13 +202,13 @@ class RerunSink:
         if np.iscomplexobj(orient) and orient.ndim == 2:
             mag = np.log1p(np.abs(orient))
             images["descriptor/magnitude"].add(index, stamp,
-                                               _readable(_to_u8(mag.astype(np.float32))))
+                                               readable(to_u8(mag.astype(np.float32))))
             phase = (np.angle(orient) + math.pi) / (2 * math.pi)
             images["descriptor/phase"].add(index, stamp,
-                                           _readable(_to_u8(phase.astype(np.float32))))
+                                           readable(to_u8(phase.astype(np.float32))))
         else:
             pos = np.asarray(result.position, dtype=np.float32)
-            images["descriptor/magnitude"].add(index, stamp, _readable(_to_u8(pos[None, :])))
+            images["descriptor/magnitude"].add(index, stamp, readable(to_u8(pos[None, :])))
 
     def _moved(self, positions: np.ndarray) -> bool:
         """The nodes shown have moved visibly (a loop closure, a new layout): more than 5 cm
@@ -390,7 +250,7 @@ class RerunSink:
             if n:
                 current = int(snap.new_node)
                 self._points["map/current"].add(
-                    index, stamp, (self._at([current]), _CURRENT, 0.06, None))
+                    index, stamp, (self._at([current]), CURRENT, 0.06, None))
         loc = result.localization
         positions = self._last_map
         ranked: list[tuple[int, int]] = []
@@ -399,7 +259,7 @@ class RerunSink:
             kept = [c for c in loc.candidates if c.node < len(positions)]
             ranked = [(c.node, c.rank) for c in kept]
             self._points["map/candidates"].add(
-                index, stamp, (self._at([c.node for c in kept]), _CAND, 0.05,
+                index, stamp, (self._at([c.node for c in kept]), CAND, 0.05,
                                [str(c.rank) for c in kept]))
             best = loc.candidates[0]
             yaw = result.map_heading_rad
@@ -430,7 +290,7 @@ class RerunSink:
         nodes, belief = result.belief
         nodes = np.asarray(nodes, dtype=np.int64)
         belief = np.asarray(belief, dtype=np.float64)
-        shown = (nodes < len(positions)) & (belief >= _BELIEF_FLOOR * belief.max())
+        shown = (nodes < len(positions)) & (belief >= BELIEF_FLOOR * belief.max())
         share = np.sqrt(belief[shown] / belief.max())
         colours = np.stack([255 * share, 60 + 0 * share, 255 * (1 - share)], axis=1)
         self._points["map/belief"].add(index, stamp, (positions[nodes[shown]],
@@ -443,7 +303,7 @@ class RerunSink:
         single = result.single
         if single is not None and single.best is not None and single.best.node < len(positions):
             self._points["map/single"].add(index, stamp, (positions[[single.best.node]],
-                                                          _SINGLE, 0.045, None))
+                                                          SINGLE, 0.045, None))
 
     def _flush(self) -> None:
         """Send every collected row as columns."""
@@ -454,7 +314,7 @@ class RerunSink:
             if not rows.frames:
                 continue
             lengths = np.array([len(v[0]) for v in rows.values], dtype=np.int64)
-            positions = _xyz(np.concatenate([np.reshape(v[0], (-1, 2)) for v in rows.values]))
+            positions = xyz(np.concatenate([np.reshape(v[0], (-1, 2)) for v in rows.values]))
             # a colour and a radius per row, or per point
             colors = np.concatenate([np.broadcast_to(np.asarray(v[1], dtype=np.uint8),
                                                      (len(v[0]), 3)) for v in rows.values])
@@ -470,9 +330,9 @@ class RerunSink:
                 continue
             drawn = [v for v in rows.values if v is not None]
             lengths = np.array([v is not None for v in rows.values], dtype=np.int64)
-            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32).reshape(-1, 2))
-            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32).reshape(-1, 2))
-            colour = _POSE if path == "map/pose" else _CURRENT
+            origins = xyz(np.array([v[0] for v in drawn], dtype=np.float32).reshape(-1, 2))
+            vectors = xyz(np.array([v[1] for v in drawn], dtype=np.float32).reshape(-1, 2))
+            colour = POSE if path == "map/pose" else CURRENT
             colors = np.tile(np.array(colour, dtype=np.uint8), (len(origins), 1))
             rr.send_columns(path, indexes=rows.indexes(), recording=rec,
                             columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
@@ -482,7 +342,7 @@ class RerunSink:
             rr.send_columns(MAP_EYE, indexes=rows.indexes(), recording=rec,
                             columns=rr.Transform3D.columns(
                                 translation=np.array(rows.values, dtype=np.float32),
-                                mat3x3=np.tile(_EYE_ROTATION, (len(rows.frames), 1, 1))))
+                                mat3x3=np.tile(EYE_ROTATION, (len(rows.frames), 1, 1))))
         for path, rows in self._series.items():
             if rows.frames:
                 rr.send_columns(path, indexes=rows.indexes(), recording=rec,
@@ -519,10 +379,10 @@ class RerunSink:
     def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
         """The whole graph at the current time (the eye is moved apart)."""
         self._shown = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
-        self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
+        self.rec.log("map/nodes", rr.Points3D(xyz(positions), colors=[NODE], radii=[0.03]))
         if edges.size:
-            self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
-                                                        colors=[_SPRING], radii=[0.005]))
+            self.rec.log("map/springs", rr.LineStrips3D(strips(positions, edges),
+                                                        colors=[SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
 
@@ -533,22 +393,22 @@ class RerunSink:
             return
         current, ranked, yaw = self._marks
         if current is not None and current < len(nodes):
-            self.rec.log("map/current", rr.Points3D(_xyz(nodes[[current]]), colors=[_CURRENT],
+            self.rec.log("map/current", rr.Points3D(xyz(nodes[[current]]), colors=[CURRENT],
                                                     radii=[0.06]))
         ranked = [(node, rank) for node, rank in ranked if node < len(nodes)]
         if ranked:
             self.rec.log("map/candidates", rr.Points3D(
-                _xyz(nodes[[node for node, _ in ranked]]), colors=[_CAND], radii=[0.05],
+                xyz(nodes[[node for node, _ in ranked]]), colors=[CAND], radii=[0.05],
                 labels=[str(rank) for _, rank in ranked]))
             if yaw is not None:
                 self.rec.log("map/heading", rr.Arrows3D(
-                    origins=_xyz(nodes[[ranked[0][0]]]),
+                    origins=xyz(nodes[[ranked[0][0]]]),
                     vectors=[[0.3 * math.cos(yaw), 0.3 * math.sin(yaw), 0.0]],
-                    colors=[_CURRENT]))
+                    colors=[CURRENT]))
 
     @staticmethod
     def _eye_transform(points: np.ndarray) -> rr.Transform3D:
-        return rr.Transform3D(translation=eye_position(points), mat3x3=_EYE_ROTATION)
+        return rr.Transform3D(translation=eye_position(points), mat3x3=EYE_ROTATION)
 
     def warning(self, stamp_ns: int | None, text: str) -> None:
         if self._last_frame >= 0:
@@ -564,9 +424,9 @@ class RerunSink:
         if summary.truth_in_map is not None and summary.node_xy is not None:
             truth = np.asarray(summary.truth_in_map, dtype=np.float32).reshape(-1, 2)
             nodes = np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2)
-            rec.log("map/truth", rr.Points3D(_xyz(truth), colors=[_TRUTH], radii=[0.025]))
+            rec.log("map/truth", rr.Points3D(xyz(truth), colors=[TRUTH], radii=[0.025]))
             rec.log("map/truth_links", rr.LineStrips3D(
-                np.stack([_xyz(nodes), _xyz(truth)], axis=1), colors=[_TRUTH], radii=[0.004]))
+                np.stack([xyz(nodes), xyz(truth)], axis=1), colors=[TRUTH], radii=[0.004]))
         if summary.node_xy is not None and len(summary.node_xy):
             nodes = np.asarray(summary.node_xy, dtype=np.float32).reshape(-1, 2)
             self._log_graph(nodes, np.asarray(summary.edges, dtype=np.int64).reshape(-1, 2))
@@ -609,21 +469,3 @@ class RerunSink:
         finally:
             signal.signal(signal.SIGTERM, previous)
             stop_rerun(server)
-
-
-def send_evaluation(series: dict[str, tuple[np.ndarray, np.ndarray]], path: str) -> None:
-    """Write an evaluation's curves to a recording: each curve a time series over a ``point``
-    sequence (its x values, e.g. the swept parameter, logged beside it as ``<curve>/x``)."""
-    rec = rr.RecordingStream("appmap-evaluation")
-    rec.set_sinks(rr.FileSink(path),
-                  default_blueprint=rrb.Blueprint(rrb.TimeSeriesView(name="Evaluation",
-                                                                     origin="/")))
-    for name, (x, y) in sorted(series.items()):
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        index = [rr.TimeColumn("point", sequence=np.arange(len(y), dtype=np.int64))]
-        rr.send_columns(name, indexes=index, columns=rr.Scalars.columns(scalars=y), recording=rec)
-        rr.send_columns(f"{name}/x", indexes=index, columns=rr.Scalars.columns(scalars=x),
-                        recording=rec)
-    rec.flush()
-    rec.disconnect()
