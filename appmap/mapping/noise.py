@@ -46,6 +46,8 @@ __all__ = ["REVISIT", "TRANSLATION_NOISE", "NoiseModel", "fit_noise", "fit_range
 
 TRANSLATION_NOISE = 0.03  #: odometry translation std before it is learnt, fraction of a step
 MIN_TRANSLATION = 0.01  #: the least translation noise a fit may give, fraction of a step
+MIN_RANGE = 0.01  #: the least range std a fit may give, fraction of a step
+_CAUCHY = 2.3849  # Cauchy weights of the range fit (95 % efficiency on normal errors)
 _MAD = 1.4826  # std of a normal distribution per median absolute value
 _MIN_HEADING = math.radians(0.05)
 _W_PRIOR = 1.0  # std of the parallax gradient's ridge, rad/m (57 deg/m: nearby walls)
@@ -103,6 +105,7 @@ class NoiseModel:
     outlier: float = 0.1
     span: float = 1.0
     a: float = TRANSLATION_NOISE
+    floor: float = 0.0
 
     @classmethod
     def nominal(cls, step_m: float, ratio: float) -> NoiseModel:
@@ -119,6 +122,11 @@ class NoiseModel:
     def heading_var(self, d_m: np.ndarray) -> np.ndarray:
         """Variance of the heading measurement at a separation of ``d_m`` metres, rad^2."""
         return self.s0 ** 2 + (self.c * np.asarray(d_m, dtype=np.float64)) ** 2
+
+    def range_m(self, dist: np.ndarray) -> np.ndarray:
+        """Metres between two nodes at descriptor distance ``dist``: ``ratio (dist - floor)``,
+        at least 0."""
+        return np.maximum(self.ratio * (np.asarray(dist, dtype=np.float64) - self.floor), 0.0)
 
     def drift_var(self, travel_m: np.ndarray) -> np.ndarray:
         """Odometry heading variance over a travel, rad^2."""
@@ -146,9 +154,9 @@ def _nnls_step(r2: np.ndarray, design: np.ndarray, known: np.ndarray, var: np.nd
     return theta
 
 
-def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
+def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray, power: int = 2
                      ) -> np.ndarray | None:
-    """``(s0^2, c^2)`` of ``s0^2 + (c d)^2`` from residuals ``r`` at separations ``sep``:
+    """``(s0^2, c^2)`` of ``s0^2 + c^2 d^power`` from residuals ``r`` at separations ``sep``:
     the robust variance (median absolute value, so up to half of a bin may be wrong matches,
     and heavy tails count) in quantile bins of the separation, less the median ``known``
     share, fitted non-negatively."""
@@ -161,7 +169,7 @@ def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
         if m.sum() < _MIN_PAIRS:
             continue
         var = (_MAD * float(np.median(np.abs(r[m])))) ** 2 - float(np.median(known[m]))
-        rows.append([1.0, float(np.median(sep[m])) ** 2])
+        rows.append([1.0, float(np.median(sep[m])) ** power])
         rhs.append(max(var, 0.0))
     if len(rows) < 2:
         return None
@@ -170,41 +178,61 @@ def _binned_variance(r: np.ndarray, sep: np.ndarray, known: np.ndarray
 
 
 def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: float,
-              ratio: float, sigma_r: float, a: float, learn_a: bool = True
-              ) -> tuple[float, float, float]:
-    """Metres per descriptor unit, the range's std and the odometry's translation noise:
-    distances ``got`` (metres, measured through odometry over ``travel`` metres) against
-    ``ratio`` times the descriptor distances ``dist``, with variance
-    ``sigma_r^2 + a^2 L step``; a mixture of normal errors and wrong matches (uniform up to
-    the longest distance), fitted by EM. ``a`` only where the travels differ enough to tell
-    it from ``sigma_r`` (else kept)."""
+              ratio: float, sigma_r: float, a: float, learn_a: bool = True,
+              floor: float = 0.0, learn_floor: bool = False, subtract: bool = True
+              ) -> tuple[float, float, float, float]:
+    """The range calibration: distances ``got`` (metres, measured through odometry over
+    ``travel`` metres) against ``ratio (dist - floor)`` of the descriptor distances ``dist``,
+    with variance ``sigma_r^2 + a^2 L step``.
+
+    Two frames at one place are never at descriptor distance 0 (image noise, the resampling
+    of a rotation, parallax of the nearest objects), so the calibration is a line with an
+    intercept, the ``floor``, where the descriptor distance says "here" (learnt with
+    ``learn_floor`` where the distances spread beyond their own noise, else kept). Fitted by
+    iteratively reweighted least squares with Cauchy weights (wrong matches count little) and
+    a robust scale: the variance from the median absolute residual (in quantile bins of the
+    travel when ``a`` is learnt, so that up to half of a bin may be wrong), which cannot
+    collapse onto a few pairs that happen to fit (an EM mixture did). ``a`` only where the
+    travels differ enough to tell it from ``sigma_r`` (else kept).
+
+    Returns
+    -------
+    ratio, sigma_r, a, floor
+    """
     m = dist > 0
     if m.sum() < _MIN_PAIRS:
-        return ratio, sigma_r, a
+        return ratio, sigma_r, a, floor
     got, dist, travel = got[m], dist[m], np.asarray(travel, dtype=np.float64)[m]
-    span = max(float(got.max()), 1e-9)
-    outlier = 0.1
-    floor = (0.01 * step_m) ** 2
-    design = np.stack([np.ones_like(travel), travel * step_m], axis=1)
+    least = (MIN_RANGE * step_m) ** 2
     spread = learn_a and travel.max() > 4.0 * max(float(np.median(travel)), step_m)
     for _ in range(_EM_ROUNDS):
         var = sigma_r ** 2 + a ** 2 * travel * step_m
-        e = got - ratio * dist
-        inlier = (1.0 - outlier) * np.exp(-0.5 * e * e / var) / np.sqrt(2 * math.pi * var)
-        gamma = inlier / (inlier + outlier / span)
-        if gamma.sum() < 0.5 * _MIN_PAIRS:  # nothing fits the current model: keep it
-            break
-        outlier = float(np.clip(1.0 - gamma.mean(), 1e-3, 0.999))
-        wt = gamma / var
-        ratio = float(np.sum(wt * got * dist) / np.sum(wt * dist * dist))
-        e = got - ratio * dist
-        if spread:
-            theta = _nnls_step(e * e, design, np.zeros_like(e), var, gamma)
-            a = max(math.sqrt(theta[1]), MIN_TRANSLATION)
+        e = got - ratio * (dist - floor)
+        wt = 1.0 / (1.0 + e * e / (var * _CAUCHY ** 2)) / var
+        sw = float(np.sum(wt))
+        mean_d = float(np.sum(wt * dist)) / sw
+        var_d = float(np.sum(wt * (dist - mean_d) ** 2)) / sw
+        if learn_floor and var_d * ratio ** 2 > sigma_r ** 2:
+            # the line through the pairs: slope and intercept (weighted least squares)
+            mean_g = float(np.sum(wt * got)) / sw
+            slope = float(np.sum(wt * (dist - mean_d) * (got - mean_g))) / (var_d * sw)
+            if slope > 0:
+                ratio, floor = slope, mean_d - mean_g / slope
         else:
-            theta = _nnls_step(e * e, design[:, :1], a ** 2 * travel * step_m, var, gamma)
-        sigma_r = math.sqrt(max(float(theta[0]), floor))
-    return ratio, sigma_r, a
+            x = dist - floor
+            ratio = float(np.sum(wt * got * x) / max(float(np.sum(wt * x * x)), 1e-300))
+        e = got - ratio * (dist - floor)
+        if spread:
+            got_var = _binned_variance(e, travel, np.zeros_like(e), power=1)
+            if got_var is not None:
+                a = max(math.sqrt(got_var[1] / step_m), MIN_TRANSLATION)
+        # the scatter less the odometry's share where that share was learnt here; else all
+        # of it (a precision the reference cannot show is not claimed)
+        known = a ** 2 * travel * step_m if (spread or not subtract) else 0.0 * travel
+        known = 0.0 * travel if not subtract else a ** 2 * travel * step_m
+        sigma_r = math.sqrt(max((_MAD * float(np.median(np.abs(e)))) ** 2
+                                - float(np.median(known)), least))
+    return ratio, sigma_r, a, floor
 
 
 def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
@@ -286,9 +314,10 @@ def fit_noise(prior: NoiseModel, pairs: dict[str, np.ndarray]) -> NoiseModel:
     s0 = max(math.sqrt(theta[0]), _MIN_HEADING)
     c = math.sqrt(theta[1])
     m = pairs["ranged"] & (travel <= SHORT * prior.step_m * 1.001)
-    ratio, sigma_r, _ = fit_range(pairs["odo_m"][m], pairs["dist"][m], travel[m],
-                                  prior.step_m, prior.ratio, prior.sigma_r, prior.a)
+    ratio, sigma_r, _, _ = fit_range(pairs["odo_m"][m], pairs["dist"][m], travel[m],
+                                     prior.step_m, prior.ratio, prior.sigma_r, prior.a,
+                                     floor=prior.floor)
     span = float(pairs["odo_m"][m].max()) if m.any() else prior.span
     return NoiseModel(q=q, s0=s0, c=c, w=w, bias=bias, ratio=ratio, sigma_r=sigma_r,
                       step_m=prior.step_m, outlier=outlier, span=max(span, prior.step_m),
-                      a=prior.a)
+                      a=prior.a, floor=prior.floor)

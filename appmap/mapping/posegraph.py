@@ -262,7 +262,7 @@ class PoseGraph:
         with np.errstate(invalid="ignore"):
             agree_h = np.where(same, e_h ** 2 <= GATE * (h_var + drift), True)
             length = np.where(same, data["odo_m"], sep)
-            e_r = length - nm.ratio * data["dist"]
+            e_r = length - nm.range_m(data["dist"])
             agree_r = np.where(same, e_r ** 2 <= GATE * (r_var + 2.0 * pos), True)
             agree = agree_h & np.where(data["ranged"], agree_r, True)
             # verified: a wrong match (its heading uniform on the circle, its distance over
@@ -288,7 +288,7 @@ class PoseGraph:
             e = _wrap(self._pose[t, 2] - self._pose[i, 2] - self._phi[k] + d @ nm.w)
             cost += _cauchy(e * e / nm.heading_var(math.hypot(*d)))
         if self._range_on[k]:
-            e = math.hypot(*d) - nm.ratio * self._dist[k]
+            e = math.hypot(*d) - float(nm.range_m(self._dist[k]))
             cost += _cauchy(e * e / nm.sigma_r ** 2)
         return float(cost)
 
@@ -338,7 +338,7 @@ class PoseGraph:
                 graph.add(gtsam.BetweenFactorPose2(
                     i, t, gtsam.Pose2(0.0, 0.0, float(self._phi[k] - d @ nm.w)), model))
             if ranged[k]:
-                graph.add(gtsam.RangeFactorPose2(i, t, float(nm.ratio * self._dist[k]),
+                graph.add(gtsam.RangeFactorPose2(i, t, float(nm.range_m(self._dist[k])),
                                                  range_model))
         return graph
 
@@ -369,7 +369,7 @@ class PoseGraph:
         sep = np.hypot(d[:, 0], d[:, 1])
         e_h = np.abs(_wrap(poses[t, 2] - poses[j, 2] - self._phi[: self._m] + d @ nm.w))
         e_h = e_h / np.sqrt(nm.heading_var(sep))
-        e_r = np.abs(sep - nm.ratio * self._dist[: self._m]) / nm.sigma_r
+        e_r = np.abs(sep - nm.range_m(self._dist[: self._m])) / nm.sigma_r
         return np.maximum(np.where(heading, e_h, 0.0), np.where(ranged, e_r, 0.0))
 
     def _fit_bias(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray,
@@ -496,7 +496,7 @@ class PoseGraph:
             scale_h = max(1.0, 1.4826 * float(np.median(np.abs(z / np.sqrt(
                 nm.heading_var(sep[heading]))))))
         if ranged.sum() >= 2 * _MIN_GROUP:
-            z = (sep - nm.ratio * self._dist[: self._m])[ranged] / nm.sigma_r
+            z = (sep - nm.range_m(self._dist[: self._m]))[ranged] / nm.sigma_r
             scale_r = max(1.0, 1.4826 * float(np.median(np.abs(z))))
         grown = scale_h > 1.05 or scale_r > 1.05
         if grown:
@@ -517,13 +517,15 @@ class PoseGraph:
         got = np.hypot(d[:, 0], d[:, 1])
         keep = data["same"] & ~self._rejected[idx] & data["ranged"]
         nm = self.noise
-        _, _, a = fit_range(got[keep], data["dist"][keep], data["travel"][keep], nm.step_m,
-                            nm.ratio, nm.sigma_r, nm.a)
+        _, _, a, _ = fit_range(got[keep], data["dist"][keep], data["travel"][keep], nm.step_m,
+                               nm.ratio, nm.sigma_r, nm.a, floor=nm.floor)
         revisit = keep & (data["travel"] >= REVISIT * got)
-        ratio, sigma_r, _ = fit_range(got[revisit], data["dist"][revisit],
-                                      data["travel"][revisit], nm.step_m, nm.ratio,
-                                      nm.sigma_r, a, learn_a=False)
-        self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r, "a": a})
+        ratio, sigma_r, _, floor = fit_range(got[revisit], data["dist"][revisit],
+                                             data["travel"][revisit], nm.step_m, nm.ratio,
+                                             nm.sigma_r, a, learn_a=False, floor=nm.floor,
+                                             learn_floor=True, subtract=False)
+        self.noise = NoiseModel(**{**_fields(nm), "ratio": ratio, "sigma_r": sigma_r, "a": a,
+                                   "floor": floor})
 
     def _final_check(self, poses, heading, ranged, cost):
         """Keep the closures only as far as the solution stays within the odometry's noise
