@@ -218,9 +218,9 @@ def test_a_range_fit_that_nothing_fits_keeps_the_model():
     """Distances far beyond the model (every pair a wrong match): the fit keeps the model it
     had instead of dividing by nothing."""
     got = np.linspace(50.0, 60.0, 40)
-    ratio, sigma_r, a = fit_range(got, np.full(40, 1.0), np.full(40, 0.1), 0.1, 0.1, 0.01,
-                                  0.03)
-    assert (ratio, sigma_r, a) == (0.1, 0.01, 0.03)
+    ratio, sigma_r, a, floor = fit_range(got, np.full(40, 1.0), np.full(40, 0.1), 0.1, 0.1,
+                                         0.01, 0.03, learn_floor=True)
+    assert (ratio, sigma_r, a, floor) == (0.1, 0.01, 0.03, 0.0)
 
 
 def test_closures_the_headings_cannot_verify_leave_dead_reckoning():

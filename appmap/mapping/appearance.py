@@ -5,8 +5,9 @@ or two; the first seed's Fig. 4), so, as in Isomap, only each node's closest loo
 how far apart they are and longer distances are measured along chains of short ones.
 
 - :class:`NeighbourIndex` keeps each node's ``max_k`` nearest nodes in descriptor space up to
-  date as nodes come (one matrix-vector product per insertion, plus the earlier nodes that now
-  count the new one among theirs).
+  date as nodes come (one search of the localizer's descriptor store per insertion, exact
+  while the map is small, in its PCA index beyond; the earlier nodes that now count the new
+  one among theirs are updated too).
 - :func:`neighbour_graph` picks the neighbourhood from the data: the smallest ``k`` (at least
   ``min_k``) whose symmetric k-nearest-neighbour graph is connected, rather than a fixed ``k``
   (four neighbours suit a grid, where they are the four grid neighbours, and cut a route into
@@ -32,12 +33,14 @@ from scipy.linalg import eigh
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.sparse.linalg import cg
 
+from appmap.localize import DescriptorStore
 from appmap.mapping.landmarks import farthest_landmarks, landmark_mds
 from appmap.mapping.seed import grow
 
 __all__ = ["EXACT_LIMIT", "LANDMARKS", "NeighbourIndex", "isomap_layout", "neighbour_graph",
            "refine_layout"]
 
+INDEX_FROM = 1024  #: the descriptor store's PCA index from this many nodes on (exact below)
 REFINE_ROUNDS = 10  #: stress-majorisation rounds of :func:`refine_layout` (see there)
 EXACT_LIMIT = 1500  #: up to this many nodes the layout is Isomap exactly (all shortest paths)
 LANDMARKS = 64  #: landmarks of the landmark-MDS layout beyond EXACT_LIMIT
@@ -46,24 +49,42 @@ LANDMARKS = 64  #: landmarks of the landmark-MDS layout beyond EXACT_LIMIT
 class NeighbourIndex:
     """Descriptors and each node's ``size`` nearest other nodes, kept up to date.
 
+    The descriptors live in the localizer's :class:`~appmap.localize.DescriptorStore`, whose
+    nearest-neighbour search scans the table exactly while it is small and, from
+    ``DescriptorStore.index_from`` rows on, ranks the rows in a PCA projection and re-ranks
+    the best candidates with the full descriptors (the store's own index, not another one):
+    an insertion then costs a scan in the projection's few dimensions instead of the
+    descriptor's, so that it stays about flat up to maps of some ten thousand nodes.
+
+    A new node also enters the lists of the earlier nodes that now count it among their
+    nearest. Those are looked for among its own ``REVERSE`` times ``size`` nearest (a node
+    whose nearest include the new one is, but where the density of the frames jumps, among
+    the new one's nearest too), so that no insertion scans the whole table twice.
+
     Parameters
     ----------
     size : int
         Neighbours kept per node.
     """
 
+    REVERSE = 4  #: the earlier nodes checked for the new one: its REVERSE * size nearest
+
     def __init__(self, size: int) -> None:
         self.size = int(size)
-        self.n = 0
-        self._desc = np.zeros((0, 0), np.float32)
-        self._sq = np.zeros(0, np.float32)
+        self._store: DescriptorStore | None = None
         self._ids = np.zeros((0, self.size), np.int64)  # nearest first, -1: none
         self._dist = np.zeros((0, self.size))  # inf: none
 
     @property
+    def n(self) -> int:
+        return 0 if self._store is None else self._store.size
+
+    @property
     def descriptors(self) -> np.ndarray:
         """(n, d) float32 view."""
-        return self._desc[: self.n]
+        if self._store is None:
+            return np.zeros((0, 0), np.float32)
+        return self._store.position
 
     def neighbours(self, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(n, k) ids (-1: none) and descriptor distances (inf: none), nearest first."""
@@ -74,43 +95,36 @@ class NeighbourIndex:
         """Insert a descriptor; returns its nearest earlier nodes and their distances (at
         most ``size``, nearest first)."""
         q = np.asarray(descriptor, dtype=np.float32).reshape(-1)
-        if self.n == 0:
-            self._desc = np.zeros((0, q.shape[0]), np.float32)
-        if q.shape[0] != self._desc.shape[1]:
+        if self._store is None:
+            self._store = DescriptorStore(q.shape[0], (), np.uint8, index_from=INDEX_FROM)
+        store = self._store
+        if q.shape[0] != store.position.shape[1]:
             raise ValueError(f"descriptor has {q.shape[0]} values, the map's have "
-                             f"{self._desc.shape[1]}")
+                             f"{store.position.shape[1]}")
         if not np.all(np.isfinite(q)):
             raise ValueError("descriptor has non-finite values")
-        t = self.n
-        for name in ("_desc", "_sq", "_ids", "_dist"):
+        t = store.size
+        # the nearest earlier nodes (exact distances of the candidates, nearest first)
+        cand, _ = store.nearest(q, self.REVERSE * self.size)
+        diff = store.position[cand] - q
+        cand_d = np.sqrt(np.einsum("ij,ij->i", diff, diff, dtype=np.float64))
+        order = np.argsort(cand_d, kind="stable")
+        cand, cand_d = cand[order].astype(np.int64), cand_d[order]
+        store.add(q, 0, 0)
+        for name in ("_ids", "_dist"):
             setattr(self, name, grow(getattr(self, name), t + 1))
-        q64 = q.astype(np.float64)
-        self._desc[t] = q
-        self._sq[t] = float(q64 @ q64)
         self._ids[t] = -1
         self._dist[t] = math.inf
-        self.n = t + 1
-        if t == 0:
-            return np.zeros(0, np.int64), np.zeros(0)
-        approx = self._sq[:t] - 2.0 * (self._desc[:t] @ q)  # squared distance less |q|^2
-        count = min(t, self.size + 8)
-        cand = np.argpartition(approx, count - 1)[:count] if count < t else np.arange(t)
-        exact = np.linalg.norm(self._desc[cand].astype(np.float64) - q64, axis=1)
-        order = np.argsort(exact, kind="stable")[: self.size]
-        near, near_d = cand[order].astype(np.int64), exact[order]
+        near, near_d = cand[: self.size], cand_d[: self.size]
         self._ids[t, : near.shape[0]] = near
         self._dist[t, : near.shape[0]] = near_d
-        # earlier nodes that now count t among their nearest (float32 error far below 10 %)
-        kth = self._dist[:t, -1]
-        rev = np.flatnonzero(approx + float(q64 @ q64) <= 1.1 * kth * kth)
-        if rev.size:
-            d = np.linalg.norm(self._desc[rev].astype(np.float64) - q64, axis=1)
-            ok = d < kth[rev]
-            for j, dj in zip(rev[ok], d[ok]):
-                at = int(np.searchsorted(self._dist[j], dj, side="right"))
-                self._dist[j, at + 1:] = self._dist[j, at:-1].copy()
-                self._ids[j, at + 1:] = self._ids[j, at:-1].copy()
-                self._dist[j, at], self._ids[j, at] = dj, t
+        # earlier nodes that now count t among their nearest
+        closer = cand_d < self._dist[cand, -1]
+        for j, dj in zip(cand[closer].tolist(), cand_d[closer].tolist()):
+            at = int(np.searchsorted(self._dist[j], dj, side="right"))
+            self._dist[j, at + 1:] = self._dist[j, at:-1].copy()
+            self._ids[j, at + 1:] = self._ids[j, at:-1].copy()
+            self._dist[j, at], self._ids[j, at] = dj, t
         return near, near_d
 
 

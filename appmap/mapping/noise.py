@@ -193,7 +193,9 @@ def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: flo
     a robust scale: the variance from the median absolute residual (in quantile bins of the
     travel when ``a`` is learnt, so that up to half of a bin may be wrong), which cannot
     collapse onto a few pairs that happen to fit (an EM mixture did). ``a`` only where the
-    travels differ enough to tell it from ``sigma_r`` (else kept).
+    travels differ enough to tell it from ``sigma_r`` (else kept). With ``subtract`` the
+    odometry's share ``a^2 L step`` is taken off the scatter; without, the range claims the
+    whole scatter.
 
     Returns
     -------
@@ -208,7 +210,10 @@ def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: flo
     for _ in range(_EM_ROUNDS):
         var = sigma_r ** 2 + a ** 2 * travel * step_m
         e = got - ratio * (dist - floor)
-        wt = 1.0 / (1.0 + e * e / (var * _CAUCHY ** 2)) / var
+        weight = 1.0 / (1.0 + e * e / (var * _CAUCHY ** 2))
+        if weight.sum() < 0.5 * _MIN_PAIRS:  # nothing fits the current model: keep it
+            break
+        wt = weight / var
         sw = float(np.sum(wt))
         mean_d = float(np.sum(wt * dist)) / sw
         var_d = float(np.sum(wt * (dist - mean_d) ** 2)) / sw
@@ -226,10 +231,9 @@ def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: flo
             got_var = _binned_variance(e, travel, np.zeros_like(e), power=1)
             if got_var is not None:
                 a = max(math.sqrt(got_var[1] / step_m), MIN_TRANSLATION)
-        # the scatter less the odometry's share where that share was learnt here; else all
-        # of it (a precision the reference cannot show is not claimed)
-        known = a ** 2 * travel * step_m if (spread or not subtract) else 0.0 * travel
-        known = 0.0 * travel if not subtract else a ** 2 * travel * step_m
+        # the scatter less the odometry's share (``subtract``); else all of it, where the
+        # reference is the odometry over a revisit (a precision it cannot show is not claimed)
+        known = a ** 2 * travel * step_m if subtract else np.zeros_like(travel)
         sigma_r = math.sqrt(max((_MAD * float(np.median(np.abs(e)))) ** 2
                                 - float(np.median(known)), least))
     return ratio, sigma_r, a, floor

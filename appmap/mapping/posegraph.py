@@ -196,7 +196,7 @@ class PoseGraph:
             return edges
         if self.noise is None:
             self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
-        taken = 0
+        taken, added = 0, []
         for j, dj in zip(np.asarray(near).tolist(), np.asarray(near_d).tolist()):
             if taken >= self.params.closures:
                 break
@@ -206,18 +206,23 @@ class PoseGraph:
             phi = heading_to(j)
             if phi is None or not math.isfinite(phi):
                 continue
-            k = self._add_pair(int(j), t, float(phi), float(dj))
-            heading, ranged = self._decide(np.array([k]))
-            if heading[0] or ranged[0]:
-                edges.append((int(j), t))
-                self._heading_on[k], self._range_on[k] = heading[0], ranged[0]
-                self.cost += self._pair_cost(k)
+            added.append(self._add_pair(int(j), t, float(phi), float(dj)))
+        if added:
+            idx = np.asarray(added)
+            heading, ranged = self._decide(idx)
+            for k, h, r in zip(added, heading.tolist(), ranged.tolist()):
+                if h or r:
+                    edges.append((int(self._pj[k]), t))
+                    self._heading_on[k], self._range_on[k] = h, r
+                    self.cost += self._pair_cost(k)
         return edges
 
     def _add_pair(self, j: int, t: int, phi: float, dist: float) -> int:
         k = self._m
-        for name in ("_pj", "_pt", "_phi", "_dist", "_rejected", "_heading_on", "_range_on"):
-            setattr(self, name, grow(getattr(self, name), k + 1))
+        if k >= self._pj.shape[0]:
+            for name in ("_pj", "_pt", "_phi", "_dist", "_rejected", "_heading_on",
+                         "_range_on"):
+                setattr(self, name, grow(getattr(self, name), k + 1))
         self._pj[k], self._pt[k], self._phi[k], self._dist[k] = j, t, phi, dist
         self._rejected[k] = self._heading_on[k] = self._range_on[k] = False
         self._m = k + 1

@@ -33,18 +33,23 @@ _SCALE_WINDOW = 256  # insertions the running median looks at
 class RunningMedian:
     """The median of the last ``size`` values of a stream."""
 
-    __slots__ = ("count", "values")
+    __slots__ = ("_median", "count", "values")
 
     def __init__(self, size: int = _SCALE_WINDOW) -> None:
         self.values = np.zeros(size)
         self.count = 0
+        self._median: float | None = None
 
     def push(self, value: float) -> None:
         self.values[self.count % self.values.shape[0]] = value
         self.count += 1
+        self._median = None
 
     def median(self) -> float:
-        return float(np.median(self.values[: min(self.count, self.values.shape[0])]))
+        if self._median is None:  # once per push
+            self._median = float(np.median(self.values[: min(self.count,
+                                                              self.values.shape[0])]))
+        return self._median
 
     def scale(self) -> float | None:
         """The median once ``_MIN_SCALE_SAMPLES`` values came and it is > 0, else None."""

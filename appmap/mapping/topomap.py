@@ -72,6 +72,7 @@ class TopologicalMap:
         self._order_pairs: list[tuple[int, int]] = []  # consecutive frames of one drive
         self._order_d: list[float] = []  # and their descriptor distances
         self._period = RunningMedian()
+        self._scale = 1.0  # the nearest-neighbour distances' median at the latest pass
         self._last_orientation: np.ndarray | None = None
         self._since_global = 0
         self._folded = False
@@ -291,9 +292,16 @@ class TopologicalMap:
         return float(self._stress)
 
     def _nn_scale(self) -> float:
+        """The typical nearest-neighbour distance (the median over the nodes), measured at
+        each global pass (between passes the latest; before the first, at every insertion)."""
+        if len(self) <= GLOBAL_PERIOD:
+            self._measure_scale()
+        return self._scale
+
+    def _measure_scale(self) -> None:
         d = self._index.neighbours(1)[1][:, 0]
         d = d[np.isfinite(d)]
-        return float(np.median(d)) if d.size and np.median(d) > 0 else 1.0
+        self._scale = float(np.median(d)) if d.size and np.median(d) > 0 else 1.0
 
     def _edge_codes(self) -> np.ndarray:
         return _codes(np.asarray(self.edges))
@@ -317,6 +325,7 @@ class TopologicalMap:
             self._xy[:n] = layout
             coo = graph.tocoo()
             self._edges = np.unique((coo.row.astype(np.int64) << 32) | coo.col.astype(np.int64))
+            self._measure_scale()
             self._stress = _stress(self._xy[:n], coo.row, coo.col, coo.data, self._nn_scale())
             self._pending = []
             steps = 1
