@@ -33,7 +33,7 @@ from scipy.linalg import eigh
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.sparse.linalg import cg
 
-from appmap.localize import DescriptorStore
+from appmap.localize.store import DescriptorStore
 from appmap.mapping.landmarks import farthest_landmarks, landmark_mds
 from appmap.mapping.seed import grow
 
@@ -49,7 +49,7 @@ LANDMARKS = 64  #: landmarks of the landmark-MDS layout beyond EXACT_LIMIT
 class NeighbourIndex:
     """Descriptors and each node's ``size`` nearest other nodes, kept up to date.
 
-    The descriptors live in the localizer's :class:`~appmap.localize.DescriptorStore`, whose
+    The descriptors live in the localizer's :class:`~appmap.localize.store.DescriptorStore`, whose
     nearest-neighbour search scans the table exactly while it is small and, from
     ``DescriptorStore.index_from`` rows on, ranks the rows in a PCA projection and re-ranks
     the best candidates with the full descriptors (the store's own index, not another one):

@@ -3,9 +3,8 @@ homomorphic-filtered panoramas, drifting wheel odometry, ground truth.
 
 Goals (issue 14): with odometry, Procrustes disparity <= 0.005 and 4-neighbour preservation
 >= 0.95 on simulator grids, never worse than dead reckoning; appearance only, at least as
-good as Isomap on the same descriptor distances. Reached on hall, the random walk and
-kitchen (where the map keeps dead reckoning); not on office, whose closures cannot be
-verified (marked as an expected failure below; docs/mapping.md).
+good as Isomap on the same descriptor distances. Reached on hall, office, the random walk
+and kitchen (where the map keeps dead reckoning; docs/mapping.md).
 """
 
 from __future__ import annotations
@@ -42,18 +41,13 @@ def hall_log(tmp_path_factory) -> Path:
     return path
 
 
-@pytest.mark.parametrize("log_name", [
-    pytest.param("office", marks=pytest.mark.xfail(strict=True, reason=(
-        "office's 0.5 m grid: no closure can be verified (the nearest-looking frames are two "
-        "steps apart in median, their headings 7-45 deg off), so the map keeps dead "
-        "reckoning, 0.0084 (docs/mapping.md); the former map's 0.0013 came from fitting the "
-        "simulator's own drift model"))),
-    "hall"])
+@pytest.mark.parametrize("log_name", ["office", "hall"])
 def test_map_with_odometry_beats_dead_reckoning(log_name, hall_log):
     log = OFFICE if log_name == "office" else hall_log
     quality, truth, step, summary = _quality(log, True)
-    # measured: hall 0.0006 / 1.000 (dead reckoning 0.0022); office 0.0084 / 1.000 (dead
-    # reckoning itself)
+    # measured: hall 0.0008 / 1.000 (dead reckoning 0.0022); office 0.0005 / 1.000 (dead
+    # reckoning 0.0084: its closures are verified by their ranges, the calibration's floor
+    # learnt, while their headings, two steps apart, are not)
     assert quality.disparity <= 0.005
     assert quality.neighbours >= 0.95
     assert quality.scale == pytest.approx(1.0, abs=0.1)  # metres, from the odometry
@@ -61,20 +55,17 @@ def test_map_with_odometry_beats_dead_reckoning(log_name, hall_log):
 
 
 def test_dead_reckoning_is_what_the_map_improves_on(hall_log):
-    """Where closures can be verified (hall) the map is better than the odometry; where none
-    can (office, see above) it is the odometry: never worse."""
+    """Where closures can be verified (hall; office by their ranges) the map is better than
+    the odometry."""
     from appmap.log.replay import Replay
-    for log, floor, verified in ((OFFICE, 0.005, False), (hall_log, 0.0015, True)):
+    for log, floor in ((OFFICE, 0.005), (hall_log, 0.0015)):
         replay = Replay(log)
         odom = np.array([f.odom.xy for f in replay])
         truth = np.array([(f.truth.x, f.truth.y) for f in replay])
         dead = evaluate_map(odom, truth, step=typical_step(truth), allow_reflection=False)
         assert dead.disparity > floor  # the drift the map has to correct is there
         mapped, _, _, _ = _quality(log, True)
-        if verified:
-            assert mapped.disparity < dead.disparity
-        else:
-            assert mapped.disparity <= dead.disparity + 1e-9
+        assert mapped.disparity < dead.disparity
 
 
 def _mapped_and_dead_reckoning(log):
