@@ -35,7 +35,8 @@ from appmap.mapping import (
     build_batch,
 )
 from appmap.mapping.batch import PROJECT_RELAXATION
-from appmap.mapping.spring import SpringParams, detect_folds
+from appmap.mapping.folds import detect_folds
+from appmap.mapping.params import SpringParams
 
 __all__ = ["MappingResult", "MappingTask", "MethodResult", "prefix_sizes", "run_mapping_task"]
 
@@ -109,7 +110,7 @@ class MethodResult:
     rmse_m : float
         RMS error after the best similarity transform (reflection allowed), metres.
     folded : bool
-        :func:`appmap.mapping.spring.detect_folds` verdict: a false minimum.
+        :func:`appmap.mapping.folds.detect_folds` verdict: a false minimum.
     fold_fraction : float
         Share of particles it found inconsistent.
     sizes : tuple of int

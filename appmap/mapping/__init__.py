@@ -5,6 +5,7 @@ Modules, one concept each:
 
 - :mod:`~appmap.mapping.params` -- the settings, in nested frozen sections;
 - :mod:`~appmap.mapping.spring` -- the mass-spring-damper physics of the first seed (eqs. 4-5);
+- :mod:`~appmap.mapping.folds` -- false minima (folds) of a relaxed layout;
 - :mod:`~appmap.mapping.seed` -- the first seed's incremental spring map as published;
 - :mod:`~appmap.mapping.batch` -- the first seed's batch map;
 - :mod:`~appmap.mapping.appearance` -- the appearance graph and the appearance-only layout;

@@ -8,8 +8,8 @@ from enum import Enum
 
 import numpy as np
 
-from appmap.mapping.params import SeedParams
-from appmap.mapping.spring import SpringParams, Springs, relax, stiffness
+from appmap.mapping.params import SeedParams, SpringParams
+from appmap.mapping.spring import Springs, relax, stiffness
 
 __all__ = ["PROJECT_RELAXATION", "InitLayout", "appearance_springs", "build_batch"]
 

@@ -4,17 +4,127 @@
 Everything else the map needs is learnt from the data as it comes (descriptor scales, the
 descriptor-distance-to-metres calibration, the noise of the heading the descriptor measures),
 so the map works in any descriptor's units.
+
+The first seed's spring relaxation (:mod:`appmap.mapping.spring`) takes its own record,
+:class:`SpringParams`, with the :class:`StiffnessLaw` of its springs; the seed's sections hold
+one per stage.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
+from enum import Enum
 from typing import Any
 
 from appmap.errors import ConfigError
-from appmap.mapping.spring import SpringParams, StiffnessLaw
 
-__all__ = ["METHODS", "AppearanceParams", "MapParams", "OdometryParams", "SeedParams"]
+__all__ = ["METHODS", "AppearanceParams", "MapParams", "OdometryParams", "SeedParams",
+           "SpringParams", "StiffnessLaw"]
+
+
+class StiffnessLaw(Enum):
+    """How a spring's stiffness follows the descriptor distance ``D`` it stands for.
+
+    The seed takes "elastic constants dependent on the Euclidean distance" without giving the
+    law; long springs should be weaker because the descriptor distance stops growing linearly
+    with the metric distance (its Fig. 4). With ``k0`` and a length ``scale``:
+
+    - ``INVERSE``: ``k = k0 * scale / (scale + D)`` (``k0`` at ``D = 0``, half at ``D = scale``)
+    - ``GAUSSIAN``: ``k = k0 * exp(-D**2 / (2 scale**2))``
+    - ``CONSTANT``: ``k = k0``
+    """
+
+    INVERSE = "inverse"
+    GAUSSIAN = "gaussian"
+    CONSTANT = "constant"
+
+
+@dataclass(frozen=True, slots=True)
+class SpringParams:
+    """Parameters of one relaxation.
+
+    Attributes
+    ----------
+    xi : float
+        Step constant of eq. 5, ``dT = xi * (1 - s / s_tot)`` (time units; masses are 1).
+    s_tot : int
+        Maximum number of steps.
+    damping : float
+        The paper's ``kappa``: damping on the relative velocity of a spring's ends.
+    drag : float
+        Damping on each particle's own velocity, ``-drag * v_i``. Not in the paper (0 there);
+        it damps the slow, long-wavelength modes that relative damping barely reaches.
+    law, k0, law_scale : StiffnessLaw, float, float
+        Stiffness law for springs made by :meth:`Springs.from_distances`.
+    threshold : float
+        :meth:`Springs.from_distances` keeps only distances below this.
+    speed_tol, force_tol : float
+        At rest when every particle's speed is below ``speed_tol * L`` and every force below
+        ``force_tol * k_med * L`` (``L`` the median rest length or offset, ``k_med`` the
+        median stiffness), so the test does not depend on the units of the layout.
+    limit_step : bool
+        Cap ``dT`` at the stability bound of :func:`stable_step` (not in the paper, which
+        tunes ``xi`` by hand; with it, a large ``xi`` is safe by construction).
+    step_safety : float
+        Fraction of the bound used when ``limit_step``.
+    growth : float
+        Divergence when the energy exceeds ``growth`` times the lowest energy seen so far
+        (damped motion never gains energy).
+    window : int
+        Steps between saved good states (where a recovery restarts).
+    backoff : float
+        Factor applied to ``xi`` on each recovery.
+    max_retries : int
+        Recoveries before giving up (then the last good state is returned).
+    """
+
+    xi: float = 0.1
+    s_tot: int = 1000
+    damping: float = 1.0
+    drag: float = 0.0
+    law: StiffnessLaw = StiffnessLaw.INVERSE
+    k0: float = 1.0
+    law_scale: float = 1.0
+    threshold: float = math.inf
+    speed_tol: float = 1e-4
+    force_tol: float = 1e-4
+    limit_step: bool = False
+    step_safety: float = 0.5
+    growth: float = 4.0
+    window: int = 20
+    backoff: float = 0.5
+    max_retries: int = 16
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "law", StiffnessLaw(self.law))
+        positive = {"xi": self.xi, "k0": self.k0, "law_scale": self.law_scale,
+                    "threshold": self.threshold, "speed_tol": self.speed_tol,
+                    "force_tol": self.force_tol, "step_safety": self.step_safety}
+        for name, value in positive.items():
+            if not value > 0:
+                raise ConfigError(f"spring parameter {name} must be > 0, got {value}")
+        if self.s_tot < 1:
+            raise ConfigError(f"spring parameter s_tot must be >= 1, got {self.s_tot}")
+        if self.damping < 0 or self.drag < 0:
+            raise ConfigError(f"damping and drag must be >= 0, got {self.damping}, {self.drag}")
+        if not self.growth > 1:
+            raise ConfigError(f"spring parameter growth must be > 1, got {self.growth}")
+        if not 0 < self.backoff < 1:
+            raise ConfigError(f"spring parameter backoff must be in (0, 1), got {self.backoff}")
+        if self.window < 1 or self.max_retries < 0:
+            raise ConfigError(f"window must be >= 1 and max_retries >= 0, got {self.window}, "
+                              f"{self.max_retries}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SpringParams:
+        """Build from plain values (``law`` by its name), refusing unknown keys."""
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown spring parameters {unknown}; known: {sorted(known)}")
+        return cls(**values)
+
 
 #: ``MapParams.method``: this project's map, or the first seed's incremental map as published.
 METHODS = ("project", "seed")

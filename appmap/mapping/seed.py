@@ -19,8 +19,9 @@ import math
 
 import numpy as np
 
-from appmap.mapping.params import SeedParams
-from appmap.mapping.spring import SpringParams, Springs, detect_folds, relax, stiffness
+from appmap.mapping.folds import detect_folds
+from appmap.mapping.params import SeedParams, SpringParams
+from appmap.mapping.spring import Springs, relax, stiffness
 from appmap.mapping.update import MapUpdate
 from appmap.records import readonly
 

@@ -30,45 +30,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
-from scipy import sparse
-from scipy.spatial import cKDTree
 
-from appmap.errors import ConfigError
+from appmap.mapping.params import SpringParams, StiffnessLaw
 from appmap.records import readonly
 
 __all__ = [
-    "FoldReport",
     "RelaxResult",
-    "SpringParams",
     "Springs",
-    "StiffnessLaw",
-    "detect_folds",
     "energy",
-    "fold_scores",
     "relax",
     "stable_step",
     "stiffness",
 ]
-
-
-class StiffnessLaw(Enum):
-    """How a spring's stiffness follows the descriptor distance ``D`` it stands for.
-
-    The seed takes "elastic constants dependent on the Euclidean distance" without giving the
-    law; long springs should be weaker because the descriptor distance stops growing linearly
-    with the metric distance (its Fig. 4). With ``k0`` and a length ``scale``:
-
-    - ``INVERSE``: ``k = k0 * scale / (scale + D)`` (``k0`` at ``D = 0``, half at ``D = scale``)
-    - ``GAUSSIAN``: ``k = k0 * exp(-D**2 / (2 scale**2))``
-    - ``CONSTANT``: ``k = k0``
-    """
-
-    INVERSE = "inverse"
-    GAUSSIAN = "gaussian"
-    CONSTANT = "constant"
 
 
 def stiffness(distance: np.ndarray, law: StiffnessLaw, k0: float = 1.0,
@@ -98,92 +73,6 @@ def stiffness(distance: np.ndarray, law: StiffnessLaw, k0: float = 1.0,
     if law is StiffnessLaw.GAUSSIAN:
         return k0 * np.exp(-0.5 * (d / scale) ** 2)
     return np.full(d.shape, float(k0))
-
-
-@dataclass(frozen=True, slots=True)
-class SpringParams:
-    """Parameters of one relaxation.
-
-    Attributes
-    ----------
-    xi : float
-        Step constant of eq. 5, ``dT = xi * (1 - s / s_tot)`` (time units; masses are 1).
-    s_tot : int
-        Maximum number of steps.
-    damping : float
-        The paper's ``kappa``: damping on the relative velocity of a spring's ends.
-    drag : float
-        Damping on each particle's own velocity, ``-drag * v_i``. Not in the paper (0 there);
-        it damps the slow, long-wavelength modes that relative damping barely reaches.
-    law, k0, law_scale : StiffnessLaw, float, float
-        Stiffness law for springs made by :meth:`Springs.from_distances`.
-    threshold : float
-        :meth:`Springs.from_distances` keeps only distances below this.
-    speed_tol, force_tol : float
-        At rest when every particle's speed is below ``speed_tol * L`` and every force below
-        ``force_tol * k_med * L`` (``L`` the median rest length or offset, ``k_med`` the
-        median stiffness), so the test does not depend on the units of the layout.
-    limit_step : bool
-        Cap ``dT`` at the stability bound of :func:`stable_step` (not in the paper, which
-        tunes ``xi`` by hand; with it, a large ``xi`` is safe by construction).
-    step_safety : float
-        Fraction of the bound used when ``limit_step``.
-    growth : float
-        Divergence when the energy exceeds ``growth`` times the lowest energy seen so far
-        (damped motion never gains energy).
-    window : int
-        Steps between saved good states (where a recovery restarts).
-    backoff : float
-        Factor applied to ``xi`` on each recovery.
-    max_retries : int
-        Recoveries before giving up (then the last good state is returned).
-    """
-
-    xi: float = 0.1
-    s_tot: int = 1000
-    damping: float = 1.0
-    drag: float = 0.0
-    law: StiffnessLaw = StiffnessLaw.INVERSE
-    k0: float = 1.0
-    law_scale: float = 1.0
-    threshold: float = math.inf
-    speed_tol: float = 1e-4
-    force_tol: float = 1e-4
-    limit_step: bool = False
-    step_safety: float = 0.5
-    growth: float = 4.0
-    window: int = 20
-    backoff: float = 0.5
-    max_retries: int = 16
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "law", StiffnessLaw(self.law))
-        positive = {"xi": self.xi, "k0": self.k0, "law_scale": self.law_scale,
-                    "threshold": self.threshold, "speed_tol": self.speed_tol,
-                    "force_tol": self.force_tol, "step_safety": self.step_safety}
-        for name, value in positive.items():
-            if not value > 0:
-                raise ConfigError(f"spring parameter {name} must be > 0, got {value}")
-        if self.s_tot < 1:
-            raise ConfigError(f"spring parameter s_tot must be >= 1, got {self.s_tot}")
-        if self.damping < 0 or self.drag < 0:
-            raise ConfigError(f"damping and drag must be >= 0, got {self.damping}, {self.drag}")
-        if not self.growth > 1:
-            raise ConfigError(f"spring parameter growth must be > 1, got {self.growth}")
-        if not 0 < self.backoff < 1:
-            raise ConfigError(f"spring parameter backoff must be in (0, 1), got {self.backoff}")
-        if self.window < 1 or self.max_retries < 0:
-            raise ConfigError(f"window must be >= 1 and max_retries >= 0, got {self.window}, "
-                              f"{self.max_retries}")
-
-    @classmethod
-    def from_dict(cls, values: dict) -> SpringParams:
-        """Build from plain values (``law`` by its name), refusing unknown keys."""
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"unknown spring parameters {unknown}; known: {sorted(known)}")
-        return cls(**values)
 
 
 def _index(values, name: str) -> np.ndarray:
@@ -354,7 +243,8 @@ class RelaxResult:
             object.__setattr__(self, name, readonly(getattr(self, name)))
 
 
-def _as_layout(positions, name: str = "positions") -> np.ndarray:
+def as_layout(positions, name: str = "positions") -> np.ndarray:
+    """A copy of ``positions`` as a contiguous (n, 2) float64 layout, checked finite."""
     pos = np.array(positions, dtype=np.float64, copy=True, order="C")
     if pos.ndim != 2 or pos.shape[1] != 2:
         raise ValueError(f"{name} must be (n, 2), got shape {pos.shape}")
@@ -363,7 +253,8 @@ def _as_layout(positions, name: str = "positions") -> np.ndarray:
     return pos
 
 
-def _check_ends(springs: Springs, n: int) -> None:
+def check_ends(springs: Springs, n: int) -> None:
+    """Raise ValueError when a spring ends beyond the ``n`` particles."""
     if len(springs) and max(springs.i.max(), springs.j.max()) >= n:
         raise ValueError(f"spring end {max(springs.i.max(), springs.j.max())} out of range for "
                          f"{n} particles")
@@ -489,11 +380,11 @@ def energy(positions: np.ndarray, velocities: np.ndarray | None, springs: Spring
     float
         ``sum |v|^2 / 2 + sum k |rho|^2 / 2``.
     """
-    pos = _as_layout(positions)
-    _check_ends(springs, pos.shape[0])
+    pos = as_layout(positions)
+    check_ends(springs, pos.shape[0])
     kinetic = 0.0
     if velocities is not None:
-        vel = _as_layout(velocities, "velocities")
+        vel = as_layout(velocities, "velocities")
         kinetic = 0.5 * float(np.sum(vel * vel))
     z = pos.view(np.complex128)[:, 0]
     _, potential = _System(springs, pos.shape[0], None, SpringParams()).forces(
@@ -572,13 +463,13 @@ def relax(positions: np.ndarray, springs: Springs, params: SpringParams = Spring
     from the last good state, saved every ``params.window`` steps, at rest and with ``xi``
     multiplied by ``params.backoff``.
     """
-    pos = _as_layout(positions)
+    pos = as_layout(positions)
     n = pos.shape[0]
-    _check_ends(springs, n)
+    check_ends(springs, n)
     fixed_mask = _fixed_mask(fixed, n)
     z = pos.view(np.complex128)[:, 0].copy()
     w = (np.zeros(n, np.complex128) if velocities is None
-         else _as_layout(velocities, "velocities").view(np.complex128)[:, 0].copy())
+         else as_layout(velocities, "velocities").view(np.complex128)[:, 0].copy())
     free = None
     if fixed_mask.any():
         free = (~fixed_mask).astype(np.float64)
@@ -647,124 +538,3 @@ def relax(positions: np.ndarray, springs: Springs, params: SpringParams = Spring
                        energy=np.asarray(energies, dtype=np.float64), converged=bool(converged),
                        diverged=diverged, recovered=diverged and not gave_up, retries=retries,
                        xi=float(xi))
-
-
-# -- false minima ----------------------------------------------------------------------------
-
-@dataclass(frozen=True, slots=True)
-class FoldReport:
-    """Verdict of :func:`detect_folds`.
-
-    Attributes
-    ----------
-    scores : (n,) float64
-        Neighbourhood consistency per particle in [0, 1] (see :func:`fold_scores`).
-    folded_nodes : (n,) bool
-        Particles whose score is below the node threshold.
-    folded : bool
-        The layout holds a fold: the share of ``folded_nodes`` exceeds the allowed fraction.
-    fraction : float
-        Share of particles flagged.
-    """
-
-    scores: np.ndarray = field(repr=False)
-    folded_nodes: np.ndarray = field(repr=False)
-    folded: bool
-    fraction: float
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "scores", readonly(self.scores))
-        object.__setattr__(self, "folded_nodes", readonly(self.folded_nodes))
-
-
-def _adjacency(springs: Springs, n: int) -> sparse.csr_matrix:
-    rows = np.concatenate([springs.i, springs.j])
-    cols = np.concatenate([springs.j, springs.i])
-    adj = sparse.csr_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(n, n))
-    adj.data[:] = 1.0  # duplicates summed above; an edge counts once
-    return adj
-
-
-def fold_scores(positions: np.ndarray, springs: Springs, hops: int = 2) -> np.ndarray:
-    """Neighbourhood consistency of a relaxed layout, per particle.
-
-    A particle with ``m`` distinct spring neighbours scores the share of its ``m`` nearest
-    particles in the layout that are within two spring hops of it. Where the layout is
-    faithful, what lies next to a particle is tied to it directly or through a common
-    neighbour, even when noise shuffles the order of its nearest neighbours; where the map
-    folds over itself (the seed's "false minimum", its Fig. 5), particles from a distant part
-    of the graph come to lie next to it and the score drops towards 0.5 or below. Particles
-    with no spring score 1.
-
-    Parameters
-    ----------
-    positions : (n, 2) float
-    springs : Springs
-    hops : int
-        Spring hops that count as close (2; 3 suits a sparse graph such as an odometry chain
-        with one loop closure per node, where a node's neighbour in the next pass is often
-        three hops away).
-
-    Returns
-    -------
-    (n,) float64 in [0, 1]
-    """
-    pos = _as_layout(positions)
-    n = pos.shape[0]
-    _check_ends(springs, n)
-    scores = np.ones(n)
-    if n < 2 or len(springs) == 0:
-        return scores
-    adj = _adjacency(springs, n)
-    degree = np.diff(adj.indptr)
-    kmax = int(min(degree.max(), n - 1))
-    _, near = cKDTree(pos).query(pos, k=kmax + 1)
-    near = np.asarray(near).reshape(n, kmax + 1)
-    # drop each particle itself (coincident particles may come first in any order)
-    rows = np.arange(n)
-    not_self = near != rows[:, None]
-    rank = np.cumsum(not_self, axis=1)
-    keep = not_self & (rank <= degree[:, None])
-    us = np.broadcast_to(rows[:, None], near.shape)[keep]
-    vs = near[keep]
-    reach, power = adj.copy(), adj
-    for _ in range(max(1, hops) - 1):
-        power = (power @ adj).tocsr()
-        reach = reach + power
-    reach = reach.tocsr()
-    close = np.asarray(reach[us, vs]).reshape(-1) > 0
-    counted = np.bincount(us, minlength=n)
-    hits = np.bincount(us, close.astype(np.float64), minlength=n)
-    has = counted > 0
-    scores[has] = hits[has] / counted[has]
-    return scores
-
-
-def detect_folds(positions: np.ndarray, springs: Springs, node_threshold: float = 0.6,
-                 max_fraction: float = 0.1, hops: int = 2) -> FoldReport:
-    """Flag false minima (folds) in a relaxed layout.
-
-    Parameters
-    ----------
-    positions : (n, 2) float
-    springs : Springs
-    node_threshold : float
-        A particle is inconsistent when fewer than this share of its nearest layout
-        neighbours are within two spring hops (default 0.6: where two sheets of the map lie on
-        top of each other, about half of a particle's layout neighbours come from the other
-        sheet, so its score is near 0.5).
-    max_fraction : float
-        The layout is folded when more than this share of particles is inconsistent (default
-        0.1; a faithful layout of noisy springs has a few inconsistent border particles).
-    hops : int
-        See :func:`fold_scores`.
-
-    Returns
-    -------
-    FoldReport
-    """
-    scores = fold_scores(positions, springs, hops)
-    flagged = scores < node_threshold
-    fraction = float(flagged.mean()) if flagged.size else 0.0
-    return FoldReport(scores=scores, folded_nodes=flagged, folded=fraction > max_fraction,
-                      fraction=fraction)

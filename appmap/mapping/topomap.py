@@ -31,10 +31,11 @@ from appmap.mapping.appearance import (
     neighbour_graph,
     refine_layout,
 )
+from appmap.mapping.folds import detect_folds
 from appmap.mapping.params import MapParams
 from appmap.mapping.posegraph import PoseGraph
 from appmap.mapping.seed import RunningMedian, SeedMap
-from appmap.mapping.spring import Springs, detect_folds
+from appmap.mapping.spring import Springs
 from appmap.mapping.update import MapUpdate
 from appmap.records import readonly
 

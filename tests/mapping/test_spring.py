@@ -8,13 +8,11 @@ from scipy.spatial import procrustes
 from scipy.spatial.distance import pdist, squareform
 
 from appmap.errors import ConfigError
+from appmap.mapping.folds import detect_folds, fold_scores
+from appmap.mapping.params import SpringParams, StiffnessLaw
 from appmap.mapping.spring import (
-    SpringParams,
     Springs,
-    StiffnessLaw,
-    detect_folds,
     energy,
-    fold_scores,
     relax,
     stable_step,
     stiffness,
