@@ -217,13 +217,17 @@ def fit_range(got: np.ndarray, dist: np.ndarray, travel: np.ndarray, step_m: flo
         sw = float(np.sum(wt))
         mean_d = float(np.sum(wt * dist)) / sw
         var_d = float(np.sum(wt * (dist - mean_d) ** 2)) / sw
+        fitted = False
         if learn_floor and var_d * ratio ** 2 > sigma_r ** 2:
-            # the line through the pairs: slope and intercept (weighted least squares)
+            # the line through the pairs: slope and intercept (weighted least squares); a
+            # floor below 0 (a place farther from itself than 0 m) is no floor: then 0
             mean_g = float(np.sum(wt * got)) / sw
             slope = float(np.sum(wt * (dist - mean_d) * (got - mean_g))) / (var_d * sw)
-            if slope > 0:
-                ratio, floor = slope, mean_d - mean_g / slope
-        else:
+            if slope > 0 and mean_d - mean_g / slope >= 0:
+                ratio, floor, fitted = slope, mean_d - mean_g / slope, True
+            else:
+                floor = 0.0
+        if not fitted:
             x = dist - floor
             ratio = float(np.sum(wt * got * x) / max(float(np.sum(wt * x * x)), 1e-300))
         e = got - ratio * (dist - floor)
