@@ -209,6 +209,27 @@ def test_a_range_fit_that_nothing_fits_keeps_the_model():
     assert (ratio, sigma_r, a, floor) == (0.1, 0.01, 0.03, 0.0)
 
 
+def test_the_range_calibration_learns_the_floor_and_never_a_negative_one():
+    """Metres = ratio (D - floor): a descriptor distance with a floor (two frames at one
+    place are apart in descriptor space) and 5 % wrong matches gives back its line; a line
+    whose intercept would put a place away from itself (a negative floor) is fitted through
+    0 instead."""
+    rng = np.random.default_rng(3)
+    metres = rng.uniform(0.0, 0.3, 200)
+    dist = 0.05 + metres / 2.0 + rng.normal(0.0, 0.002, 200)
+    got = metres.copy()
+    got[:10] = rng.uniform(0.0, 0.3, 10)  # wrong matches
+    ratio, _, _, floor = fit_range(got, dist, np.full(200, 3.0), 0.1, 1.0, 0.05, 0.03,
+                                   learn_a=False, learn_floor=True)
+    assert ratio == pytest.approx(2.0, rel=0.03)
+    assert floor == pytest.approx(0.05, abs=0.005)
+    # the same pairs with the distance shifted down: the intercept is negative
+    ratio, _, _, floor = fit_range(got, dist - 0.08, np.full(200, 3.0), 0.1, 1.0, 0.05, 0.03,
+                                   learn_a=False, learn_floor=True)
+    assert floor == 0.0
+    assert ratio > 0
+
+
 def test_closures_the_headings_cannot_verify_leave_dead_reckoning():
     """A descriptor that aliases (every match but the previous frame measures a random
     heading): no closure can be verified, the map is the odometry as it is."""
