@@ -29,12 +29,9 @@ least when the query stands away from the node.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import scipy.fft
 
-from appmap.descriptors import maximise_trig_poly
 
 __all__ = ["SpectralVerifier", "HARMONICS", "HEADING_HARMONICS", "SHORTLIST"]
 
@@ -44,8 +41,16 @@ HARMONICS = 64
 HEADING_HARMONICS = 16
 #: Candidates of the descriptor search that are verified.
 SHORTLIST = 50
-#: Points of the coarse search of the best rotation (0.7 degrees apart).
-_GRID = 512
+#: Points of the coarse search of the best rotation (1.4 degrees apart; Newton steps refine).
+_GRID = 256
+
+
+def _rotations(theta: np.ndarray, harmonics: int) -> np.ndarray:
+    """(m,) angles -> (m, harmonics) ``exp(-i k theta)`` for k = 1 .. harmonics, as running
+    products of ``exp(-i theta)`` (a complex exponential per element costs several times
+    more; the products drift by ~1e-15)."""
+    step = np.exp(-1j * np.asarray(theta, dtype=np.float64))
+    return np.cumprod(np.broadcast_to(step[:, None], (len(step), harmonics)), axis=1)
 
 
 class SpectralVerifier:
@@ -86,10 +91,10 @@ class SpectralVerifier:
     def cross(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """(harmonics - 1, rows) query record, (m, harmonics - 1, rows) records ->
         (m, harmonics - 1) cross-spectra ``sum_rows q conj(r)``."""
-        q = np.asarray(query, dtype=np.complex64)
-        # per harmonic h: conj(r[:, h, :]) @ q[h, :], as one batched product over harmonics
-        c = np.asarray(candidates, dtype=np.complex64).transpose(1, 0, 2)  # (h, m, rows)
-        return np.matmul(np.conj(c), q[:, :, None])[:, :, 0].T
+        q = np.conj(np.asarray(query, dtype=np.complex64))
+        # sum_r q conj(r) = conj(sum_r r conj(q)); einsum's BLAS path needs r as stored
+        return np.conj(np.einsum("mhr,hr->mh", np.asarray(candidates, dtype=np.complex64), q,
+                                 optimize=True))
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:
@@ -104,19 +109,37 @@ class SpectralVerifier:
         k = np.arange(1, cross.shape[1] + 1, dtype=np.float64)
         c = cross.astype(np.complex128)
         for _ in range(2):
-            phasor = c * np.exp(-1j * np.outer(theta, k))
-            first = (phasor * (-1j * k)).real.sum(axis=1)
-            second = (phasor * -(k * k)).real.sum(axis=1)
+            phasor = c * _rotations(theta, cross.shape[1])
+            first = phasor.imag @ k              # d/dtheta of sum_k Re(c_k e^{-ik theta})
+            second = -(phasor.real @ (k * k))    # and its second derivative
             step = np.where(second < 0, -first / np.where(second < 0, second, -1.0), 0.0)
             theta = theta + np.clip(step, -np.pi / _GRID, np.pi / _GRID)
-        refined = (c * np.exp(-1j * np.outer(theta, k))).real.sum(axis=1)
+        refined = (c * _rotations(theta, cross.shape[1])).real.sum(axis=1)
         return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw, radians in (-pi, pi], from two records."""
+        return float(self.headings_rad(query, np.asarray(reference)[None])[0])
+
+    def headings_rad(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """The heading of the query relative to each of ``(m, ...)`` candidate records, radians
+        in (-pi, pi]: the maximiser of the correlation over harmonics 1 .. HEADING_HARMONICS - 1,
+        from the best of a 256-point grid, refined by Newton steps that stay within one grid
+        step (as :func:`~appmap.descriptors.maximise_trig_poly`)."""
         h = self.heading_harmonics - 1
-        cross = np.sum(np.asarray(query[:h], dtype=np.complex128)
-                       * np.conj(np.asarray(reference[:h], dtype=np.complex128)), axis=1)
-        if not np.any(cross):
-            return 0.0
-        return math.remainder(maximise_trig_poly(cross, np.arange(1, h + 1), 2048), 2 * math.pi)
+        q = np.asarray(query[:h], dtype=np.complex128)
+        cross = np.einsum("hr,mhr->mh", q, np.conj(np.asarray(candidates)[:, :h]))
+        grid = 256
+        spectrum = np.zeros((len(cross), grid), dtype=np.complex128)
+        spectrum[:, 1:h + 1] = cross
+        theta0 = 2.0 * np.pi * np.argmax(scipy.fft.fft(spectrum, axis=1).real, axis=1) / grid
+        k = np.arange(1, h + 1, dtype=np.float64)
+        theta = theta0.copy()
+        for _ in range(4):
+            phasor = cross * np.exp(-1j * np.outer(theta, k))
+            first = (phasor * (-1j * k)).real.sum(axis=1)
+            second = (phasor * -(k * k)).real.sum(axis=1)
+            ok = second < 0
+            new = np.where(ok, theta - first / np.where(ok, second, -1.0), theta)
+            theta = np.where(np.abs(new - theta0) <= 2.0 * np.pi / grid, new, theta)
+        return np.remainder(theta + np.pi, 2.0 * np.pi) - np.pi

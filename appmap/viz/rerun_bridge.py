@@ -10,6 +10,9 @@ tree that mirrors the stages::
     map/nodes, map/springs, map/current                the spring graph in the map frame
     map/heading                                        the frame's heading in the map frame
     map/candidates                                     the top-k nodes of the frame
+    map/belief, map/pose, map/single                   with --sequence: the belief over the
+                                                       nodes (size and colour), the filtered
+                                                       pose, the single-frame best node
     map/truth, map/truth_links                         ground truth after similarity alignment
     map/eye                                            the Map view's top-down viewpoint
     map/energy                                         the map's energy after each insertion (spring relaxation, pose-graph cost, layout spring energy)
@@ -44,6 +47,7 @@ logged less often as it grows. Timelines: ``frame`` (sequence) and ``message_log
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import time
 from collections import defaultdict
@@ -56,8 +60,10 @@ import rerun.blueprint as rrb
 from rerun.chunk import McapReader
 from rerun.components import LineStrip3DBatch
 
+from appmap.errors import AppmapError
 from appmap.viz.sinks import FrameResult, Summary
-from appmap.viz.viewer import free_port, loopback, start_rerun
+from appmap.viz.viewer import (check_listening, free_port, loopback, start_rerun,
+                               stop_rerun)
 
 __all__ = ["RerunSink", "blueprint"]
 
@@ -71,6 +77,10 @@ _SPRING = (120, 120, 160)
 _CURRENT = (255, 80, 40)
 _TRUTH = (60, 200, 90)
 _CAND = (250, 200, 40)
+_POSE = (220, 40, 200)
+_SINGLE = (40, 220, 230)
+#: Belief below this share of the frame's most probable node is not drawn.
+_BELIEF_FLOOR = 1e-3
 
 #: The entity the Map view looks through (a pinhole camera straight above the map).
 MAP_EYE = "map/eye"
@@ -96,7 +106,8 @@ def blueprint() -> rrb.Blueprint:
                 # 3-D, seen from above: a 2-D view would draw the map's +y downwards
                 rrb.Spatial3DView(name="Map", origin="map",
                                   contents=["map/nodes", "map/springs", "map/current",
-                                            "map/heading", "map/candidates", "map/truth",
+                                            "map/heading", "map/candidates", "map/belief",
+                                            "map/pose", "map/single", "map/truth",
                                             "map/truth_links", MAP_EYE],
                                   eye_controls=rrb.EyeControls3D(tracking_entity=MAP_EYE),
                                   line_grid=rrb.LineGrid3D(visible=True, spacing=1.0)),
@@ -125,6 +136,16 @@ def _to_u8(image: np.ndarray) -> np.ndarray:
     lo, hi = float(np.min(image)), float(np.max(image))
     scale = 255.0 / (hi - lo) if hi > lo else 0.0
     return ((image - lo) * scale).astype(np.uint8)
+
+
+def _readable(image: np.ndarray, aspect: float = 4.0) -> np.ndarray:
+    """``image`` (h, w) with its columns or rows repeated (nearest neighbour, whole pixels)
+    to about ``aspect`` times as wide as high, the panorama's shape: a 56 x 16 Fourier
+    signature or a 1 x 100 vector would be a sliver in its panel."""
+    h, w = image.shape[:2]
+    if w < aspect * h:
+        return np.repeat(image, max(1, round(aspect * h / w)), axis=1)
+    return np.repeat(image, max(1, round(w / (aspect * h))), axis=0)
 
 
 def _xyz(xy: np.ndarray) -> np.ndarray:
@@ -212,6 +233,8 @@ class RerunSink:
                  embed_log: str | None = None,
                  map_every: int = 4, max_map_logs: int = 100, flush_frames: int = 32,
                  flush_s: float = 0.25) -> None:
+        if connect:
+            check_listening(connect)  # before any work: the SDK would retry, then fail
         self.rec = rr.RecordingStream("appmap", recording_id=None)
         self.rec.send_recording_name(name)
         bp = blueprint()
@@ -241,14 +264,19 @@ class RerunSink:
         self.flush_s = float(flush_s)
         self._images: dict[str, _Rows] = defaultdict(_Rows)
         self._points: dict[str, _Rows] = defaultdict(_Rows)   # (positions, colour, radius, labels)
-        self._arrows = _Rows()                         # map/heading: (origin, vector) or None
-        self._arrow_shown = False                      # an arrow was logged (None: clear it)
+        # map/heading, map/pose: (origin, vector) or None
+        self._arrows: dict[str, _Rows] = defaultdict(_Rows)
+        self._arrow_shown: set[str] = set()            # an arrow was logged (None: clear it)
         self._eyes = _Rows()                                   # map/eye: its position
         self._series: dict[str, _Rows] = defaultdict(_Rows)
         self._pending = 0
         self._flushed_at = time.monotonic()
         self._map_logged_at = -10**9
         self._last_map = None
+        self._shown: np.ndarray | None = None   # the node positions map/nodes shows now
+        # the last frame's markers (current node, ranked candidates, heading arrow), drawn
+        # again on the final map by finish()
+        self._marks: tuple[int | None, list[tuple[int, int]], float | None] | None = None
         self._eye_static = False
         self._last_frame = -1
         self._last_stamp = 0
@@ -313,15 +341,36 @@ class RerunSink:
         images = self._images
         if np.iscomplexobj(orient) and orient.ndim == 2:
             mag = np.log1p(np.abs(orient))
-            images["descriptor/magnitude"].add(index, stamp, _to_u8(mag.astype(np.float32)))
+            images["descriptor/magnitude"].add(index, stamp,
+                                               _readable(_to_u8(mag.astype(np.float32))))
             phase = (np.angle(orient) + math.pi) / (2 * math.pi)
-            images["descriptor/phase"].add(index, stamp, _to_u8(phase.astype(np.float32)))
+            images["descriptor/phase"].add(index, stamp,
+                                           _readable(_to_u8(phase.astype(np.float32))))
         else:
             pos = np.asarray(result.position, dtype=np.float32)
-            images["descriptor/magnitude"].add(index, stamp, _to_u8(pos[None, :]))
+            images["descriptor/magnitude"].add(index, stamp, _readable(_to_u8(pos[None, :])))
+
+    def _moved(self, positions: np.ndarray) -> bool:
+        """The nodes shown have moved visibly (a loop closure, a new layout): more than 5 cm
+        or 2 % of the map's size."""
+        shown = self._shown
+        if shown is None or not len(shown):
+            return False
+        n = min(len(shown), len(positions))
+        moved = float(np.max(np.abs(positions[:n] - shown[:n]))) if n else 0.0
+        size = float(np.max(np.ptp(shown, axis=0))) if len(shown) > 1 else 0.0
+        return moved > max(0.05, 0.02 * size)
+
+    def _at(self, nodes: list[int]) -> np.ndarray:
+        """Where the map view draws ``nodes`` now: at the positions of the graph it shows
+        (logged every few frames), newer nodes at their current positions; (k, 2)."""
+        shown, current = self._shown, self._last_map
+        out = [shown[i] if shown is not None and i < len(shown) else current[i] for i in nodes]
+        return np.asarray(out, dtype=np.float32).reshape(-1, 2)
 
     def _collect_map(self, result: FrameResult, index: int, stamp: int) -> None:
         snap = result.map
+        current = None
         if snap is not None:
             positions = np.asarray(snap.positions, dtype=np.float32).reshape(-1, 2)
             self._last_map = positions
@@ -330,30 +379,71 @@ class RerunSink:
                 self._series["map/energy/final"].add(index, stamp, float(snap.energy[-1]))
                 self._series["map/energy/steps"].add(index, stamp, float(snap.energy.size))
             every = max(self.map_every, math.ceil(n / self.max_map_logs))
-            if index - self._map_logged_at >= every:
+            # the graph is logged every few frames, and at once when its nodes moved: the
+            # markers below are drawn where the view shows their nodes, not off the map
+            if index - self._map_logged_at >= every or self._moved(positions):
                 self._map_logged_at = index
                 self._time(index, stamp)
                 self._log_graph(positions, np.asarray(snap.edges).reshape(-1, 2))
                 if not self._eye_static:
                     self._eyes.add(index, stamp, eye_position(positions))
             if n:
+                current = int(snap.new_node)
                 self._points["map/current"].add(
-                    index, stamp, (positions[snap.new_node][None], _CURRENT, 0.06, None))
+                    index, stamp, (self._at([current]), _CURRENT, 0.06, None))
         loc = result.localization
         positions = self._last_map
+        ranked: list[tuple[int, int]] = []
+        arrow_yaw = None
         if loc is not None and positions is not None and loc.candidates:
             kept = [c for c in loc.candidates if c.node < len(positions)]
+            ranked = [(c.node, c.rank) for c in kept]
             self._points["map/candidates"].add(
-                index, stamp, (positions[[c.node for c in kept]].reshape(-1, 2), _CAND, 0.05,
+                index, stamp, (self._at([c.node for c in kept]), _CAND, 0.05,
                                [str(c.rank) for c in kept]))
             best = loc.candidates[0]
             yaw = result.map_heading_rad
             if yaw is not None and best.node < len(positions):
-                self._arrow_shown = True
-                self._arrows.add(index, stamp, (positions[best.node],
-                                                (0.3 * math.cos(yaw), 0.3 * math.sin(yaw))))
-            elif self._arrow_shown:  # no heading known: no arrow, not the last one
-                self._arrows.add(index, stamp, None)
+                arrow_yaw = float(yaw)
+                self._arrow("map/heading", index, stamp, (self._at([best.node])[0], yaw))
+            else:
+                self._arrow("map/heading", index, stamp, None)
+        self._marks = (current, ranked, arrow_yaw)
+        if result.belief is not None and positions is not None:
+            self._collect_belief(result, positions, index, stamp)
+
+    def _arrow(self, path: str, index: int, stamp: int, at: tuple | None) -> None:
+        """An arrow from ``at = (origin, yaw)``; None clears the last one shown."""
+        if at is not None:
+            self._arrow_shown.add(path)
+            yaw = at[1]
+            self._arrows[path].add(index, stamp, (at[0], (0.3 * math.cos(yaw),
+                                                          0.3 * math.sin(yaw))))
+        elif path in self._arrow_shown:  # no heading known: no arrow, not the last one
+            self._arrows[path].add(index, stamp, None)
+
+    def _collect_belief(self, result: FrameResult, positions: np.ndarray, index: int,
+                        stamp: int) -> None:
+        """The sequence filter's belief: every node holding a share of it, sized and coloured
+        by its probability relative to the most probable; the filtered pose; the single-frame
+        best node."""
+        nodes, belief = result.belief
+        nodes = np.asarray(nodes, dtype=np.int64)
+        belief = np.asarray(belief, dtype=np.float64)
+        shown = (nodes < len(positions)) & (belief >= _BELIEF_FLOOR * belief.max())
+        share = np.sqrt(belief[shown] / belief.max())
+        colours = np.stack([255 * share, 60 + 0 * share, 255 * (1 - share)], axis=1)
+        self._points["map/belief"].add(index, stamp, (positions[nodes[shown]],
+                                                      colours.astype(np.uint8),
+                                                      (0.02 + 0.08 * share).astype(np.float32),
+                                                      None))
+        pose = result.pose
+        self._arrow("map/pose", index, stamp,
+                    None if pose is None else (np.array([pose.x, pose.y]), pose.yaw_rad))
+        single = result.single
+        if single is not None and single.best is not None and single.best.node < len(positions):
+            self._points["map/single"].add(index, stamp, (positions[[single.best.node]],
+                                                          _SINGLE, 0.045, None))
 
     def _flush(self) -> None:
         """Send every collected row as columns."""
@@ -364,23 +454,27 @@ class RerunSink:
             if not rows.frames:
                 continue
             lengths = np.array([len(v[0]) for v in rows.values], dtype=np.int64)
-            positions = _xyz(np.concatenate([v[0] for v in rows.values]))
-            colors = np.repeat(np.array([v[1] for v in rows.values], dtype=np.uint8),
-                               lengths, axis=0)
-            radii = np.repeat(np.array([v[2] for v in rows.values], dtype=np.float32), lengths)
+            positions = _xyz(np.concatenate([np.reshape(v[0], (-1, 2)) for v in rows.values]))
+            # a colour and a radius per row, or per point
+            colors = np.concatenate([np.broadcast_to(np.asarray(v[1], dtype=np.uint8),
+                                                     (len(v[0]), 3)) for v in rows.values])
+            radii = np.concatenate([np.broadcast_to(np.asarray(v[2], dtype=np.float32),
+                                                    (len(v[0]),)) for v in rows.values])
             labels = ([label for v in rows.values for label in v[3]]
                       if rows.values[0][3] is not None else None)
             columns = rr.Points3D.columns(positions=positions, colors=colors, radii=radii,
                                           labels=labels).partition(lengths)
             rr.send_columns(path, indexes=rows.indexes(), columns=columns, recording=rec)
-        if self._arrows.frames:
-            rows = self._arrows
+        for path, rows in self._arrows.items():
+            if not rows.frames:
+                continue
             drawn = [v for v in rows.values if v is not None]
             lengths = np.array([v is not None for v in rows.values], dtype=np.int64)
-            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32))
-            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32))
-            colors = np.tile(np.array(_CURRENT, dtype=np.uint8), (len(origins), 1))
-            rr.send_columns("map/heading", indexes=rows.indexes(), recording=rec,
+            origins = _xyz(np.array([v[0] for v in drawn], dtype=np.float32).reshape(-1, 2))
+            vectors = _xyz(np.array([v[1] for v in drawn], dtype=np.float32).reshape(-1, 2))
+            colour = _POSE if path == "map/pose" else _CURRENT
+            colors = np.tile(np.array(colour, dtype=np.uint8), (len(origins), 1))
+            rr.send_columns(path, indexes=rows.indexes(), recording=rec,
                             columns=rr.Arrows3D.columns(origins=origins, vectors=vectors,
                                                         colors=colors).partition(lengths))
         if self._eyes.frames:
@@ -396,7 +490,7 @@ class RerunSink:
                                     scalars=np.asarray(rows.values, dtype=np.float64)))
         self._images.clear()
         self._points.clear()
-        self._arrows = _Rows()
+        self._arrows.clear()
         self._eyes = _Rows()
         self._series.clear()
         self._pending = 0
@@ -424,12 +518,33 @@ class RerunSink:
 
     def _log_graph(self, positions: np.ndarray, edges: np.ndarray) -> None:
         """The whole graph at the current time (the eye is moved apart)."""
+        self._shown = np.asarray(positions, dtype=np.float32).reshape(-1, 2)
         self.rec.log("map/nodes", rr.Points3D(_xyz(positions), colors=[_NODE], radii=[0.03]))
         if edges.size:
             self.rec.log("map/springs", rr.LineStrips3D(_strips(positions, edges),
                                                         colors=[_SPRING], radii=[0.005]))
         else:
             self.rec.log("map/springs", rr.Clear(recursive=False))
+
+    def _log_last_marks(self, nodes: np.ndarray) -> None:
+        """The last frame's markers again, on the final map (its last global pass may have
+        moved every node), so that the view's last frame shows them at their nodes."""
+        if self._marks is None:
+            return
+        current, ranked, yaw = self._marks
+        if current is not None and current < len(nodes):
+            self.rec.log("map/current", rr.Points3D(_xyz(nodes[[current]]), colors=[_CURRENT],
+                                                    radii=[0.06]))
+        ranked = [(node, rank) for node, rank in ranked if node < len(nodes)]
+        if ranked:
+            self.rec.log("map/candidates", rr.Points3D(
+                _xyz(nodes[[node for node, _ in ranked]]), colors=[_CAND], radii=[0.05],
+                labels=[str(rank) for _, rank in ranked]))
+            if yaw is not None:
+                self.rec.log("map/heading", rr.Arrows3D(
+                    origins=_xyz(nodes[[ranked[0][0]]]),
+                    vectors=[[0.3 * math.cos(yaw), 0.3 * math.sin(yaw), 0.0]],
+                    colors=[_CURRENT]))
 
     @staticmethod
     def _eye_transform(points: np.ndarray) -> rr.Transform3D:
@@ -458,27 +573,42 @@ class RerunSink:
             if not self._eye_static:  # frame the final map and its ground truth
                 framed = nodes if truth is None else np.concatenate([nodes, truth])
                 rec.log(MAP_EYE, self._eye_transform(framed))
+            self._log_last_marks(nodes)
         for line in summary.lines:
             rec.log("log", rr.TextLog(line, level=rr.TextLogLevel.INFO))
 
     def close(self) -> None:
-        self._flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self._flush()
+            self.rec.flush()
+            self.rec.disconnect()
+        except RuntimeError as exc:  # the SDK's own: a viewer gone, a file not writable
+            raise AppmapError(f"the Rerun recording could not be sent: {exc}") from None
+
+    def stop_serving(self) -> None:
+        """Stop the server of ``serve`` (a spawned viewer stays open)."""
+        if self.serve_url and self._servers:
+            stop_rerun(self._servers[-1])
 
     def wait_while_serving(self) -> None:
-        """Keep a served recording available until the user interrupts (Ctrl-C), then stop
-        the server. Returns at once when nothing is served; leaves a spawned viewer open."""
+        """Keep a served recording available until the user interrupts (Ctrl-C, or SIGTERM as
+        ``kill PID`` sends it), then stop the server. Returns at once when nothing is served;
+        leaves a spawned viewer open."""
         server = self._servers[-1] if self.serve_url else None
         if server is None:
             return
+
+        def interrupt(_signum: int, _frame: object) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, interrupt)
         try:
             server.wait()
         except KeyboardInterrupt:
             pass
         finally:
-            server.terminate()
-            server.wait(timeout=10)
+            signal.signal(signal.SIGTERM, previous)
+            stop_rerun(server)
 
 
 def send_evaluation(series: dict[str, tuple[np.ndarray, np.ndarray]], path: str) -> None:
