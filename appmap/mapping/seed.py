@@ -19,8 +19,9 @@ import math
 
 import numpy as np
 
-from appmap.mapping.params import SeedParams
-from appmap.mapping.spring import SpringParams, Springs, detect_folds, relax, stiffness
+from appmap.mapping.folds import detect_folds
+from appmap.mapping.params import SeedParams, SpringParams
+from appmap.mapping.spring import Springs, relax, stiffness
 from appmap.mapping.update import MapUpdate
 from appmap.records import readonly
 
@@ -33,18 +34,23 @@ _SCALE_WINDOW = 256  # insertions the running median looks at
 class RunningMedian:
     """The median of the last ``size`` values of a stream."""
 
-    __slots__ = ("count", "values")
+    __slots__ = ("_median", "count", "values")
 
     def __init__(self, size: int = _SCALE_WINDOW) -> None:
         self.values = np.zeros(size)
         self.count = 0
+        self._median: float | None = None
 
     def push(self, value: float) -> None:
         self.values[self.count % self.values.shape[0]] = value
         self.count += 1
+        self._median = None
 
     def median(self) -> float:
-        return float(np.median(self.values[: min(self.count, self.values.shape[0])]))
+        if self._median is None:  # once per push
+            self._median = float(np.median(self.values[: min(self.count,
+                                                              self.values.shape[0])]))
+        return self._median
 
     def scale(self) -> float | None:
         """The median once ``_MIN_SCALE_SAMPLES`` values came and it is > 0, else None."""
