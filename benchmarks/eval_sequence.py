@@ -25,7 +25,6 @@ The simulated logs are rendered once into the benchmarks' cache (``--cache``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import time
 from pathlib import Path

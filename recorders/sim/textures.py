@@ -13,7 +13,7 @@ Every function returns a read-only array; callers copy before changing one.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import cv2
 import numpy as np
@@ -77,7 +77,7 @@ def _as_float_rgb(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image[:, :, :3], dtype=np.float32)
 
 
-@lru_cache(maxsize=None)
+@cache
 def photo(name: str, max_side: int = 512) -> np.ndarray:
     """A photograph from scikit-image's package data.
 

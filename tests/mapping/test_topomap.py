@@ -4,7 +4,6 @@ against the layout the code before the rebuild gave."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -111,7 +111,7 @@ def test_textures_load_offline_and_are_deterministic():
     for name in ("astronaut", "brick", "coffee"):
         image = textures.photo(name)
         assert image.dtype == np.float32 and image.ndim == 3 and image.shape[2] == 3
-        assert 0.0 <= image.min() and image.max() <= 1.0
+        assert image.min() >= 0.0 and image.max() <= 1.0
     np.testing.assert_array_equal(textures.wood((32, 32), 5), textures.wood((32, 32), 5))
     assert not np.array_equal(textures.noise((32, 32), 5), textures.noise((32, 32), 6))
     with pytest.raises(AppmapError):
