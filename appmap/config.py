@@ -18,7 +18,8 @@ Example file (every key optional)::
     k = 3
     verify = true            # re-rank the descriptor's shortlist (appmap.localize.verify)
 
-    [map]                    # keys of appmap.mapping.MapParams; sections [map.appearance], [map.odometry], [map.seed]
+    [map]                    # keys of appmap.mapping.MapParams; sections [map.appearance],
+                             # [map.odometry], [map.seed]
     use_odometry = true
 
     [input]

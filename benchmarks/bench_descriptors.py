@@ -88,13 +88,15 @@ def main() -> None:
 
     for name, preset in PRESETS.items():
         filt = HomomorphicFilter(preset, (ROWS, COLS))
-        rate(f"homomorphic[{name}]", lambda f=filt: f.apply(images), note=f"{preset.vertical.value} rows")
+        rate(f"homomorphic[{name}]", lambda f=filt: f.apply(images),
+             note=f"{preset.vertical.value} rows")
 
     fourier = FourierSignature(FourierParams(coefficients=16))
     rate("fourier K=16 (matmul)", lambda: fourier.describe(images))
     rate("fourier K=16 (rfft)", lambda: rfft_signature(images, 16), note="comparison only")
     f_batch = fourier.describe(images)
-    rows.append(("fourier heading_rad", f"{heading_rate(fourier, f_batch.orientation):,.0f}", "calls/s"))
+    rows.append(("fourier heading_rad", f"{heading_rate(fourier, f_batch.orientation):,.0f}",
+                 "calls/s"))
 
     gist = GistGabor(GistParams())
     rate("gist 2x4 filters", lambda: gist.describe(images))
@@ -114,7 +116,8 @@ def main() -> None:
 
     print("\nHeading error (deg) on 40 random rotations of map panoramas (band-limited shifts)")
     print(f"{'descriptor':<28} {'mean':>8} {'max':>8}")
-    for label, model in (("fourier K=16", fourier), ("pca N=256 k=100", pca), ("gist 16 cells", gist)):
+    for label, model in (("fourier K=16", fourier), ("pca N=256 k=100", pca),
+                         ("gist 16 cells", gist)):
         errors = heading_errors(model, images, trials=40)
         print(f"{label:<28} {np.mean(errors):>8.3f} {np.max(errors):>8.3f}")
 

@@ -60,7 +60,7 @@ def main() -> None:
 
     poses = _poses(args.set, args.frames)
     for supersample in (2, 1):
-        pano = _rate(lambda p: renderer.render_panorama(
+        pano = _rate(lambda p, supersample=supersample: renderer.render_panorama(
             p, PANORAMA_ROWS, PANORAMA_COLS, ELEVATION_MIN_DEG, ELEVATION_MAX_DEG,
             supersample=supersample), poses)
         print(f"panorama {PANORAMA_ROWS}x{PANORAMA_COLS} ({supersample}x{supersample} "

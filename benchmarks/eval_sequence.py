@@ -153,7 +153,7 @@ def relocalization_frames(map_path: Path, spliced: Path, carry: int, config) -> 
     frames = list(Replay(spliced))
     result = run(spliced, config, reference=reference, sequence="filter")
     ok = []
-    for (stamp, loc), frame in zip(result.localizations, frames, strict=True):
+    for (_stamp, loc), frame in zip(result.localizations, frames, strict=True):
         best = node_truth[loc.candidates[0].node]
         ok.append(math.hypot(best[0] - frame.truth.x, best[1] - frame.truth.y) <= radius)
     for i in range(carry, len(ok)):

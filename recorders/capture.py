@@ -22,6 +22,7 @@ full): each is reported in :class:`CaptureStats` and in the ``appmap.recording``
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import math
@@ -470,10 +471,8 @@ def record_camera(source: FrameSource, output: str | Path, camera: CameraModel |
         writer.add_metadata(METADATA_NAME, camera.to_metadata())
     except OSError as exc:
         source.close()
-        try:
+        with contextlib.suppress(OSError):
             writer.close()
-        except OSError:
-            pass
         raise RecorderError(f"cannot write {output}: {exc.strerror or exc}") from None
     rec = _Recorder(source, writer, camera, odometry, frames, duration_s, compressed,
                     queue_size, source.live if drop_when_full is None else drop_when_full,
@@ -536,10 +535,9 @@ def _finish(rec: _Recorder, camera: CameraModel, compressed: str | None,
     """Write the ``appmap.recording`` record and the summary; False when that failed."""
     writer = rec.writer
     if rec.write_failed:
-        try:
+        # the summary cannot be written; chunks remain
+        with contextlib.suppress(Exception):
             writer.close()
-        except Exception:  # noqa: BLE001 - the summary cannot be written; chunks remain
-            pass
         return False
     reason = rec.stop.reason or StopReason.SOURCE_ERROR
     values = {
@@ -570,9 +568,7 @@ def _finish(rec: _Recorder, camera: CameraModel, compressed: str | None,
         rec.stop.message = f"errno {exc.errno}: {exc.strerror or exc}"
         log.error("cannot finish %s: %s (complete chunks stay readable)", writer.path,
                   rec.stop.message)
-        try:
+        with contextlib.suppress(OSError):
             writer.close()
-        except OSError:
-            pass
         return False
     return True

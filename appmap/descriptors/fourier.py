@@ -58,11 +58,14 @@ class FourierParams:
 
     def __post_init__(self) -> None:
         if not isinstance(self.coefficients, int) or self.coefficients < 1:
-            raise ConfigError(f"fourier coefficients must be a positive int, got {self.coefficients!r}")
+            raise ConfigError(
+                f"fourier coefficients must be a positive int, got {self.coefficients!r}")
         if not isinstance(self.heading_grid, int) or self.heading_grid < 8:
-            raise ConfigError(f"fourier heading_grid must be an int >= 8, got {self.heading_grid!r}")
+            raise ConfigError(
+                f"fourier heading_grid must be an int >= 8, got {self.heading_grid!r}")
         if not isinstance(self.newton_steps, int) or self.newton_steps < 0:
-            raise ConfigError(f"fourier newton_steps must be an int >= 0, got {self.newton_steps!r}")
+            raise ConfigError(
+                f"fourier newton_steps must be an int >= 0, got {self.newton_steps!r}")
         if not isinstance(self.paper, bool):
             raise ConfigError(f"fourier paper must be true or false, got {self.paper!r}")
         if not self.paper and self.coefficients < 2:

@@ -73,8 +73,10 @@ class PCAParams:
     newton_steps: int = 4
 
     def __post_init__(self) -> None:
-        if self.rotations is not None and (not isinstance(self.rotations, int) or self.rotations < 1):
-            raise ConfigError(f"pca rotations must be a positive int or None, got {self.rotations!r}")
+        if self.rotations is not None and (not isinstance(self.rotations, int)
+                                           or self.rotations < 1):
+            raise ConfigError(
+                f"pca rotations must be a positive int or None, got {self.rotations!r}")
         if not isinstance(self.components, int) or self.components < 1:
             raise ConfigError(f"pca components must be a positive int, got {self.components!r}")
         if not isinstance(self.newton_steps, int) or self.newton_steps < 0:
@@ -122,7 +124,10 @@ class RotationalPCA:
 
     @staticmethod
     def _class_view(spectrum: np.ndarray, n_rot: int) -> np.ndarray:
-        """(n, rows, cols) azimuthal DFT -> (n, rows, L, N): bin ``m = l N + q`` at ``[..., l, q]``."""
+        """(n, rows, cols) azimuthal DFT -> (n, rows, L, N).
+
+        Bin ``m = l N + q`` lands at ``[..., l, q]``.
+        """
         n, rows, cols = spectrum.shape
         return spectrum.reshape(n, rows, cols // n_rot, n_rot)
 
@@ -233,7 +238,8 @@ class RotationalPCA:
         images = check_panoramas(panoramas)
         if images.shape[1:] != (rows, cols):
             raise ValueError(
-                f"eigenspace built for {rows}x{cols} panoramas, got {images.shape[1]}x{images.shape[2]}"
+                f"eigenspace built for {rows}x{cols} panoramas, "
+                f"got {images.shape[1]}x{images.shape[2]}"
             )
         assert self.basis is not None and self.classes is not None and self.mean is not None
         n = images.shape[0]

@@ -30,7 +30,8 @@ def descriptor_params(name: str, params: dict[str, Any] | None = None) -> Any:
         For an unknown name (listing the valid ones) or unknown keys (listing the valid keys).
     """
     if name not in DESCRIPTORS:
-        raise ConfigError(f"unknown descriptor {name!r}; valid descriptors are {sorted(DESCRIPTORS)}")
+        raise ConfigError(
+            f"unknown descriptor {name!r}; valid descriptors are {sorted(DESCRIPTORS)}")
     params_class, _ = DESCRIPTORS[name]
     return from_mapping(params_class, params, f"{name} descriptor parameters")
 

@@ -70,19 +70,21 @@ def claims(doc: dict) -> list[tuple[str, str, str]]:
         for g in grids:
             fewest = next((v for v in values
                            if (got := [grid_scores(r, g)[0]["recall"][0]
-                                       for r in point_records(doc, fourier["name"], v) if grid_scores(r, g)])
+                                       for r in point_records(doc, fourier["name"], v)
+                                       if grid_scores(r, g)])
                            and min(got) >= 0.92), None)
-            per_grid.append(f"{g} {'%g' % fewest if fewest is not None else 'never'}")
+            per_grid.append(f"{g} {f'{fewest:g}' if fewest is not None else 'never'}")
         per_set = []
         for set_name in sets_of(doc):
             fewest = None
             for v in values:
-                got = [grid_scores(r, g)[0]["recall"][0] for r in point_records(doc, fourier["name"], v)
+                got = [grid_scores(r, g)[0]["recall"][0]
+                       for r in point_records(doc, fourier["name"], v)
                        if r["set_name"] == set_name for g in grids if grid_scores(r, g)]
                 if got and min(got) >= 0.92:
                     fewest = v
                     break
-            per_set.append(f"{set_name} {'%g' % fewest if fewest is not None else 'never'}")
+            per_set.append(f"{set_name} {f'{fewest:g}' if fewest is not None else 'never'}")
         text = ("fewest coefficients with recall@1 ≥ 92% on every set, per grid: "
                 + ", ".join(per_grid) + "; on every grid, per set: " + ", ".join(per_set))
         upto15 = [v for v in values if v <= 15]
@@ -99,7 +101,8 @@ def claims(doc: dict) -> list[tuple[str, str, str]]:
             if g not in grids:
                 continue
             v = 5.0 if 5.0 in values else (values[0] if values else None)
-            pooled = pooled_over(point_records(doc, fourier["name"], v), g) if v is not None else None
+            pooled = (pooled_over(point_records(doc, fourier["name"], v), g)
+                      if v is not None else None)
             share = share_within(pooled["heading_counts"], bins, limit) if pooled else None
             rows.append((f"Fourier signature, {v:g} coefficients, grid {g}: heading error "
                          f"≤ {limit:g}°", PAPER[key],
@@ -184,7 +187,7 @@ def _mapping_claims(doc: dict) -> list[tuple[str, str, str]]:
     parts = []
     for xi in xis:
         faster = total = 0
-        for (s, x), recs in groups.items():
+        for (_s, x), recs in groups.items():
             if x != xi:
                 continue
             for r in recs:
@@ -283,7 +286,8 @@ def _sweep_tables(doc: dict) -> list[str]:
         sets = sets_of(doc)
         for v in values:
             for g in grids:
-                got = [(grid_scores(r, g)) for r in point_records(doc, name, v) if grid_scores(r, g)]
+                got = [(grid_scores(r, g)) for r in point_records(doc, name, v)
+                       if grid_scores(r, g)]
                 if not got:
                     continue
                 nodes = sum(s["map_nodes"] for s, _ in got)
@@ -364,10 +368,10 @@ def _mapping_tables(doc: dict) -> list[str]:
     m = doc["config"]["mapping"]
     out = ["## Mapping: batch vs incremental (first seed)\n",
            f"Fourier signature ({m['coefficients']} coefficients per row) of the filtered "
-           f"{m['rows']}×{m['cols']} panoramas, appearance only. Times are for the whole set, mean over seeds; disparity and "
-           "4-neighbour preservation are means over seeds; *folded* counts the maps "
-           "`detect_folds` flags as false minima. Plots: [time](results/mapping_time.png), "
-           "maps vs grid: " + ", ".join(
+           f"{m['rows']}×{m['cols']} panoramas, appearance only. Times are for the whole set, "
+           "mean over seeds; disparity and 4-neighbour preservation are means over seeds; "
+           "*folded* counts the maps `detect_folds` flags as false minima. "
+           "Plots: [time](results/mapping_time.png), maps vs grid: " + ", ".join(
                f"[{s}](results/map_{s}.png)"
                for s in dict.fromkeys(r["set_name"] for r in doc["mapping"])) + ".\n"]
     rows = []

@@ -80,7 +80,8 @@ def _descriptor_notes(doc: dict) -> list[str]:
             "with their numbers of images (living-room 242, kitchen 108, combined 396).")
         values = sorted({r["axis_value"] for r in records_of(doc, "self", fourier["name"])})
         if values and max(values) > 15:
-            best = max(values, key=lambda v: _recall1(point_records(doc, fourier["name"], v), "D") or 0)
+            best = max(values,
+                       key=lambda v: _recall1(point_records(doc, fourier["name"], v), "D") or 0)
             out.append(
                 "**More Fourier coefficients are not better on coarse grids**: recall@1 on grid "
                 f"D peaks at {best:g} coefficients per row "
@@ -169,18 +170,18 @@ def _variant_notes(doc: dict) -> list[str]:
             f"{r1('dim', 'pca')} under dim light): the homomorphic filter and the per-image "
             "normalisation remove a change of level and smooth shading. Gist-Gabor loses under "
             f"dim light (grid A {r1('dim', 'gist')}), most likely because its band means of "
-            "Gabor magnitudes are not normalised and keep a trace of the contrast. At night every descriptor fails (grid A: "
-            f"Fourier {r1('night', 'fourier')}, PCA {r1('night', 'pca')}, Gist "
-            f"{r1('night', 'gist')}): lamps instead of the window light other surfaces and cast "
-            "other shadows, which no global filter undoes.")
+            "Gabor magnitudes are not normalised and keep a trace of the contrast. At night "
+            f"every descriptor fails (grid A: Fourier {r1('night', 'fourier')}, PCA "
+            f"{r1('night', 'pca')}, Gist {r1('night', 'gist')}): lamps instead of the window "
+            "light other surfaces and cast other shadows, which no global filter undoes.")
     if "noise" in names:
         out.append(
             "**Sensor noise** (5% instead of 1%): the Fourier signature and PCA, which live in "
             f"the low frequencies, are unaffected (grid A {r1('noise', 'fourier')}, "
             f"{r1('noise', 'pca')}); Gist-Gabor collapses (grid A {r1('noise', 'gist')}), most "
             "likely because noise raises the mean Gabor magnitude in every band, which moves "
-            "every noisy query nearer to the map's most textured nodes than to its own place. (Query logs share the map "
-            "logs' noise stream, scaled.)")
+            "every noisy query nearer to the map's most textured nodes than to its own place. "
+            "(Query logs share the map logs' noise stream, scaled.)")
     if "people" in names:
         out.append(
             "**People walking** (4 in the scene) cost between half and most of the grid-A "

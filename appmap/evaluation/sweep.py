@@ -148,10 +148,8 @@ def _run_dask(ordered: list, start: list[int], fn: Callable, scheduler: str,
                                        key=f"appmap-eval-{run}-{i:06d}", priority=-priority)
                 futures.append(future)
                 index[future.key] = i
-            done = 0
-            for future in dask_completed(futures):
+            for done, future in enumerate(dask_completed(futures), start=1):
                 results[index[future.key]] = future.result()
-                done += 1
                 if progress is not None:
                     progress(done, total)
     finally:

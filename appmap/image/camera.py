@@ -142,7 +142,8 @@ class CameraModel:
                 raise CameraModelError(f"{source}: {key}={values[key]!r} is not a number") from None
             if not math.isfinite(number):
                 raise CameraModelError(f"{source}: {key}={values[key]!r} is not finite")
-            kwargs[key] = int(round(number)) if key in ("rows", "cols", "width", "height") else number
+            integer = key in ("rows", "cols", "width", "height")
+            kwargs[key] = int(round(number)) if integer else number
         if "mirror" in values:
             try:
                 kwargs["mirror"] = Mirror(str(values["mirror"]).strip().lower())
@@ -173,10 +174,7 @@ def load_camera_file(path: str | Path) -> CameraModel:
     except OSError as exc:
         raise CameraModelError(f"cannot read camera file {path}: {exc.strerror}") from None
     try:
-        if path.suffix.lower() == ".json":
-            values = json.loads(text)
-        else:
-            values = tomllib.loads(text)
+        values = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as exc:
         raise CameraModelError(f"camera file {path} is not valid TOML/JSON: {exc}") from None
     if "camera" in values and isinstance(values["camera"], dict):

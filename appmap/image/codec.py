@@ -134,7 +134,7 @@ def image_size(data: bytes | mmap.mmap | np.ndarray | memoryview) -> tuple[int, 
     if not isinstance(data, (bytes, mmap.mmap)):
         data = memoryview(data).cast("B").tobytes()
     head = data[:8]
-    for name, magic, reader in _HEADERS:
+    for name, magic, reader in _HEADERS:  # noqa: B007 - name and reader are used after the break
         if magic.match(head):
             break
     else:

@@ -44,10 +44,7 @@ def to_grey(image: np.ndarray) -> np.ndarray:
         scale = 1.0
     img = image.astype(np.float32, copy=False)
     if img.ndim == 3:
-        if img.shape[2] == 1:
-            img = img[:, :, 0]
-        else:
-            img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_RGB2GRAY)
+        img = img[:, :, 0] if img.shape[2] == 1 else cv2.cvtColor(img[:, :, :3], cv2.COLOR_RGB2GRAY)
     return img * np.float32(scale) if scale != 1.0 else img
 
 

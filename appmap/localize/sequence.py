@@ -26,10 +26,10 @@ robot stands nearest to; the belief over the nodes is carried from frame to fram
   expected likelihood of the frame under the prediction, ``jump = max(KIDNAP, 1 -
   fast / slow)`` for a fast and a slow running mean of ``fit``.  The first frame has no
   prediction: the belief starts from the frame alone (global localization).
-* **Measurement model.**  The verified distance ``d`` (:mod:`appmap.localize.verify`) as a likelihood
-  ``exp(-(d - d_min) / tau)``, ``d_min`` the frame's best and ``tau`` a third of the spread
-  from the best to the median candidate: calibrated per frame, so that what another light or
-  camera adds to every distance of a frame drops out.
+* **Measurement model.**  The verified distance ``d`` (:mod:`appmap.localize.verify`) as a
+  likelihood ``exp(-(d - d_min) / tau)``, ``d_min`` the frame's best and ``tau`` a third of the
+  spread from the best to the median candidate: calibrated per frame, so that what another
+  light or camera adds to every distance of a frame drops out.
 
 :meth:`SequenceLocalizer.step` is the filter (one frame in, the belief out);
 :func:`smooth` is the offline smoother (forward-backward over the stored frames).
@@ -149,7 +149,8 @@ class SequenceLocalizer:
         self.spacing = float(np.median(spacing)) if n > 1 else 1.0
         self.metric = bool(np.all(np.isfinite(self.headings)))
         self.history: list[_Frame] | None = [] if keep_history else None
-        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # nodes, belief, heading
+        # nodes, belief, heading
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._prev_odom: Pose2D | None = None
         self._carriers: np.ndarray | None = None
         self._fit: tuple[float, float] | None = None  # fast and slow means of the fit

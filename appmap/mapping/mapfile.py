@@ -46,8 +46,8 @@ class MapData:
     state : descriptor arrays learned by fitting (rotational PCA basis), by name
     headings : (n,) float64 node headings in the map frame, rad (NaN where unknown: maps built
         without odometry, or files saved before headings were stored); None means all NaN
-    verify : (n, harmonics - 1, rows) complex64 verification records (appmap.localize.verify), or None
-        for a map made with verification off
+    verify : (n, harmonics - 1, rows) complex64 verification records (appmap.localize.verify),
+        or None for a map made with verification off
     """
 
     params: dict[str, Any]

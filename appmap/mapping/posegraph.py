@@ -388,7 +388,7 @@ class PoseGraph:
         g, h = self._bias_slope(poses)
         span = max(float(self._travel[: self.n].max()), 1e-9)
         b = self.bias - g / h
-        for k in range(2):
+        for _k in range(2):
             if abs(b - tried[-1][0]) * span < math.radians(0.05):
                 break
             self.bias = b

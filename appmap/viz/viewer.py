@@ -6,6 +6,7 @@ The SDK (:mod:`appmap.viz.rerun_bridge`) streams to these processes; nothing her
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import shutil
@@ -85,10 +86,8 @@ def stop_rerun(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         proc.terminate()
         proc.wait(timeout=timeout_s)
         return
-    try:
+    with contextlib.suppress(ProcessLookupError):
         os.killpg(proc.pid, signal.SIGTERM)  # the whole group: a wrapper and its viewer
-    except ProcessLookupError:
-        pass
     try:
         proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:

@@ -14,6 +14,7 @@ its pose are never a rounding apart.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 import math
@@ -194,10 +195,8 @@ class Importer:
                            self.missing, self.without_pose, self.camera)
 
     def abort(self) -> None:
-        try:
+        with contextlib.suppress(OSError):
             self.writer.close()
-        except OSError:
-            pass
 
 
 def list_images(folder: Path) -> list[Path]:

@@ -207,7 +207,7 @@ def _furniture(kind: str, wall: int, u0: float, u1: float, band: float, room_lo,
         depth = min(band, 0.45)
         half = min(width, depth) / 2
         lo, hi = at(depth, 0.0, 0.45)
-        c = [(l + h) / 2 for l, h in zip(lo, hi)]
+        c = [(low + high) / 2 for low, high in zip(lo, hi)]
         pot = _box("plant pot", (c[0] - half * 0.6, c[1] - half * 0.6, 0.0),
                    (c[0] + half * 0.6, c[1] + half * 0.6, 0.4), mats["dark_wood"])
         leaves = _box("plant", (c[0] - half, c[1] - half, 0.4), (c[0] + half, c[1] + half, 1.3),
@@ -399,7 +399,7 @@ def build_scene(image_set: ImageSet | str, lighting: str = "day", seed: int = 0)
             axis, sign = inward(wall)
             lo, hi = _wall_box(room_lo, room_hi, wall, place[0], place[1], 0.12, 1.75, 1.95)
             fixtures.append((lo, hi))
-            site = [0.5 * (l + h) for l, h in zip(lo, hi)]
+            site = [0.5 * (low + high) for low, high in zip(lo, hi)]
             site[axis] += sign * 0.1
             site[2] = 1.72
             lamp_sites.append(tuple(site))

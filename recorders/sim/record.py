@@ -5,8 +5,8 @@ smooth wiggly route (once across the room, or a loop driven one and a half times
 revisits), the renderer draws the omnidirectional frame at each true pose, and wheel odometry
 is integrated from noisy increments so it drifts as real odometry does: scale noise, lateral
 slip, yaw noise, and one of a few drift models (:data:`DRIFTS`: a yaw bias per metre, a
-heading random walk without bias, a scale error, wheel-slip bursts). Ground truth, odometry, TF and frames are written
-per CONVENTIONS section 1 with the ``appmap.camera`` record.
+heading random walk without bias, a scale error, wheel-slip bursts). Ground truth, odometry,
+TF and frames are written per CONVENTIONS section 1 with the ``appmap.camera`` record.
 """
 
 from __future__ import annotations

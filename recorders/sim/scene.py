@@ -91,7 +91,7 @@ class Box:
     def __post_init__(self) -> None:
         if len(self.materials) != 6:
             raise ValueError(f"box {self.name!r} needs 6 materials, got {len(self.materials)}")
-        if not all(h > l for l, h in zip(self.lo, self.hi)):
+        if not all(high > low for low, high in zip(self.lo, self.hi)):
             raise ValueError(f"box {self.name!r} is empty: lo {self.lo}, hi {self.hi}")
 
 

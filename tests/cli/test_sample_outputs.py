@@ -11,9 +11,9 @@ with::
 A change that is meant to change what these commands give (a better map, another default)
 rewrites them the same way, in the same commit, and says why; a change of layout or of speed
 must leave them as they are. Where two branches meet, write them from the one whose behaviour
-is the reference (``ROOT`` a checkout of it) and run the test on the merged tree. Text is compared exactly; a CSV number to within one and a half
-units of its last printed digit (the last digits of a float may differ between machines'
-maths libraries), everything else exactly.
+is the reference (``ROOT`` a checkout of it) and run the test on the merged tree. Text is
+compared exactly; a CSV number to within one and a half units of its last printed digit (the
+last digits of a float may differ between machines' maths libraries), everything else exactly.
 """
 
 from __future__ import annotations

@@ -58,7 +58,9 @@ def read_pnm(path: str | Path) -> np.ndarray:
     channels = 3 if magic == b"P6" else 1
     size = width * height * channels
     pixels = np.frombuffer(data, dtype=np.uint8, count=size, offset=pos)
-    return pixels.reshape(height, width, channels) if channels == 3 else pixels.reshape(height, width)
+    if channels == 3:
+        return pixels.reshape(height, width, channels)
+    return pixels.reshape(height, width)
 
 
 def _fftw_2d(array: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -68,7 +70,8 @@ def _fftw_2d(array: np.ndarray, inverse: bool = False) -> np.ndarray:
     read as ``(width, height)``; unnormalised in both directions, single precision.
     """
     height, width = array.shape[-2:]
-    view = np.ascontiguousarray(array, dtype=np.complex64).reshape(array.shape[:-2] + (width, height))
+    view = np.ascontiguousarray(array, dtype=np.complex64)
+    view = view.reshape(array.shape[:-2] + (width, height))
     if inverse:
         out = scipy.fft.ifft2(view, axes=(-2, -1), norm="forward")
     else:
@@ -78,7 +81,8 @@ def _fftw_2d(array: np.ndarray, inverse: bool = False) -> np.ndarray:
 
 def _lear_centred_grid(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     fx = np.broadcast_to(np.arange(width, dtype=_F32) - _F32(width / 2.0), (height, width))
-    fy = np.broadcast_to((np.arange(height, dtype=_F32) - _F32(height / 2.0))[:, None], (height, width))
+    fy = np.broadcast_to((np.arange(height, dtype=_F32) - _F32(height / 2.0))[:, None],
+                         (height, width))
     return fx, fy
 
 
@@ -193,7 +197,8 @@ def lear_gist(
     if array.ndim == 2:
         array = np.repeat(array[:, :, None], 3, axis=2)
     if array.ndim != 3 or array.shape[2] != 3:
-        raise ValueError(f"image must be (height, width, 3) or (height, width), got {np.shape(image)}")
+        raise ValueError(
+            f"image must be (height, width, 3) or (height, width), got {np.shape(image)}")
     if image_size is not None:
         array = _resize_crop(array.astype(np.float32), int(image_size))
     height, width = array.shape[:2]

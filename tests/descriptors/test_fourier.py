@@ -20,7 +20,8 @@ def fourier_rotate(image: np.ndarray, shift_cols: float) -> np.ndarray:
     """``out[:, c] = image[:, c + shift_cols]`` for real-valued shifts (band-limited)."""
     cols = image.shape[-1]
     k = np.fft.rfftfreq(cols, 1.0 / cols)
-    spec = np.fft.rfft(image.astype(np.float64), axis=-1) * np.exp(2j * np.pi * k * shift_cols / cols)
+    phase = np.exp(2j * np.pi * k * shift_cols / cols)
+    spec = np.fft.rfft(image.astype(np.float64), axis=-1) * phase
     if cols % 2 == 0:
         spec[..., -1] = spec[..., -1].real * np.cos(np.pi * shift_cols)
     return np.fft.irfft(spec, n=cols, axis=-1).astype(np.float32)

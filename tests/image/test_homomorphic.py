@@ -113,7 +113,8 @@ def test_mirror_avoids_top_bottom_wrap() -> None:
     periodic = homomorphic_filter(image, HomomorphicParams(vertical=VerticalBoundary.PERIODIC,
                                                            **params))
     # The last row sits far from the edge in the scene; only the wrap puts an edge next to it.
-    assert abs(mirror[-1].mean() - mirror[-3].mean()) < abs(periodic[-1].mean() - periodic[-3].mean())
+    assert (abs(mirror[-1].mean() - mirror[-3].mean())
+            < abs(periodic[-1].mean() - periodic[-3].mean()))
 
 
 def test_paper_filter_is_almost_flat() -> None:
