@@ -14,23 +14,25 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
-from appmap.descriptors.base import Descriptor
+from appmap.descriptors.base import Descriptor, DescriptorBatch
+from appmap.image.camera import CameraModel
 from appmap.image.filters import make_filter
-from appmap.localize.localizer import Localizer
+from appmap.image.unwarp import Unwarper
+from appmap.localize.localizer import Localization, Localizer
 from appmap.localize.store import DescriptorStore
-from appmap.mapping.mapfile import MapData
+from appmap.localize.verify import SpectralVerifier
 from appmap.mapping import TopologicalMap
+from appmap.mapping.mapfile import MapData
 from appmap.records import Frame, Pose2D
 from appmap.viz.sinks import FrameResult, MapSnapshot, NullSink, Sink
-from appmap.image.unwarp import Unwarper
-from appmap.localize.verify import SpectralVerifier
 
-__all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]
+__all__ = ["DescribedBlock", "FrameDescriber", "Pipeline", "Preprocessor", "angle_diff_deg"]
 
 
 def angle_diff_deg(a_rad: float, b_rad: float) -> float:
@@ -49,6 +51,49 @@ class Preprocessor:
     def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         panorama = self.unwarp(image)
         return panorama, self.filter(panorama[None])[0]
+
+
+@dataclass(frozen=True)
+class DescribedBlock:
+    """A block of frames after the image stages.
+
+    panoramas, filtered : (b, rows, cols) float32 unwarped and filtered panoramas
+    batch : the descriptors, (b, ...) each
+    records : (b, harmonics - 1, rows) complex64 verification records, or None
+    timings_s : seconds each stage took for the whole block
+    """
+
+    panoramas: np.ndarray
+    filtered: np.ndarray
+    batch: DescriptorBatch
+    records: np.ndarray | None
+    timings_s: dict[str, float]
+
+
+class FrameDescriber:
+    """Frames -> :class:`DescribedBlock`: unwarp, filter, describe, verification records.
+
+    Every stage works row by row (each frame's values are the same alone or in a block).
+    """
+
+    def __init__(self, config: ProcessConfig, camera: CameraModel, descriptor: Descriptor,
+                 verifier: SpectralVerifier | None) -> None:
+        self.prepare = Preprocessor(config, camera)
+        self.descriptor = descriptor
+        self.verifier = verifier
+
+    def __call__(self, frames: Sequence[Frame]) -> DescribedBlock:
+        t0 = time.perf_counter()
+        unwarp = self.prepare.unwarp
+        panoramas = np.stack([unwarp(frame.image) for frame in frames])
+        t1 = time.perf_counter()
+        filtered = self.prepare.filter(panoramas)
+        t2 = time.perf_counter()
+        batch = self.descriptor.describe(filtered)
+        records = self.verifier.records(filtered) if self.verifier is not None else None
+        t3 = time.perf_counter()
+        return DescribedBlock(panoramas, filtered, batch, records,
+                              {"unwarp": t1 - t0, "filter": t2 - t1, "describe": t3 - t2})
 
 
 class _Truths:
@@ -133,8 +178,9 @@ class Pipeline:
         self.config = config
         self.descriptor = descriptor
         self.sink = sink or NullSink()
-        self.prepare = Preprocessor(config, camera)
         self.verifier = SpectralVerifier() if config.verify else None
+        self.describer = FrameDescriber(config, camera, descriptor, self.verifier)
+        self.prepare = self.describer.prepare
         self.reference = reference
         self.map: TopologicalMap | None = None
         if reference is not None:
@@ -152,43 +198,53 @@ class Pipeline:
             self.sink.reference_map(np.asarray(reference.xy), np.asarray(reference.edges))
 
     def process(self, frame: Frame) -> FrameResult:
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-        panorama = self.prepare.unwarp(frame.image)
+        """One frame through every stage (a live source's path: a block of one)."""
+        return self.process_block([frame])[0]
+
+    def process_block(self, frames: Sequence[Frame]) -> list[FrameResult]:
+        """Frames through every stage, in order; the sink gets one result per frame.
+
+        The frames are unwarped, filtered and described as one block; against a reference
+        map they are localized as one block too (a matrix product with the map), while a map
+        being built takes them one at a time (each frame is matched against the nodes before
+        it). Every result is the one :meth:`process` gives the frame alone, to the last digit.
+        """
+        if not frames:
+            return []
+        n = len(frames)
+        described = self.describer(frames)
         t1 = time.perf_counter()
-        filtered = self.prepare.filter(panorama[None])[0]
-        t2 = time.perf_counter()
-        batch = self.descriptor.describe(filtered[None])
-        position, orientation = batch.position[0], batch.orientation[0]
-        record = (self.verifier.records(filtered[None])[0] if self.verifier is not None
-                  else None)
-        t3 = time.perf_counter()
-        timings.update(unwarp=t1 - t0, filter=t2 - t1, describe=t3 - t2)
+        timings = {stage: seconds / n for stage, seconds in described.timings_s.items()}
+        batch, records = described.batch, described.records
 
         if self.store is None:
-            self.store = DescriptorStore(position.shape[0], orientation.shape,
-                                         orientation.dtype,
-                                         verify_shape=None if record is None else record.shape)
+            self.store = DescriptorStore(batch.position.shape[1], batch.orientation.shape[1:],
+                                         batch.orientation.dtype,
+                                         verify_shape=None if records is None
+                                         else records.shape[1:])
         if self.localizer is None:
             self.localizer = Localizer(self.descriptor, self.store, self.config.k,
                                        verifier=self.verifier)
-        localization = (self.localizer.localize(frame.stamp_ns, position, orientation, record)
-                        if self.store.size else None)
-        t4 = time.perf_counter()
-        timings["localize"] = t4 - t3
-
-        best_truth = pos_err = head_err = None
-        if localization is not None and localization.best is not None and frame.truth:
-            best = localization.best
-            best_truth = self.truths.at(best.node)
-            if best_truth is not None:
-                pos_err = float(np.hypot(frame.truth.x - best_truth.x,
-                                         frame.truth.y - best_truth.y))
-                true_heading = frame.truth.yaw_rad - best_truth.yaw_rad
-                head_err = angle_diff_deg(best.heading_rad, true_heading)
-
-        snapshot = None
-        if self.map is not None:
+        results = []
+        if self.map is None:
+            stamps = np.array([f.stamp_ns for f in frames], dtype=np.int64)
+            localizations = (self.localizer.localize_many(stamps, batch.position,
+                                                          batch.orientation, records)
+                             if self.store.size else [None] * n)
+            per_frame = dict(timings, localize=(time.perf_counter() - t1) / n)
+            for i, frame in enumerate(frames):
+                result = self._result(frame, described, i, localizations[i], None, per_frame)
+                self.sink.frame(result)
+                results.append(result)
+            return results
+        for i, frame in enumerate(frames):
+            t2 = time.perf_counter()
+            record = None if records is None else records[i]
+            position, orientation = batch.position[i], batch.orientation[i]
+            localization = (self.localizer.localize(frame.stamp_ns, position, orientation,
+                                                    record)
+                            if self.store.size else None)
+            t3 = time.perf_counter()
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
@@ -200,24 +256,36 @@ class Pipeline:
             snapshot = MapSnapshot(positions=self.map.positions, edges=self._edges.pairs,
                                    energy=np.asarray(update.energy), new_node=update.node,
                                    folded=update.folded)
-            timings["map"] = time.perf_counter() - t4
+            per_frame = dict(timings, localize=t3 - t2, map=time.perf_counter() - t3)
+            result = self._result(frame, described, i, localization, snapshot, per_frame)
+            self.sink.frame(result)
+            results.append(result)
+        return results
 
-        map_heading = None
-        if localization is not None and localization.best is not None:
-            best = localization.best
+    def _result(self, frame: Frame, described: DescribedBlock, i: int,
+                localization: Localization | None, snapshot: MapSnapshot | None,
+                timings: dict[str, float]) -> FrameResult:
+        best_truth = pos_err = head_err = map_heading = None
+        best = localization.best if localization is not None else None
+        if best is not None and frame.truth:
+            best_truth = self.truths.at(best.node)
+            if best_truth is not None:
+                pos_err = float(np.hypot(frame.truth.x - best_truth.x,
+                                         frame.truth.y - best_truth.y))
+                true_heading = frame.truth.yaw_rad - best_truth.yaw_rad
+                head_err = angle_diff_deg(best.heading_rad, true_heading)
+        if best is not None:
             node_heading = (self.map.heading(best.node) if self.map is not None
                             else float(self.reference.headings[best.node]))
             if math.isfinite(node_heading):
                 # heading_rad is the frame's yaw less the node's (see head_err above)
                 map_heading = math.remainder(node_heading + best.heading_rad, 2 * math.pi)
-
-        result = FrameResult(frame=frame, panorama=panorama, filtered=filtered,
-                             position=position, orientation=orientation,
-                             localization=localization, map=snapshot, timings_s=timings,
-                             best_truth=best_truth, position_error_m=pos_err,
-                             heading_error_deg=head_err, map_heading_rad=map_heading)
-        self.sink.frame(result)
-        return result
+        return FrameResult(frame=frame, panorama=described.panoramas[i],
+                           filtered=described.filtered[i], position=described.batch.position[i],
+                           orientation=described.batch.orientation[i],
+                           localization=localization, map=snapshot, timings_s=timings,
+                           best_truth=best_truth, position_error_m=pos_err,
+                           heading_error_deg=head_err, map_heading_rad=map_heading)
 
     def _heading_to(self, orientation: np.ndarray, node: int) -> float:
         """The frame's yaw less map node ``node``'s, as the descriptor measures it (for the

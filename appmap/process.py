@@ -9,30 +9,37 @@ import csv
 import dataclasses
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from appmap.atomic import AtomicFile
-from appmap.image.camera import CameraModel
+from appmap.cache import MapCache
 from appmap.config import ProcessConfig
 from appmap.descriptors.base import Descriptor
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError, MapFileError
-from appmap.mapping.mapfile import MapData, is_map_file, load_map
-from appmap.pipeline import Pipeline, Preprocessor
+from appmap.image.camera import CameraModel
+from appmap.localize.verify import SpectralVerifier
 from appmap.log.replay import Replay
-from appmap.viz.sinks import FrameResult, NullSink, Sink, Summary
+from appmap.mapping.mapfile import MapData, is_map_file, load_map
+from appmap.pipeline import FrameDescriber, Pipeline, Preprocessor
+from appmap.records import Frame
+from appmap.viz.sinks import NullSink, Sink, Summary
 
 __all__ = [
+    "BLOCK",
     "MATCHES_HEADER",
     "NODES_HEADER",
     "CsvOut",
     "RunResult",
     "Topics",
+    "blocks",
     "check_compatible",
+    "describe_log",
     "localization_stats",
     "make_fitted_descriptor",
     "reference_map",
@@ -42,6 +49,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: frames a log is replayed in at once (memory: a few MB of images and records per block)
+BLOCK = 64
 MATCHES_HEADER = ("query_time_ns", "rank", "map_time_ns", "distance", "heading_deg")
 NODES_HEADER = ("time_ns", "x", "y")
 
@@ -122,15 +131,93 @@ def make_fitted_descriptor(config: ProcessConfig, replay: Replay | None = None,
 
 
 def reference_map(map_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
-                  topics: Topics) -> MapData:
+                  topics: Topics, *, layout: bool = True,
+                  cache: MapCache | None = None) -> MapData:
     """The map to localize against: a saved map file, or built from an MCAP log exactly as
-    ``appmap process MAP`` would build it."""
+    ``appmap process MAP`` would build it.
+
+    ``layout`` False: from a log, only what localization needs -- the nodes' descriptors,
+    verification records, stamps and ground truth (:func:`describe_log`), not the relaxed
+    map (its ``xy`` and ``headings`` are NaN, it has no edges). With a ``cache``
+    (:class:`appmap.cache.MapCache`) what is built from a log is kept there and taken from
+    there the next time the same log comes with the same settings.
+    """
     if is_map_file(map_path):
         data = load_map(map_path)
         check_compatible(data.params, config.identity(), map_path)
         return data
-    result = run(map_path, config, camera=camera, topics=topics)
-    return result.pipeline.map_data()
+    keys = {}
+    if cache is not None:
+        settings = {"config": _map_settings(config), "topics": dataclasses.asdict(topics),
+                    "camera": None if camera is None else dataclasses.asdict(camera)}
+        keys = {kind: cache.key(map_path, settings, kind) for kind in ("map", "descriptors")}
+        for kind in ("map",) if layout else ("map", "descriptors"):
+            data = cache.get(keys[kind])
+            if data is not None:
+                log.info("map of %s (%s) from the cache", map_path, kind)
+                return data
+    if layout:
+        data = run(map_path, config, camera=camera, topics=topics).pipeline.map_data()
+    else:
+        data = describe_log(map_path, config, camera, topics)
+    if cache is not None:
+        cache.put(keys["map" if layout else "descriptors"], data)
+    return data
+
+
+def _map_settings(config: ProcessConfig) -> dict:
+    """The settings that shape a map built from a log (all but ``k``, which only says how
+    many candidates a query reports)."""
+    settings = config.to_dict()
+    settings["localize"] = {k: v for k, v in settings["localize"].items() if k != "k"}
+    return settings
+
+
+def describe_log(log_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
+                 topics: Topics) -> MapData:
+    """The nodes of the map ``appmap process LOG`` would build, without laying it out: every
+    usable frame's descriptors, verification record, stamp and ground truth, as the map would
+    hold them (``xy`` and ``headings`` NaN, no edges)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        replay = _open(log_path, config, camera, topics)
+        descriptor = make_fitted_descriptor(config, replay)
+        verifier = SpectralVerifier() if config.verify else None
+        describer = FrameDescriber(config, replay.camera, descriptor, verifier)
+        positions, orientations, records, stamps, truth = [], [], [], [], []
+        for frames in blocks(replay, BLOCK):
+            described = describer(frames)
+            positions.append(described.batch.position)
+            orientations.append(described.batch.orientation)
+            if described.records is not None:
+                records.append(described.records)
+            stamps += [f.stamp_ns for f in frames]
+            truth += [(f.truth.x, f.truth.y, f.truth.yaw_rad) if f.truth else (math.nan,) * 3
+                      for f in frames]
+    report = replay.report
+    for reason, count in report.skipped.items():
+        log.warning("%s: skipped %d frame(s): %s", log_path, count, reason)
+    if not positions:
+        raise AppmapError(f"{log_path}: none of its {report.frames_in_log} frames could be used "
+                          f"({'; '.join(report.skipped) or 'no frames'})")
+    n = len(stamps)
+    return MapData(params=config.identity(), position=np.concatenate(positions),
+                   orientation=np.concatenate(orientations),
+                   stamps_ns=np.asarray(stamps, dtype=np.int64), xy=np.full((n, 2), np.nan),
+                   edges=np.zeros((0, 2), dtype=np.int64), truth=np.asarray(truth, np.float64),
+                   state=descriptor.state(), headings=None,
+                   verify=np.concatenate(records) if records else None)
+
+
+def blocks(frames: Iterable[Frame], size: int) -> Iterator[list[Frame]]:
+    """Consecutive lists of ``size`` frames (the last one shorter)."""
+    block: list[Frame] = []
+    for frame in frames:
+        block.append(frame)
+        if len(block) == size:
+            yield block
+            block = []
+    if block:
+        yield block
 
 
 def check_compatible(saved: dict, wanted: dict, path: str | Path) -> None:
@@ -205,11 +292,29 @@ def describe_quality(q, metric: bool) -> str:
 def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None = None,
         topics: Topics = Topics(), reference: MapData | None = None, sink: Sink | None = None,
         matches: CsvOut | None = None, progress: Callable[[int, int], None] | None = None,
-        descriptor: Descriptor | None = None) -> RunResult:
+        descriptor: Descriptor | None = None, block: int | None = None) -> RunResult:
     """Replay ``log_path`` through every stage.
 
     With ``reference`` the frames are localized against that map; without it they build one.
+    The frames go through the pipeline in blocks of ``block`` (default :data:`BLOCK`; 1: one
+    at a time); the results are the same to the last digit whatever the block.
+
+    BLAS runs on one thread: the products here are small, and threads that wait for a busy
+    core cost more than they give (a query against a 1,000-node map took 11 ms on two
+    threads of a loaded 2-core machine, 0.35 ms on one).
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(log_path, config, camera=camera, topics=topics, reference=reference,
+                    sink=sink, matches=matches, progress=progress, descriptor=descriptor,
+                    block=BLOCK if block is None else block)
+
+
+def _run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None,
+         topics: Topics, reference: MapData | None, sink: Sink | None,
+         matches: CsvOut | None, progress: Callable[[int, int], None] | None,
+         descriptor: Descriptor | None, block: int) -> RunResult:
+    if block < 1:
+        raise ValueError(f"block must be >= 1, got {block}")
     sink = sink or NullSink()
     replay = _open(log_path, config, camera, topics)
     config = without_missing_odometry(config, replay)
@@ -223,20 +328,22 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     ranked: list[list[int]] = []
     total = len(replay)
     done = 0
-    for frame in replay:
-        result: FrameResult = pipeline.process(frame)
-        done += 1
-        loc = result.localization
-        if loc is not None:
-            if matches is not None:
-                for cand in loc.candidates:
-                    matches.row((frame.stamp_ns, cand.rank, cand.map_stamp_ns,
-                                 f"{cand.distance:.6g}", f"{math.degrees(cand.heading_rad):.4f}"))
-            if result.position_error_m is not None:
-                errors.append((result.position_error_m, result.heading_error_deg))
-            if reference is not None and frame.truth is not None:  # for the recall summary
-                query_truth.append((frame.truth.x, frame.truth.y, frame.truth.yaw_rad))
-                ranked.append([c.node for c in loc.candidates])
+    for frames in blocks(replay, block):
+        for result in pipeline.process_block(frames):
+            frame = result.frame
+            loc = result.localization
+            if loc is not None:
+                if matches is not None:
+                    for cand in loc.candidates:
+                        matches.row((frame.stamp_ns, cand.rank, cand.map_stamp_ns,
+                                     f"{cand.distance:.6g}",
+                                     f"{math.degrees(cand.heading_rad):.4f}"))
+                if result.position_error_m is not None:
+                    errors.append((result.position_error_m, result.heading_error_deg))
+                if reference is not None and frame.truth is not None:  # for the recall summary
+                    query_truth.append((frame.truth.x, frame.truth.y, frame.truth.yaw_rad))
+                    ranked.append([c.node for c in loc.candidates])
+        done += len(frames)
         if progress is not None:
             progress(done, total)
     pipeline.finish()
@@ -252,8 +359,11 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     if replay.damage.any:
         lines.append("damage: " + replay.damage.describe())
     xy, edges, truth = pipeline.node_xy(), pipeline.node_edges(), pipeline.node_truth()
-    lines.append(f"map: {len(xy)} nodes, {len(edges)} edges"
-                 + (" (reference map)" if reference is not None else ""))
+    if reference is not None and len(xy) and np.isnan(xy).all():
+        lines.append(f"map: {len(xy)} nodes (reference map: descriptors only, not laid out)")
+    else:
+        lines.append(f"map: {len(xy)} nodes, {len(edges)} edges"
+                     + (" (reference map)" if reference is not None else ""))
     aligned = None
     if reference is not None and ranked:
         recall = _nearest_truth_recall(np.array(query_truth), truth, ranked)

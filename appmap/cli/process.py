@@ -62,6 +62,8 @@ def _filters() -> tuple[str, ...]:
               "--matches (default 3).")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False),
               help="TOML configuration file.")
+@click.option("--no-cache", is_flag=True, help="Build the --map log's map again instead of "
+              "taking it from the map cache (appmap cache path), and do not keep it there.")
 @click.option("--progress/--no-progress", default=None, help="Progress bar (default: on a "
               "terminal).")
 @topic_options
@@ -70,7 +72,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             connect: str | None, serve: bool, bind: str, embed_log: bool, matches: str | None,
             nodes: str | None, save_map: str | None, no_odometry: bool,
             descriptor: str | None, params: tuple[str, ...], filter_name: str | None,
-            k: int | None, config_file: str | None, progress: bool | None,
+            k: int | None, config_file: str | None, no_cache: bool, progress: bool | None,
             camera_file: str | None, image_topic: str | None, odom_topic: str | None,
             truth_topic: str | None) -> None:
     """Replay LOG through every stage: unwarp, filter, describe, map, localize."""
@@ -100,8 +102,13 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             click.echo(f"serving the recording: open {sink.serve_url}", err=True)
     reference = None
     if map_path is not None:
-        # the map log is read with its own camera record; the same topic choices apply
-        reference = reference_map(map_path, config, None, topics)
+        from appmap.cache import MapCache
+        # the map log is read with its own camera record; the same topic choices apply.
+        # Localization needs only the map's descriptors; the laid-out map only when
+        # something shows it (a viewer) or writes it (--save-map, --nodes)
+        reference = reference_map(map_path, config, None, topics,
+                                  layout=sink is not None or bool(save_map or nodes),
+                                  cache=None if no_cache else MapCache())
     out = CsvOut(matches, MATCHES_HEADER) if matches else None
     bar = Progress(Path(log_path).name, progress)
     try:

@@ -19,6 +19,9 @@ from appmap.localize.verify import SHORTLIST, SpectralVerifier
 
 __all__ = ["Candidate", "Localization", "Localizer"]
 
+#: queries verified at once (bounds the (queries, shortlist, harmonics, rows) records gathered)
+_VERIFY_BLOCK = 16
+
 
 @dataclass(frozen=True, slots=True)
 class Candidate:
@@ -69,27 +72,67 @@ class Localizer:
 
     def localize(self, stamp_ns: int, position: np.ndarray, orientation: np.ndarray,
                  verify: np.ndarray | None = None) -> Localization:
+        """The best nodes of one described frame (a block of one, :meth:`localize_many`)."""
+        return self.localize_many(
+            np.array([stamp_ns], dtype=np.int64), np.asarray(position)[None],
+            np.asarray(orientation)[None], None if verify is None else np.asarray(verify)[None]
+        )[0]
+
+    def localize_many(self, stamps_ns: np.ndarray, positions: np.ndarray,
+                      orientations: np.ndarray, verify: np.ndarray | None = None
+                      ) -> list[Localization]:
+        """The best nodes of a block of described frames against the store as it is.
+
+        Parameters
+        ----------
+        stamps_ns : (b,) int64 frame log times
+        positions : (b, d) position descriptors
+        orientations : (b, ...) orientation records
+        verify : (b, harmonics - 1, rows) verification records, or None
+
+        Returns
+        -------
+        list of Localization, one per frame, each exactly as the frame alone would get it
+        (the searches and the verification are computed row by row).
+        """
+        b = len(stamps_ns)
         records = self.store.verify
         if self.verifier is not None and records is not None and verify is not None:
-            idx, _ = self.store.nearest(position, self.shortlist)
-            dist = self.verifier.distances(verify, records[idx])
-            order = np.argsort(dist, kind="stable")
-            idx, dist = idx[order], dist[order]
+            out: list[Localization] = []
+            for s in range(0, b, _VERIFY_BLOCK):
+                out += self._verified(stamps_ns[s:s + _VERIFY_BLOCK],
+                                      positions[s:s + _VERIFY_BLOCK],
+                                      verify[s:s + _VERIFY_BLOCK], records)
+            return out
+        idx, dist = self.store.nearest_many(positions, max(self.k, 2))
+        out = []
+        for i in range(b):
+            headings = [self.descriptor.heading_rad(orientations[i], self.store.orientation[n])
+                        for n in idx[i, :self.k]]
+            out.append(self._localization(int(stamps_ns[i]), idx[i], dist[i], headings))
+        return out
 
-            def heading(node: int) -> float:
-                return self.verifier.heading_rad(verify, records[node])
-        else:
-            idx, dist = self.store.nearest(position, max(self.k, 2))
+    def _verified(self, stamps_ns: np.ndarray, positions: np.ndarray, verify: np.ndarray,
+                  records: np.ndarray) -> list[Localization]:
+        idx, _ = self.store.nearest_many(positions, self.shortlist)
+        dist = self.verifier.distances_many(verify, records[idx])
+        order = np.argsort(dist, axis=1, kind="stable")
+        idx = np.take_along_axis(idx, order, axis=1)
+        dist = np.take_along_axis(dist, order, axis=1)
+        headings = self.verifier.headings_rad(verify, records[idx[:, :self.k]])
+        return [self._localization(int(stamps_ns[i]), idx[i], dist[i], headings[i])
+                for i in range(len(stamps_ns))]
 
-            def heading(node: int) -> float:
-                return self.descriptor.heading_rad(orientation, self.store.orientation[node])
-        candidates = []
-        for rank, (node, d) in enumerate(zip(idx[: self.k], dist[: self.k]), start=1):
-            candidates.append(Candidate(rank, int(node), int(self.store.stamps_ns[node]),
-                                        float(d), float(math.remainder(heading(int(node)),
-                                                                       2 * math.pi))))
+    def _localization(self, stamp_ns: int, idx: np.ndarray, dist: np.ndarray,
+                      headings) -> Localization:
+        stamps = self.store.stamps_ns
+        candidates = tuple(
+            Candidate(rank, int(node), int(stamps[node]), float(d),
+                      float(math.remainder(float(h), 2 * math.pi)))
+            for rank, (node, d, h) in enumerate(zip(idx[:self.k], dist[:self.k], headings),
+                                                start=1))
         if len(dist) >= 2 and dist[1] > 0:
             confidence = float(np.clip(1.0 - dist[0] / dist[1], 0.0, 1.0))
         else:
             confidence = 1.0 if len(dist) == 1 else 0.0
-        return Localization(stamp_ns, tuple(candidates), confidence)
+        return Localization(stamp_ns, candidates, confidence)

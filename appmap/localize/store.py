@@ -12,6 +12,13 @@ import scipy.linalg
 
 __all__ = ["DescriptorStore"]
 
+#: candidates measured exactly beyond the k asked for (at least k more)
+_MARGIN = 16
+#: elements of the (queries, rows) score matrix computed at once
+_SCORE_ELEMENTS = 1 << 21
+#: elements of the (queries, candidates, dims) differences computed at once
+_EXACT_ELEMENTS = 1 << 22
+
 
 class _Projection:
     """A PCA projection of the stored descriptors, for a coarse first pass over large maps."""
@@ -132,33 +139,97 @@ class DescriptorStore:
             total += self._projection.rows.nbytes + self._projection.basis.nbytes
         return total
 
-    def _exact(self, q: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
-        return self._sq[rows] - 2.0 * (self._pos[rows] @ q) + np.float32(np.dot(q, q))
+    def _exact_rows(self, queries: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(b, d) queries, (b, m) row indices -> (b, m) float32 squared distances, each from
+        the difference of the two vectors, so that a query's value does not depend on the
+        other queries it is computed with (the batched and the per-frame paths agree to the
+        last digit)."""
+        out = np.empty(rows.shape, dtype=np.float32)
+        step = max(1, _EXACT_ELEMENTS // max(1, rows.shape[1] * queries.shape[1]))
+        for s in range(0, len(rows), step):
+            diff = self._pos[rows[s:s + step]] - queries[s:s + step, None, :]
+            np.square(diff, out=diff)
+            out[s:s + step] = diff.sum(axis=2)
+        return out
+
+    def _best(self, queries: np.ndarray, cand: np.ndarray, k: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``k`` best of each query's candidates by exact distance, ties to the lower row:
+        (indices (b, k), squared distances (b, k), all candidates' squared distances)."""
+        exact = self._exact_rows(queries, cand)
+        order = np.lexsort((cand, exact), axis=1)[:, :k]
+        return (np.take_along_axis(cand, order, axis=1),
+                np.take_along_axis(exact, order, axis=1), exact)
 
     def nearest(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(indices, Euclidean distances) of the ``k`` nearest rows, nearest first."""
-        n = self.size
-        if n == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)
-        q = np.asarray(query, dtype=np.float32)
+        idx, dist = self.nearest_many(np.asarray(query)[None], k)
+        return idx[0], dist[0]
+
+    def nearest_many(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(b, k) indices and Euclidean distances of each query's ``k`` nearest rows, nearest
+        first (ties to the lower row), for (b, d) queries: one matrix product for the block.
+
+        The product ranks the rows; the best ``k + margin`` are then measured exactly (from
+        the difference of the vectors). A query whose ranking could have left out one of its
+        true ``k`` nearest -- its last candidate's rank score is within the product's rounding
+        bound of its ``k``-th exact distance -- is measured exactly against every row. The
+        result is therefore the same whether a query comes alone or in a block.
+        """
+        q = np.ascontiguousarray(queries, dtype=np.float32).reshape(len(queries), -1)
+        n, b = self.size, len(q)
+        if n == 0 or b == 0:
+            return np.zeros((b, 0), dtype=np.int64), np.zeros((b, 0), dtype=np.float32)
         k = min(k, n)
-        if n < self.index_from or self.index_candidates <= k:
-            sq = self._exact(q, slice(0, n))
-            idx = np.argpartition(sq, k - 1)[:k] if k < n else np.arange(n)
+        if n >= self.index_from and self.index_candidates > k:
+            idx, sq = self._nearest_indexed(q, k)
         else:
-            proj = self._projection
-            if proj is None or n > 1.25 * proj.size:
-                proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
-            pq = (q - proj.mean) @ proj.basis
-            coarse = proj.sq - 2.0 * (proj.rows @ pq)
-            m = min(self.index_candidates, proj.size)
-            cand = np.argpartition(coarse, m - 1)[:m]
-            cand = np.concatenate([cand, np.arange(proj.size, n)])  # rows added since
-            sq_c = self._exact(q, cand)
-            keep = np.argpartition(sq_c, k - 1)[:k] if k < len(cand) else np.arange(len(cand))
-            idx, sq = cand[keep], None
-            sq = self._exact(q, idx)
-            order = np.argsort(sq, kind="stable")
-            return idx[order], np.sqrt(np.maximum(sq[order], 0.0))
-        idx = idx[np.argsort(sq[idx], kind="stable")]
-        return idx, np.sqrt(np.maximum(sq[idx], 0.0))
+            idx, sq = self._nearest_exact(q, k)
+        return idx, np.sqrt(np.maximum(sq, 0.0))
+
+    def _nearest_exact(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        n, b = self.size, len(q)
+        m = min(n, k + max(_MARGIN, k))
+        if m == n:
+            return self._best(q, np.broadcast_to(np.arange(n), (b, n)), k)[:2]
+        qq = np.einsum("ij,ij->i", q, q)
+        idx = np.empty((b, k), dtype=np.int64)
+        sq = np.empty((b, k), dtype=np.float32)
+        step = max(1, _SCORE_ELEMENTS // n)
+        # rounding bound of |p|^2 - 2 p.q + |q|^2 in float32 over d terms (both ways of
+        # computing it), against the largest row norm
+        d = q.shape[1]
+        gamma = 2.0 * d * np.finfo(np.float32).eps
+        top = float(np.sqrt(self._sq[:n].max()))
+        for s in range(0, b, step):
+            block = q[s:s + step]
+            scores = self._sq[None, :n] - 2.0 * (block @ self._pos[:n].T)
+            scores += qq[s:s + step, None]
+            cand = np.argpartition(scores, m - 1, axis=1)[:, :m]
+            last = np.take_along_axis(scores, cand[:, m - 1:m], axis=1)[:, 0]
+            best, best_sq, _ = self._best(block, cand, k)
+            bound = gamma * (top + np.sqrt(qq[s:s + step])) ** 2
+            unsure = np.flatnonzero(last - bound <= best_sq[:, -1])
+            for i in unsure:   # a near tie at the edge of the candidates: every row
+                best[i], best_sq[i], _ = self._best(block[i:i + 1], np.arange(n)[None], k)
+            idx[s:s + step], sq[s:s + step] = best, best_sq
+        return idx, sq
+
+    def _nearest_indexed(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        n = self.size
+        proj = self._projection
+        if proj is None or n > 1.25 * proj.size:
+            proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
+        m = min(self.index_candidates, proj.size)
+        idx = np.empty((len(q), k), dtype=np.int64)
+        sq = np.empty((len(q), k), dtype=np.float32)
+        step = max(1, _SCORE_ELEMENTS // proj.size)
+        since = np.arange(proj.size, n)   # rows added since the projection was made
+        for s in range(0, len(q), step):
+            pq = (q[s:s + step] - proj.mean) @ proj.basis
+            coarse = proj.sq[None, :] - 2.0 * (pq @ proj.rows.T)
+            cand = np.argpartition(coarse, m - 1, axis=1)[:, :m]
+            cand = np.concatenate([cand, np.broadcast_to(since, (len(cand), len(since)))],
+                                  axis=1)
+            idx[s:s + step], sq[s:s + step], _ = self._best(q[s:s + step], cand, k)
+        return idx, sq

@@ -34,8 +34,6 @@ import math
 import numpy as np
 import scipy.fft
 
-from appmap.descriptors import maximise_trig_poly
-
 __all__ = ["SpectralVerifier", "HARMONICS", "HEADING_HARMONICS", "SHORTLIST"]
 
 #: Harmonics of the record (k = 1 .. HARMONICS - 1).
@@ -46,6 +44,8 @@ HEADING_HARMONICS = 16
 SHORTLIST = 50
 #: Points of the coarse search of the best rotation (0.7 degrees apart).
 _GRID = 512
+#: Points of the coarse search of the heading (0.18 degrees apart).
+_HEADING_GRID = 2048
 
 
 class SpectralVerifier:
@@ -86,37 +86,82 @@ class SpectralVerifier:
     def cross(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """(harmonics - 1, rows) query record, (m, harmonics - 1, rows) records ->
         (m, harmonics - 1) cross-spectra ``sum_rows q conj(r)``."""
-        q = np.asarray(query, dtype=np.complex64)
-        # per harmonic h: conj(r[:, h, :]) @ q[h, :], as one batched product over harmonics
-        c = np.asarray(candidates, dtype=np.complex64).transpose(1, 0, 2)  # (h, m, rows)
-        return np.matmul(np.conj(c), q[:, :, None])[:, :, 0].T
+        return self.cross_many(np.asarray(query)[None], np.asarray(candidates)[None])[0]
+
+    def cross_many(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """(b, harmonics - 1, rows) query records, (b, m, harmonics - 1, rows) records of each
+        query's candidates -> (b, m, harmonics - 1) cross-spectra ``sum_rows q conj(r)``."""
+        q = np.asarray(queries, dtype=np.complex64)
+        # per query and harmonic h: conj(r[:, h, :]) @ q[h, :], one batched product
+        c = np.conj(np.asarray(candidates, dtype=np.complex64).transpose(0, 2, 1, 3))
+        return np.matmul(c, q[:, :, :, None])[:, :, :, 0].transpose(0, 2, 1)
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:
         the best of a coarse grid of rotations, refined by two Newton steps on ``c``."""
-        cross = self.cross(query, candidates)
-        spectrum = np.zeros((len(cross), _GRID), dtype=np.complex64)
-        spectrum[:, 1:cross.shape[1] + 1] = cross
+        return self.distances_many(np.asarray(query)[None], np.asarray(candidates)[None])[0]
+
+    def distances_many(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """:meth:`distances` of a block: (b, harmonics - 1, rows) queries, (b, m, harmonics - 1,
+        rows) their candidates' records -> (b, m); every value as :meth:`distances` gives it."""
+        cross = self.cross_many(queries, candidates)
+        b, m, h = cross.shape
+        cross = cross.reshape(b * m, h)
+        spectrum = np.zeros((b * m, _GRID), dtype=np.complex64)
+        spectrum[:, 1:h + 1] = cross
         # fft gives sum_k X_k exp(-j 2 pi k m / G) = c(theta_m) at theta_m = 2 pi m / G
         values = scipy.fft.fft(spectrum, axis=1).real
         theta = 2.0 * np.pi * np.argmax(values, axis=1) / _GRID
         best = values.max(axis=1).astype(np.float64)
-        k = np.arange(1, cross.shape[1] + 1, dtype=np.float64)
+        k = np.arange(1, h + 1, dtype=np.float64)
         c = cross.astype(np.complex128)
         for _ in range(2):
-            phasor = c * np.exp(-1j * np.outer(theta, k))
+            phasor = c * np.exp(-1j * (theta[:, None] * k[None, :]))
             first = (phasor * (-1j * k)).real.sum(axis=1)
             second = (phasor * -(k * k)).real.sum(axis=1)
             step = np.where(second < 0, -first / np.where(second < 0, second, -1.0), 0.0)
             theta = theta + np.clip(step, -np.pi / _GRID, np.pi / _GRID)
-        refined = (c * np.exp(-1j * np.outer(theta, k))).real.sum(axis=1)
-        return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0)
+        refined = (c * np.exp(-1j * (theta[:, None] * k[None, :]))).real.sum(axis=1)
+        return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0).reshape(b, m)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw, radians in (-pi, pi], from two records."""
+        return float(self.headings_rad(np.asarray(query)[None],
+                                       np.asarray(reference)[None, None])[0, 0])
+
+    def headings_rad(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
+        """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
+        harmonics - 1, rows) references -> (b, m) radians in (-pi, pi].
+
+        The maximiser of ``c(theta)`` over the first harmonics, as
+        :func:`appmap.descriptors.maximise_trig_poly` finds it (the best of a 2048-point grid,
+        then up to four Newton steps that stay within one grid step), for all pairs at once.
+        """
         h = self.heading_harmonics - 1
-        cross = np.sum(np.asarray(query[:h], dtype=np.complex128)
-                       * np.conj(np.asarray(reference[:h], dtype=np.complex128)), axis=1)
-        if not np.any(cross):
-            return 0.0
-        return math.remainder(maximise_trig_poly(cross, np.arange(1, h + 1), 2048), 2 * math.pi)
+        q = np.asarray(queries)[:, None, :h].astype(np.complex128)
+        r = np.asarray(references)[:, :, :h].astype(np.complex128)
+        cross = np.sum(q * np.conj(r), axis=3)            # (b, m, h)
+        b, m = cross.shape[:2]
+        cross = cross.reshape(b * m, h)
+        spectrum = np.zeros((b * m, _HEADING_GRID), dtype=np.complex128)
+        spectrum[:, 1:h + 1] = cross
+        values = scipy.fft.fft(spectrum, axis=1).real
+        step = 2.0 * math.pi / _HEADING_GRID
+        theta0 = step * np.argmax(values, axis=1)
+        f = np.arange(1, h + 1, dtype=np.float64)
+        theta = theta0.copy()
+        active = np.ones(b * m, dtype=bool)
+        for _ in range(4):
+            phasor = cross * np.exp(-1j * (theta[:, None] * f[None, :]))
+            first = (phasor * (-1j * f)).real.sum(axis=1)
+            second = (phasor * -(f * f)).real.sum(axis=1)
+            safe = np.where(second < 0.0, second, -1.0)
+            delta = -first / safe
+            new = theta + delta
+            move = active & (second < 0.0) & (np.abs(new - theta0) <= step)
+            theta = np.where(move, new, theta)
+            active = move & (np.abs(delta) >= 1e-12)
+        theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
+        theta[theta == -math.pi] = math.pi
+        theta[~np.any(cross, axis=1)] = 0.0
+        return theta.reshape(b, m)

@@ -1,0 +1,171 @@
+"""The map cache: maps built from a log, kept for the next run that gives the same log.
+
+``appmap process QUERY --map MAP.mcap`` builds what it needs from ``MAP.mcap`` (its nodes'
+descriptors, or the whole relaxed map when something shows or saves it) and keeps the result
+here, so that the next run with the same map log and settings loads it instead of building it
+again. An entry is found by a digest of
+
+* the log's bytes (a log edited, re-recorded or repaired is another log),
+* the settings that shape the map (:meth:`appmap.config.ProcessConfig.to_dict` less ``k``),
+  the topics and the camera model given,
+* the library's source (:func:`source_digest`: a map built by other code is built again) and
+  the versions of the libraries the numbers come from (numpy, scipy, OpenCV, GTSAM, rosbags).
+
+Where: ``$XDG_CACHE_HOME/appmap/maps`` (``~/.cache/appmap/maps`` when ``XDG_CACHE_HOME`` is
+not set); ``appmap cache path`` prints it and ``appmap cache clear`` empties it. Entries are
+plain ``.npz`` files (never pickled), written atomically, so that a run stopped half way or two
+runs at once leave no partial entry; an entry that does not load is built again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from appmap.atomic import AtomicFile
+from appmap.mapping.mapfile import MapData
+
+__all__ = ["MapCache", "cache_root", "file_digest", "source_digest"]
+
+log = logging.getLogger(__name__)
+
+#: format of the entries; raised when what an entry holds changes
+_ENTRY_VERSION = 1
+#: libraries whose versions enter the key
+_LIBRARIES = ("numpy", "scipy", "opencv-python-headless", "opencv-python", "gtsam", "rosbags",
+              "mcap")
+#: parts of the package that do not build maps (their source does not enter the key)
+_NOT_MAPPING = ("evaluation", "cli", "viz")
+
+
+def cache_root() -> Path:
+    """``$XDG_CACHE_HOME/appmap`` or ``~/.cache/appmap``: the user's cache of appmap."""
+    base = os.environ.get("XDG_CACHE_HOME") or ""
+    root = Path(base) if base and Path(base).is_absolute() else Path.home() / ".cache"
+    return root / "appmap"
+
+
+@lru_cache(maxsize=1)
+def source_digest() -> str:
+    """A digest of the library's source that builds maps (every ``appmap/**/*.py`` but the
+    evaluation, the command line and the viewer bridge)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        if rel.parts[0] in _NOT_MAPPING:
+            continue
+        h.update(str(rel).encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in _LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def file_digest(path: str | Path) -> str:
+    """BLAKE2b digest of a file's bytes (hex)."""
+    h = hashlib.blake2b(digest_size=20)
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 22):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class MapCache:
+    """Maps and node descriptors built from logs, by a key of the log and the settings.
+
+    Parameters
+    ----------
+    root : Path, optional
+        Folder of the entries (default ``cache_root() / "maps"``).
+    """
+
+    def __init__(self, root: str | Path | None = None) -> None:
+        self.root = Path(root) if root is not None else cache_root() / "maps"
+
+    def key(self, log_path: str | Path, settings: dict[str, Any], kind: str) -> str:
+        """The entry name for a log, the settings that shape what is built, and ``kind``
+        (``"map"``: the relaxed map; ``"descriptors"``: the nodes' descriptors only)."""
+        text = json.dumps({"version": _ENTRY_VERSION, "kind": kind,
+                           "log": file_digest(log_path), "settings": settings,
+                           "source": source_digest(), "libraries": _versions()},
+                          sort_keys=True, default=str)
+        digest = hashlib.sha256(text.encode()).hexdigest()[:24]
+        return f"{Path(log_path).stem}-{kind}-{digest}"
+
+    def _path(self, key: str) -> Path:
+        return self.root / f"{key}.npz"
+
+    def get(self, key: str) -> MapData | None:
+        """The entry ``key``, or None when there is none (or it does not load)."""
+        path = self._path(key)
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+            header = json.loads(arrays.pop("header").tobytes().decode())
+            if header.get("version") != _ENTRY_VERSION:
+                return None
+            state = {k.removeprefix("state."): v for k, v in arrays.items()
+                     if k.startswith("state.")}
+            return MapData(params=header["params"], position=arrays["position"],
+                           orientation=arrays["orientation"], stamps_ns=arrays["stamps_ns"],
+                           xy=arrays["xy"], edges=arrays["edges"], truth=arrays["truth"],
+                           state=state, headings=arrays["headings"],
+                           verify=arrays.get("verify"))
+        except (OSError, ValueError, KeyError, EOFError) as exc:
+            log.warning("map cache entry %s does not load (%s); building it again", path, exc)
+            return None
+
+    def put(self, key: str, data: MapData) -> None:
+        """Keep ``data`` as entry ``key`` (a cache that cannot be written is only warned of)."""
+        arrays = {
+            "header": np.frombuffer(json.dumps({"version": _ENTRY_VERSION,
+                                                "params": data.params}).encode(), np.uint8),
+            "position": data.position, "orientation": data.orientation,
+            "stamps_ns": np.asarray(data.stamps_ns, dtype=np.int64),
+            "xy": np.asarray(data.xy, dtype=np.float64),
+            "edges": np.asarray(data.edges, dtype=np.int64).reshape(-1, 2),
+            "truth": np.asarray(data.truth, dtype=np.float64).reshape(-1, 3),
+            "headings": np.asarray(data.headings, dtype=np.float64),
+        }
+        if data.verify is not None:
+            arrays["verify"] = data.verify
+        for name, value in data.state.items():
+            arrays[f"state.{name}"] = value
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            with AtomicFile(self._path(key), "wb") as out:
+                np.savez(out.file, **arrays)
+        except OSError as exc:
+            log.warning("could not keep the map in the cache %s (%s)", self.root, exc)
+
+    def entries(self) -> list[Path]:
+        return sorted(self.root.glob("*.npz")) if self.root.is_dir() else []
+
+    def clear(self) -> tuple[int, int]:
+        """Remove every entry: (files removed, bytes freed)."""
+        files = self.entries()
+        freed = sum(p.stat().st_size for p in files)
+        if self.root.is_dir():
+            shutil.rmtree(self.root)
+        return len(files), freed
