@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 os.environ.setdefault("CI", "1")  # keeps Rerun's analytics off in tests
+# the map cache of every test run (and of the commands it starts) in a folder of its own,
+# never the user's
+_CACHE = tempfile.mkdtemp(prefix="appmap-test-cache-")
+os.environ["XDG_CACHE_HOME"] = _CACHE
+atexit.register(shutil.rmtree, _CACHE, True)
 
 from appmap.image.camera import METADATA_NAME, CameraModel  # noqa: E402
 from appmap.log.writer import LogWriter  # noqa: E402

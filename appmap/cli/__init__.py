@@ -12,7 +12,7 @@ import logging
 
 import click
 
-from appmap.cli import evaluate, info, process, record, recover, route
+from appmap.cli import cache, evaluate, info, process, record, recover, route
 
 __all__ = ["main"]
 
@@ -46,5 +46,5 @@ def main(verbose: int) -> None:
     _setup_logging(verbose)
 
 
-for _module in (info, process, record, evaluate, recover, route):
+for _module in (info, process, record, evaluate, recover, route, cache):
     main.add_command(_module.command)

@@ -34,7 +34,7 @@ import math
 import numpy as np
 import scipy.fft
 
-__all__ = ["SpectralVerifier", "HARMONICS", "HEADING_HARMONICS", "SHORTLIST"]
+__all__ = ["HARMONICS", "HEADING_HARMONICS", "SHORTLIST", "SpectralVerifier"]
 
 #: Harmonics of the record (k = 1 .. HARMONICS - 1).
 HARMONICS = 64
@@ -114,14 +114,12 @@ class SpectralVerifier:
         theta = 2.0 * np.pi * np.argmax(values, axis=1) / _GRID
         best = values.max(axis=1).astype(np.float64)
         k = np.arange(1, h + 1, dtype=np.float64)
-        c = cross.astype(np.complex128)
+        re, im = _parts(cross)
         for _ in range(2):
-            phasor = c * np.exp(-1j * (theta[:, None] * k[None, :]))
-            first = (phasor * (-1j * k)).real.sum(axis=1)
-            second = (phasor * -(k * k)).real.sum(axis=1)
+            first, second = _slopes(re, im, theta, k)
             step = np.where(second < 0, -first / np.where(second < 0, second, -1.0), 0.0)
             theta = theta + np.clip(step, -np.pi / _GRID, np.pi / _GRID)
-        refined = (c * np.exp(-1j * (theta[:, None] * k[None, :]))).real.sum(axis=1)
+        refined = _value(re, im, theta, k)
         return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0).reshape(b, m)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
@@ -138,9 +136,15 @@ class SpectralVerifier:
         then up to four Newton steps that stay within one grid step), for all pairs at once.
         """
         h = self.heading_harmonics - 1
-        q = np.asarray(queries)[:, None, :h].astype(np.complex128)
-        r = np.asarray(references)[:, :, :h].astype(np.complex128)
-        cross = np.sum(q * np.conj(r), axis=3)            # (b, m, h)
+        q = np.asarray(queries)[:, None, :h]
+        r = np.asarray(references)[:, :, :h]
+        qr, qi = _parts(q)
+        rr, ri = _parts(r)
+        # sum_rows q conj(r), in real arithmetic (see _parts)
+        re = np.sum(qr * rr + qi * ri, axis=3)            # (b, m, h)
+        im = np.sum(qi * rr - qr * ri, axis=3)
+        cross = np.empty(re.shape, dtype=np.complex128)
+        cross.real, cross.imag = re, im
         b, m = cross.shape[:2]
         cross = cross.reshape(b * m, h)
         spectrum = np.zeros((b * m, _HEADING_GRID), dtype=np.complex128)
@@ -151,10 +155,9 @@ class SpectralVerifier:
         f = np.arange(1, h + 1, dtype=np.float64)
         theta = theta0.copy()
         active = np.ones(b * m, dtype=bool)
+        re, im = re.reshape(b * m, h), im.reshape(b * m, h)
         for _ in range(4):
-            phasor = cross * np.exp(-1j * (theta[:, None] * f[None, :]))
-            first = (phasor * (-1j * f)).real.sum(axis=1)
-            second = (phasor * -(f * f)).real.sum(axis=1)
+            first, second = _slopes(re, im, theta, f)
             safe = np.where(second < 0.0, second, -1.0)
             delta = -first / safe
             new = theta + delta
@@ -165,3 +168,32 @@ class SpectralVerifier:
         theta[theta == -math.pi] = math.pi
         theta[~np.any(cross, axis=1)] = 0.0
         return theta.reshape(b, m)
+
+
+def _parts(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Real and imaginary parts of ``z`` as contiguous float64 arrays.
+
+    The sums here are taken in real arithmetic: numpy multiplies complex arrays on more than
+    one code path (with or without fused multiply-adds, chosen by the array's size, as when a
+    large temporary is reused in place), so a complex product could differ in the last digit
+    between a block of frames and a frame alone; a real product or sum is rounded once,
+    whatever the path.
+    """
+    return (np.ascontiguousarray(z.real, dtype=np.float64),
+            np.ascontiguousarray(z.imag, dtype=np.float64))
+
+
+def _value(re: np.ndarray, im: np.ndarray, theta: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """c(theta) = sum_k Re(X_k exp(-j k theta)) per row of (n, h) parts ``re``, ``im``."""
+    angle = theta[:, None] * k[None, :]
+    return (re * np.cos(angle) + im * np.sin(angle)).sum(axis=1)
+
+
+def _slopes(re: np.ndarray, im: np.ndarray, theta: np.ndarray, k: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """First and second derivatives of c(theta) (see :func:`_value`), per row."""
+    angle = theta[:, None] * k[None, :]
+    cos, sin = np.cos(angle), np.sin(angle)
+    real = re * cos + im * sin          # Re(X_k exp(-j k theta))
+    imag = im * cos - re * sin          # Im(X_k exp(-j k theta))
+    return (imag * k).sum(axis=1), -(real * (k * k)).sum(axis=1)

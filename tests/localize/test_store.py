@@ -7,7 +7,7 @@ import numpy as np
 from appmap.descriptors.fourier import FourierSignature
 from appmap.localize.localizer import Localizer
 from appmap.localize.store import DescriptorStore
-from tests.synthetic import smooth_panorama
+from tests.synthetic import smooth_panorama, smooth_panoramas
 
 
 def _store(x: np.ndarray, **options) -> DescriptorStore:
@@ -59,3 +59,49 @@ def test_localizer_top_k_and_heading() -> None:
     assert best.node == 2 and best.map_stamp_ns == 20
     assert abs(np.degrees(best.heading_rad) - 45.0) < 0.1
     assert 0.0 < result.confidence <= 1.0
+
+
+def test_a_block_of_queries_gets_what_each_query_alone_gets() -> None:
+    """The batched search ranks by one matrix product and re-ranks exactly: each query's
+    neighbours and distances equal, to the last digit, those of the query searched alone,
+    on near-duplicates (ties) as well as on ordinary descriptors, with and without the
+    index."""
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(600, 64)).astype(np.float32)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    x[300:340] = x[300]          # exact duplicates: ties broken by the lower row
+    x[340:360] = x[301] + np.float32(1e-7)
+    queries = np.concatenate([x[rng.choice(600, 30)]
+                              + rng.normal(0, 0.05, (30, 64)).astype(np.float32),
+                              x[300:302], rng.normal(size=(10, 64)).astype(np.float32)])
+    for options in ({}, {"index_from": 128}):
+        store = _store(x, **options)
+        idx, dist = store.nearest_many(queries, 50)
+        for i, q in enumerate(queries):
+            alone_idx, alone_dist = store.nearest(q, 50)
+            np.testing.assert_array_equal(idx[i], alone_idx)
+            np.testing.assert_array_equal(dist[i], alone_dist)
+        if not options:   # the exact search is exact: brute force in float64 agrees
+            d = np.linalg.norm(x.astype(np.float64)[None] - queries.astype(np.float64)[:, None],
+                               axis=2)
+            np.testing.assert_allclose(dist, np.sort(d, axis=1)[:, :50], atol=1e-5)
+            assert list(idx[30, :40]) == list(range(300, 340))
+
+
+def test_localizer_block_equals_frame_by_frame() -> None:
+    from appmap.localize.verify import SpectralVerifier
+    fs, verifier = FourierSignature(), SpectralVerifier()
+    panos = smooth_panoramas(120, seed=4)
+    batch, records = fs.describe(panos), verifier.records(panos)
+    store = DescriptorStore.from_arrays(batch.position[:100], batch.orientation[:100],
+                                        np.arange(100) * 10, records[:100])
+    queries = np.roll(panos[95:], 17, axis=2) + 0.02 * smooth_panoramas(25, seed=5)
+    qb, qr = fs.describe(queries), verifier.records(queries)
+    for v in (verifier, None):
+        loc = Localizer(fs, store, k=3, verifier=v)
+        block = loc.localize_many(np.arange(25), qb.position, qb.orientation,
+                                  qr if v else None)
+        alone = [loc.localize(i, qb.position[i], qb.orientation[i], qr[i] if v else None)
+                 for i in range(25)]
+        assert block == alone
+        assert all(r.best.node == 95 + i for i, r in enumerate(block[:5]))
