@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,7 +28,9 @@ from appmap.image.unwarp import Unwarper
 from appmap.localize.localizer import Localization, Localizer
 from appmap.localize.store import DescriptorStore
 from appmap.localize.verify import SpectralVerifier
-from appmap.mapping import TopologicalMap
+
+if TYPE_CHECKING:
+    from appmap.mapping.topomap import TopologicalMap
 from appmap.mapping.mapfile import MapData
 from appmap.records import Frame, Pose2D
 from appmap.viz.sinks import FrameResult, MapSnapshot, NullSink, Sink
@@ -188,6 +191,10 @@ class Pipeline:
                                                      reference.stamps_ns, reference.verify)
             self.truths = _Truths(np.asarray(reference.truth, dtype=np.float64))
         else:
+            from appmap.mapping.topomap import (
+                TopologicalMap,  # GTSAM: only when mapping
+            )
+
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
             self.map = TopologicalMap(config.map, heading=self._heading_to)

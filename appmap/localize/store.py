@@ -12,7 +12,7 @@ import scipy.linalg
 
 __all__ = ["DescriptorStore"]
 
-#: candidates measured exactly beyond the k asked for (at least k more)
+#: candidates measured exactly beyond the k asked for
 _MARGIN = 16
 #: elements of the (queries, rows) score matrix computed at once
 _SCORE_ELEMENTS = 1 << 21
@@ -189,7 +189,7 @@ class DescriptorStore:
 
     def _nearest_exact(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         n, b = self.size, len(q)
-        m = min(n, k + max(_MARGIN, k))
+        m = min(n, k + _MARGIN)
         if m == n:
             return self._best(q, np.broadcast_to(np.arange(n), (b, n)), k)[:2]
         qq = np.einsum("ij,ij->i", q, q)

@@ -91,10 +91,11 @@ class SpectralVerifier:
     def cross_many(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """(b, harmonics - 1, rows) query records, (b, m, harmonics - 1, rows) records of each
         query's candidates -> (b, m, harmonics - 1) cross-spectra ``sum_rows q conj(r)``."""
-        q = np.asarray(queries, dtype=np.complex64)
-        # per query and harmonic h: conj(r[:, h, :]) @ q[h, :], one batched product
-        c = np.conj(np.asarray(candidates, dtype=np.complex64).transpose(0, 2, 1, 3))
-        return np.matmul(c, q[:, :, :, None])[:, :, :, 0].transpose(0, 2, 1)
+        q = np.conj(np.asarray(queries, dtype=np.complex64))
+        # per query and harmonic h: conj(r[:, h, :] @ conj(q[h, :])), one batched product
+        # over strided views of the records (conjugating the few results, not the records)
+        c = np.asarray(candidates, dtype=np.complex64).transpose(0, 2, 1, 3)
+        return np.conj(np.matmul(c, q[:, :, :, None])[:, :, :, 0].transpose(0, 2, 1))
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:

@@ -16,15 +16,28 @@ Modules, one concept each:
 - :mod:`~appmap.mapping.route` -- shortest routes over the map's graph.
 """
 
-from appmap.mapping.batch import InitLayout, appearance_springs, build_batch
-from appmap.mapping.params import (
-    AppearanceParams,
-    MapParams,
-    OdometryParams,
-    SeedParams,
-)
-from appmap.mapping.topomap import TopologicalMap
-from appmap.mapping.update import MapUpdate
+import importlib
+
+#: where each name of the package is defined; imported on first use (PEP 562), so that
+#: ``appmap.mapping.params`` (which the configuration needs) does not bring GTSAM and
+#: scipy.stats into a run that only localizes (half a second of every process)
+_NAMES = {
+    "InitLayout": "batch", "appearance_springs": "batch", "build_batch": "batch",
+    "AppearanceParams": "params", "MapParams": "params", "OdometryParams": "params",
+    "SeedParams": "params", "TopologicalMap": "topomap", "MapUpdate": "update",
+}
 
 __all__ = ["AppearanceParams", "InitLayout", "MapParams", "MapUpdate", "OdometryParams",
            "SeedParams", "TopologicalMap", "appearance_springs", "build_batch"]
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        value = getattr(importlib.import_module(f"appmap.mapping.{_NAMES[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'appmap.mapping' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
