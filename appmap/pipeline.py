@@ -191,9 +191,8 @@ class Pipeline:
                                                      reference.stamps_ns, reference.verify)
             self.truths = _Truths(np.asarray(reference.truth, dtype=np.float64))
         else:
-            from appmap.mapping.topomap import (
-                TopologicalMap,  # GTSAM: only when mapping
-            )
+            # GTSAM and the map's modules: imported only when a map is built
+            from appmap.mapping.topomap import TopologicalMap
 
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))

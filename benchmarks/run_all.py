@@ -41,6 +41,13 @@ from tests.synthetic import smooth_panoramas
 
 NOTES = """## Reading the numbers
 
+* **Versus** (`benchmarks/bench_versus.py`) times whole processes in the same run: the plain
+  reference script `benchmarks/plain_reference.py` (rosbags, the Fourier signature of the
+  rows, nearest neighbours by one matrix product, a dense heading search) and
+  `appmap process QUERY --map MAP --matches OUT.csv` -- cold (an empty map cache), warm (the
+  map log's descriptors cached) and against a saved map -- in turn, median of the repeats.
+  Both CSVs are scored alike against the ground truth. *Mapping-speed* is
+  `appmap process LOG` with odometry, one run per size.
 * **Replay fps** is the steady state, from the end of the first frame to the end of the
   last, in a fresh process; start-up (the log's first pass, making the pipeline and the sink)
   and imports are given apart, and *whole run* counts everything from the call of
@@ -63,7 +70,8 @@ NOTES = """## Reading the numbers
   (`appmap/mapping/`); both slow down with the machine's load.
 """
 
-SECTIONS = ("descriptors", "localize", "mapping", "pca", "replay", "memory", "hostile")
+SECTIONS = ("versus", "descriptors", "localize", "mapping", "mapping-speed", "pca", "replay",
+            "memory", "hostile")
 
 
 def _table(rows: list[Measurement]) -> list[str]:
@@ -274,9 +282,19 @@ def main(argv: list[str] | None = None) -> None:
     print("\n".join(f"{k}: {v}" for k, v in host))
     print(f"load average: {load_start}", flush=True)
 
-    from benchmarks import bench_hostile, bench_localize, bench_memory, bench_replay
+    from benchmarks import (
+        bench_hostile,
+        bench_localize,
+        bench_memory,
+        bench_replay,
+        bench_versus,
+    )
 
     runners = {
+        "versus": lambda out: (bench_versus.measure(args.cache, args.repeat, args.quick, out=out)
+                               + bench_versus.measure_signature(args.repeat, out=out)),
+        "mapping-speed": lambda out: bench_versus.measure_mapping(args.cache, args.quick,
+                                                                  out=out),
         "descriptors": lambda out: descriptors_section(args.repeat, args.quick, out),
         "localize": lambda out: bench_localize.measure(args.cache, args.repeat, args.quick,
                                                        out=out),
