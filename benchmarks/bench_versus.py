@@ -39,7 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import DEFAULT_CACHE, ROOT, Measurement, at_least, at_most, child_env
+from benchmarks.common import (
+    DEFAULT_CACHE,
+    ROOT,
+    Measurement,
+    at_least,
+    at_most,
+    child_env,
+)
 
 __all__ = ["measure", "measure_mapping", "measure_signature"]
 
