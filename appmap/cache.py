@@ -5,7 +5,8 @@ descriptors, or the whole relaxed map when something shows or saves it) and keep
 here, so that the next run with the same map log and settings loads it instead of building it
 again. An entry is found by a digest of
 
-* the log's bytes (a log edited, re-recorded or repaired is another log),
+* the log's bytes (a log edited, re-recorded or repaired is another log; the digest is
+  remembered by the file's inode, size and modification time, :func:`file_digest`),
 * the settings that shape the map (:meth:`appmap.config.ProcessConfig.to_dict` less ``k``),
   the topics and the camera model given,
 * the library's source (:func:`source_digest`: a map built by other code is built again) and
@@ -31,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from appmap.atomic import AtomicFile
+from appmap.atomic import AtomicFile, atomic_write_text
 from appmap.mapping.mapfile import MapData
 
 __all__ = ["MapCache", "cache_root", "file_digest", "source_digest"]
@@ -80,13 +81,36 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def file_digest(path: str | Path) -> str:
-    """BLAKE2b digest of a file's bytes (hex)."""
+def file_digest(path: str | Path, memo: Path | None = None) -> str:
+    """BLAKE2b digest of a file's bytes (hex).
+
+    With ``memo`` (a folder) the digest is remembered there under the file's identity --
+    device, inode, size and modification time in nanoseconds -- and read back while that
+    identity holds, so that a large log is hashed once, not at every run (a file rewritten
+    in place changes its modification time, and so is hashed again).
+    """
+    stat = os.stat(path)
+    ident = f"{stat.st_dev}-{stat.st_ino}-{stat.st_size}-{stat.st_mtime_ns}"
+    note = memo / f"{hashlib.sha256(ident.encode()).hexdigest()[:32]}.digest" if memo else None
+    if note is not None:
+        try:
+            text = note.read_text().split()
+            if len(text) == 2 and text[0] == ident:
+                return text[1]
+        except OSError:
+            pass
     h = hashlib.blake2b(digest_size=20)
     with open(path, "rb") as fh:
         while chunk := fh.read(1 << 22):
             h.update(chunk)
-    return h.hexdigest()
+    digest = h.hexdigest()
+    if note is not None and os.stat(path).st_mtime_ns == stat.st_mtime_ns:
+        try:
+            note.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(note, f"{ident} {digest}\n")
+        except OSError:
+            pass
+    return digest
 
 
 class MapCache:
@@ -105,7 +129,8 @@ class MapCache:
         """The entry name for a log, the settings that shape what is built, and ``kind``
         (``"map"``: the relaxed map; ``"descriptors"``: the nodes' descriptors only)."""
         text = json.dumps({"version": _ENTRY_VERSION, "kind": kind,
-                           "log": file_digest(log_path), "settings": settings,
+                           "log": file_digest(log_path, self.root / "digests"),
+                           "settings": settings,
                            "source": source_digest(), "libraries": _versions()},
                           sort_keys=True, default=str)
         digest = hashlib.sha256(text.encode()).hexdigest()[:24]
@@ -166,6 +191,7 @@ class MapCache:
         """Remove every entry: (files removed, bytes freed)."""
         files = self.entries()
         freed = sum(p.stat().st_size for p in files)
+        freed += sum(p.stat().st_size for p in (self.root / "digests").glob("*.digest"))
         if self.root.is_dir():
             shutil.rmtree(self.root)
         return len(files), freed

@@ -72,21 +72,26 @@ class DescriptorStore:
     def from_arrays(cls, position: np.ndarray, orientation: np.ndarray,
                     stamps_ns: np.ndarray, verify: np.ndarray | None = None,
                     **options) -> DescriptorStore:
+        """A store holding these rows; arrays already of the store's types are taken as they
+        are, not copied (a row added later copies them into a larger table)."""
         n = len(position)
-        store = cls(position.shape[1], orientation.shape[1:], orientation.dtype,
-                    capacity=max(1, n), verify_shape=None if verify is None else verify.shape[1:],
-                    **options)
-        store._pos[:n] = position
-        store._sq[:n] = np.einsum("ij,ij->i", store._pos[:n], store._pos[:n])
-        store._orient[:n] = orientation
-        store._stamps[:n] = stamps_ns
+        store = cls(position.shape[1], orientation.shape[1:], orientation.dtype, capacity=1,
+                    verify_shape=None if verify is None else verify.shape[1:], **options)
+        store._pos = np.ascontiguousarray(position, dtype=np.float32)
+        store._sq = np.einsum("ij,ij->i", store._pos, store._pos)
+        store._orient = np.ascontiguousarray(orientation)
+        store._stamps = np.ascontiguousarray(stamps_ns, dtype=np.int64)
         if verify is not None:
-            store._verify[:n] = verify
+            store._verify = np.ascontiguousarray(verify, dtype=np.complex64)
         store.size = n
+        if n == 0:
+            store._grow_to(1)
         return store
 
     def _grow(self) -> None:
-        cap = 2 * len(self._pos)
+        self._grow_to(2 * len(self._pos))
+
+    def _grow_to(self, cap: int) -> None:
         for name in ("_pos", "_sq", "_orient", "_stamps", "_verify"):
             old = getattr(self, name)
             if old is None:
