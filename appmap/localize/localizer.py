@@ -115,7 +115,8 @@ class Localizer:
     def _verified(self, stamps_ns: np.ndarray, positions: np.ndarray, verify: np.ndarray,
                   records: np.ndarray) -> list[Localization]:
         idx, _ = self.store.nearest_many(positions, self.shortlist)
-        dist = self.verifier.distances_many(verify, records[idx])
+        # only the best k (and the second, for the confidence) need exact distances
+        dist = self.verifier.distances_many(verify, records[idx], keep=max(self.k, 2))
         order = np.argsort(dist, axis=1, kind="stable")
         idx = np.take_along_axis(idx, order, axis=1)
         dist = np.take_along_axis(dist, order, axis=1)

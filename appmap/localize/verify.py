@@ -102,9 +102,19 @@ class SpectralVerifier:
         the best of a coarse grid of rotations, refined by two Newton steps on ``c``."""
         return self.distances_many(np.asarray(query)[None], np.asarray(candidates)[None])[0]
 
-    def distances_many(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    def distances_many(self, queries: np.ndarray, candidates: np.ndarray,
+                       keep: int | None = None) -> np.ndarray:
         """:meth:`distances` of a block: (b, harmonics - 1, rows) queries, (b, m, harmonics - 1,
-        rows) their candidates' records -> (b, m); every value as :meth:`distances` gives it."""
+        rows) their candidates' records -> (b, m); every value as :meth:`distances` gives it.
+
+        ``keep``: only each query's ``keep`` nearest candidates are wanted exactly. The
+        refinement can raise ``c`` above its best grid value by at most
+        ``sum_k k^2 |X_k| (pi / G)^2 / 2`` (half the curvature bound times the squared half
+        grid step), so a candidate whose grid value plus that bound stays below the
+        ``keep``-th best grid value cannot be among the nearest ``keep``: it is left at its
+        grid value (its distance is then an upper bound, still beyond the ``keep`` nearest),
+        and the ``keep`` nearest come out exactly as without ``keep``.
+        """
         cross = self.cross_many(queries, candidates)
         b, m, h = cross.shape
         cross = cross.reshape(b * m, h)
@@ -116,12 +126,20 @@ class SpectralVerifier:
         best = values.max(axis=1).astype(np.float64)
         k = np.arange(1, h + 1, dtype=np.float64)
         re, im = _parts(cross)
+        value = best.copy()
+        rows = np.arange(b * m)
+        if keep is not None and keep < m:
+            rise = 0.5 * (np.pi / _GRID) ** 2 * (np.sqrt(re * re + im * im) * (k * k)).sum(1)
+            grid = best.reshape(b, m)
+            kth = -np.partition(-grid, keep - 1, axis=1)[:, keep - 1]
+            rows = np.flatnonzero((grid + rise.reshape(b, m)) >= kth[:, None])
+            re, im, theta = re[rows], im[rows], theta[rows]
         for _ in range(2):
             first, second = _slopes(re, im, theta, k)
             step = np.where(second < 0, -first / np.where(second < 0, second, -1.0), 0.0)
             theta = theta + np.clip(step, -np.pi / _GRID, np.pi / _GRID)
-        refined = _value(re, im, theta, k)
-        return np.maximum(2.0 - 2.0 * np.maximum(refined, best), 0.0).reshape(b, m)
+        value[rows] = np.maximum(_value(re, im, theta, k), best[rows])
+        return np.maximum(2.0 - 2.0 * value, 0.0).reshape(b, m)
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw, radians in (-pi, pi], from two records."""

@@ -105,3 +105,21 @@ def test_localizer_block_equals_frame_by_frame() -> None:
                  for i in range(25)]
         assert block == alone
         assert all(r.best.node == 95 + i for i, r in enumerate(block[:5]))
+
+
+def test_verified_distances_kept_exact_for_the_nearest() -> None:
+    """Leaving far candidates unrefined changes none of the nearest ``keep`` distances, and
+    the others are never nearer than they would be refined."""
+    from appmap.localize.verify import SpectralVerifier
+    verifier = SpectralVerifier()
+    panos = smooth_panoramas(60, seed=6)
+    records = verifier.records(panos)
+    queries = verifier.records(np.roll(panos[:8], 5, axis=2) + 0.05 * smooth_panoramas(8, seed=7))
+    cands = records[np.random.default_rng(8).permutation(60)[None].repeat(8, 0)]
+    full = verifier.distances_many(queries, cands)
+    kept = verifier.distances_many(queries, cands, keep=3)
+    for f, k in zip(full, kept):
+        near = np.argsort(f, kind="stable")[:3]
+        np.testing.assert_array_equal(np.argsort(k, kind="stable")[:3], near)
+        np.testing.assert_array_equal(k[near], f[near])
+        assert np.all(k >= f)
