@@ -6,9 +6,10 @@ recording (.rrd) being written, start-up measured apart from the steady state.
 Each run is a fresh child process (one thread for BLAS, OpenMP and OpenCV) that times:
 
 * ``imports``: the appmap modules with numpy, scipy, OpenCV (and rerun when recording);
-* ``start-up``: from the call of :func:`appmap.process.run` to the end of the first frame,
-  less one steady-state frame (the log's first pass, the pipeline and the sink being made);
-* ``steady``: frames per second from the end of the first frame to the end of the last;
+* ``start-up``: from the call of :func:`appmap.process.run` to the end of the first block of
+  frames, less that block at the steady rate (the log's first pass, the pipeline and the
+  sink being made);
+* ``steady``: frames per second from the end of the first block to the end of the last;
 * ``finish``: summary, map quality, the time series and closing the recording;
 * ``total``: frames over the whole :func:`run` call, start-up and finish included.
 
@@ -90,24 +91,27 @@ def child(log: str, rrd: str | None, map_file: str | None) -> dict:
     rss_imported = _rss_mb()
     config = load_config()
     reference = load_map(map_file) if map_file else None
-    stamps: list[float] = []
+    stamps: list[tuple[int, float]] = []   # (frames done, time), once per block
     t0 = time.perf_counter()
     inner = RerunSink(Path(log).stem, rrd=rrd) if rrd else NullSink()
     sink = _TimedSink(inner)
     result = run(log, config, sink=sink, reference=reference,
-                 progress=lambda done, total: stamps.append(time.perf_counter()))
+                 progress=lambda done, total: stamps.append((done, time.perf_counter())))
     t_run = time.perf_counter()
     if rrd:
         inner.close()
     t_end = time.perf_counter()
-    n = len(stamps)
-    steady = (n - 1) / (stamps[-1] - stamps[0]) if n > 1 else float("nan")
+    n = stamps[-1][0] if stamps else 0
+    # from the end of the first block to the end of the last
+    steady = ((n - stamps[0][0]) / (stamps[-1][1] - stamps[0][1]) if len(stamps) > 1
+              else float("nan"))
     return {
         "frames": n,
         "imports_s": imported - _T_START,
-        "startup_s": (stamps[0] - t0) - (1.0 / steady if n > 1 else 0.0),
+        "startup_s": (stamps[0][1] - t0) - (stamps[0][0] / steady if len(stamps) > 1
+                                             else 0.0),
         "steady_fps": steady,
-        "finish_s": t_end - stamps[-1],
+        "finish_s": t_end - stamps[-1][1],
         "close_s": t_end - t_run,
         "total_fps": n / (t_end - t0),
         "sink_ms": 1e3 * sink.sink_s / n,
