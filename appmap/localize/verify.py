@@ -118,10 +118,12 @@ class SpectralVerifier:
         cross = self.cross_many(queries, candidates)
         b, m, h = cross.shape
         cross = cross.reshape(b * m, h)
-        spectrum = np.zeros((b * m, _GRID), dtype=np.complex64)
-        spectrum[:, 1:h + 1] = cross
-        # fft gives sum_k X_k exp(-j 2 pi k m / G) = c(theta_m) at theta_m = 2 pi m / G
-        values = scipy.fft.fft(spectrum, axis=1).real
+        spectrum = np.zeros((b * m, _GRID // 2 + 1), dtype=np.complex64)
+        spectrum[:, 1:h + 1] = np.conj(cross)
+        # the real inverse transform (unscaled) of conj(X) is
+        # 2 Re sum_k X_k exp(-j 2 pi k m / G) = 2 c(theta_m) at theta_m = 2 pi m / G
+        values = scipy.fft.irfft(spectrum, n=_GRID, axis=1, norm="forward")
+        values *= 0.5
         theta = 2.0 * np.pi * np.argmax(values, axis=1) / _GRID
         best = values.max(axis=1).astype(np.float64)
         k = np.arange(1, h + 1, dtype=np.float64)
