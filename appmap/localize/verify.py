@@ -168,9 +168,9 @@ class SpectralVerifier:
         cross.real, cross.imag = re, im
         b, m = cross.shape[:2]
         cross = cross.reshape(b * m, h)
-        spectrum = np.zeros((b * m, _HEADING_GRID), dtype=np.complex128)
-        spectrum[:, 1:h + 1] = cross
-        values = scipy.fft.fft(spectrum, axis=1).real
+        spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
+        spectrum[:, 1:h + 1] = np.conj(cross)
+        values = scipy.fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
         step = 2.0 * math.pi / _HEADING_GRID
         theta0 = step * np.argmax(values, axis=1)
         f = np.arange(1, h + 1, dtype=np.float64)
