@@ -31,13 +31,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import sparse
-from scipy.spatial import cKDTree
 
 from appmap.errors import ConfigError
 from appmap.records import readonly
+
+if TYPE_CHECKING:
+    from scipy import sparse
 
 __all__ = [
     "FoldReport",
@@ -678,6 +680,10 @@ class FoldReport:
 
 
 def _adjacency(springs: Springs, n: int) -> sparse.csr_matrix:
+    # imported here: the settings import this module, and a run that only localizes
+    # should not load scipy.sparse
+    from scipy import sparse
+
     rows = np.concatenate([springs.i, springs.j])
     cols = np.concatenate([springs.j, springs.i])
     adj = sparse.csr_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(n, n))
@@ -718,6 +724,8 @@ def fold_scores(positions: np.ndarray, springs: Springs, hops: int = 2) -> np.nd
     adj = _adjacency(springs, n)
     degree = np.diff(adj.indptr)
     kmax = int(min(degree.max(), n - 1))
+    from scipy.spatial import cKDTree
+
     _, near = cKDTree(pos).query(pos, k=kmax + 1)
     near = np.asarray(near).reshape(n, kmax + 1)
     # drop each particle itself (coincident particles may come first in any order)
