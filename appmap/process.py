@@ -147,6 +147,8 @@ def reference_map(map_path: str | Path, config: ProcessConfig, camera: CameraMod
         check_compatible(data.params, config.identity(), map_path)
         return data
     keys = {}
+    if cache is not None and not Path(map_path).is_file():
+        cache = None   # the replay says what is wrong with the path
     if cache is not None:
         settings = {"config": _map_settings(config), "topics": dataclasses.asdict(topics),
                     "camera": None if camera is None else dataclasses.asdict(camera)}
