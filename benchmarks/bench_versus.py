@@ -232,11 +232,24 @@ def measure_signature(repeat: int = 3, *, out=print) -> list[Measurement]:
     filtered = make_filter("contrast", (56, 256))(smooth_panoramas(BLOCK * 16))
     fourier = FourierSignature()
     blocks = [filtered[i:i + BLOCK] for i in range(0, len(filtered), BLOCK)]
-    seconds = best_of(lambda: [fourier.describe(b) for b in blocks], repeat)
-    rate = len(filtered) / seconds
-    out(f"Fourier signature in the pipeline (blocks of {BLOCK}): {rate:,.0f} panoramas/s")
-    return [at_least("versus", f"Fourier signature, blocks of {BLOCK} (pipeline)", rate,
-                     "panoramas/s", 50_000, "56 x 256, one core")]
+    rates = {
+        f"blocks of {BLOCK} (the pipeline)": len(filtered) / best_of(
+            lambda: [fourier.describe(b) for b in blocks], repeat),
+        f"one batch of {len(filtered)}": len(filtered) / best_of(
+            lambda: fourier.describe(filtered), repeat),
+        "one at a time": 256 / best_of(
+            lambda: [fourier.describe(p[None]) for p in filtered[:256]], repeat),
+    }
+    rows = []
+    for how, rate in rates.items():
+        out(f"Fourier signature, {how}: {rate:,.0f} panoramas/s")
+        if how.startswith("blocks"):
+            rows.append(at_least("versus", f"Fourier signature, {how}", rate, "panoramas/s",
+                                 50_000, "56 x 256, one core"))
+        else:
+            rows.append(Measurement("versus", f"Fourier signature, {how}", rate,
+                                    "panoramas/s", note="the same run, for comparison"))
+    return rows
 
 
 def main(argv: list[str] | None = None) -> None:
