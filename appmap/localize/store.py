@@ -192,31 +192,35 @@ class DescriptorStore:
             idx, sq = self._nearest_exact(q, k)
         return idx, np.sqrt(np.maximum(sq, 0.0))
 
-    def _nearest_exact(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def _nearest_exact(self, q: np.ndarray, k: int, start: int = 0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """The exact ``k`` nearest among rows ``start ..`` (``k`` at most their number)."""
         n, b = self.size, len(q)
-        m = min(n, k + _MARGIN)
-        if m == n:
-            return self._best(q, np.broadcast_to(np.arange(n), (b, n)), k)[:2]
+        rows = n - start
+        m = min(rows, k + _MARGIN)
+        if m == rows:
+            return self._best(q, np.broadcast_to(np.arange(start, n), (b, rows)), k)[:2]
         qq = np.einsum("ij,ij->i", q, q)
         idx = np.empty((b, k), dtype=np.int64)
         sq = np.empty((b, k), dtype=np.float32)
-        step = max(1, _SCORE_ELEMENTS // n)
+        step = max(1, _SCORE_ELEMENTS // rows)
         # rounding bound of |p|^2 - 2 p.q + |q|^2 in float32 over d terms (both ways of
         # computing it), against the largest row norm
         d = q.shape[1]
         gamma = 2.0 * d * np.finfo(np.float32).eps
-        top = float(np.sqrt(self._sq[:n].max()))
+        top = float(np.sqrt(self._sq[start:n].max()))
         for s in range(0, b, step):
             block = q[s:s + step]
-            scores = self._sq[None, :n] - 2.0 * (block @ self._pos[:n].T)
+            scores = self._sq[None, start:n] - 2.0 * (block @ self._pos[start:n].T)
             scores += qq[s:s + step, None]
             cand = np.argpartition(scores, m - 1, axis=1)[:, :m]
             last = np.take_along_axis(scores, cand[:, m - 1:m], axis=1)[:, 0]
-            best, best_sq, _ = self._best(block, cand, k)
+            best, best_sq, _ = self._best(block, cand + start, k)
             bound = gamma * (top + np.sqrt(qq[s:s + step])) ** 2
             unsure = np.flatnonzero(last - bound <= best_sq[:, -1])
             for i in unsure:   # a near tie at the edge of the candidates: every row
-                best[i], best_sq[i], _ = self._best(block[i:i + 1], np.arange(n)[None], k)
+                best[i], best_sq[i], _ = self._best(block[i:i + 1],
+                                                    np.arange(start, n)[None], k)
             idx[s:s + step], sq[s:s + step] = best, best_sq
         return idx, sq
 
@@ -229,12 +233,16 @@ class DescriptorStore:
         idx = np.empty((len(q), k), dtype=np.int64)
         sq = np.empty((len(q), k), dtype=np.float32)
         step = max(1, _SCORE_ELEMENTS // proj.size)
-        since = np.arange(proj.size, n)   # rows added since the projection was made
         for s in range(0, len(q), step):
             pq = (q[s:s + step] - proj.mean) @ proj.basis
             coarse = proj.sq[None, :] - 2.0 * (pq @ proj.rows.T)
             cand = np.argpartition(coarse, m - 1, axis=1)[:, :m]
-            cand = np.concatenate([cand, np.broadcast_to(since, (len(cand), len(since)))],
-                                  axis=1)
             idx[s:s + step], sq[s:s + step], _ = self._best(q[s:s + step], cand, k)
+        if n > proj.size:   # rows added since the projection was made: searched exactly
+            new_idx, new_sq = self._nearest_exact(q, min(k, n - proj.size), start=proj.size)
+            both_idx = np.concatenate([idx, new_idx], axis=1)
+            both_sq = np.concatenate([sq, new_sq], axis=1)
+            order = np.lexsort((both_idx, both_sq), axis=1)[:, :k]
+            idx = np.take_along_axis(both_idx, order, axis=1)
+            sq = np.take_along_axis(both_sq, order, axis=1)
         return idx, sq
