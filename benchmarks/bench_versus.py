@@ -67,8 +67,8 @@ def _log(cache: Path, name: str, frames: int, *extra: str) -> Path:
     return path
 
 
-def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
-    """(wall s, CPU s of the child) of one command, which must succeed."""
+def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float, float]:
+    """(wall s, CPU s of the child, of which system s) of one command, which must succeed."""
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, env=env or child_env(), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
@@ -79,7 +79,7 @@ def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, fl
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {stderr[-2000:]}")
-    return wall, usage.ru_utime + usage.ru_stime
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_stime
 
 
 def _truth(log: Path) -> dict[int, tuple[float, float, float]]:
@@ -150,12 +150,13 @@ def _measure(map_log: Path, query_log: Path, work: Path, repeat: int, n: int,
         "saved": lambda: _timed(appmap + [str(csvs["saved"]), "--map", str(saved)]),
     }
     runs["warm"]()   # fills the warm cache
-    times: dict[str, list[tuple[float, float]]] = {name: [] for name in runs}
+    times: dict[str, list[tuple[float, float, float]]] = {name: [] for name in runs}
     for _ in range(repeat):
         for name, run in runs.items():
             times[name].append(run())
     wall = {name: statistics.median(t[0] for t in ts) for name, ts in times.items()}
     cpu = {name: statistics.median(t[1] for t in ts) for name, ts in times.items()}
+    system = {name: statistics.median(t[2] for t in ts) for name, ts in times.items()}
     labels = {
         "plain": "plain reference (benchmarks/plain_reference.py)",
         "cold": "appmap --map LOG.mcap, cold (empty map cache)",
@@ -172,8 +173,8 @@ def _measure(map_log: Path, query_log: Path, work: Path, repeat: int, n: int,
         ratio = wall[name] / wall["plain"]
         out(f"{labels[name]:<52} {wall[name]:>8.2f} {cpu[name]:>8.2f} {ratio:>8.2f} "
             f"{right:>13.3f} {good:>17.3f}")
-        note = (f"CPU {cpu[name]:.2f} s; rank-1 truly nearest {right:.3f}, heading within "
-                f"2 deg {good:.3f}")
+        note = (f"CPU {cpu[name]:.2f} s (system {system[name]:.2f} s); rank-1 truly nearest "
+                f"{right:.3f}, heading within 2 deg {good:.3f}")
         rows.append(Measurement("versus", labels[name], wall[name], "s", note=note))
     cpu_note = "CPU-time ratio {:.2f}"
     rows.append(at_most("versus", "cold / plain", wall["cold"] / wall["plain"], "x", 0.5,
@@ -201,7 +202,7 @@ def measure_mapping(cache: Path = DEFAULT_CACHE, quick: bool = False, *,
                 cmd = [sys.executable, "-m", "appmap", "process", str(log), "--no-progress"]
                 if rrd:
                     cmd += ["--rrd", str(work / "out.rrd")]
-                wall, cpu = _timed(cmd)
+                wall, cpu, _ = _timed(cmd)
                 name = f"mapping {n:,} frames" + (", writing a .rrd" if rrd else "")
                 out(f"{name:<40} {wall:>8.2f} {cpu:>8.2f} {n / wall:>9.0f} "
                     f"{1000 * wall / n:>9.2f}")
