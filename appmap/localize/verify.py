@@ -145,10 +145,15 @@ class SpectralVerifier:
 
     def heading_rad(self, query: np.ndarray, reference: np.ndarray) -> float:
         """Query yaw minus reference yaw, radians in (-pi, pi], from two records."""
-        return float(self.headings_rad(np.asarray(query)[None],
-                                       np.asarray(reference)[None, None])[0, 0])
+        return float(self.headings_many(np.asarray(query)[None],
+                                        np.asarray(reference)[None, None])[0, 0])
 
-    def headings_rad(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
+    def headings_rad(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """(harmonics - 1, rows) query record, (m, harmonics - 1, rows) records -> (m,) the
+        query's heading relative to each, radians in (-pi, pi] (:meth:`headings_many`)."""
+        return self.headings_many(np.asarray(query)[None], np.asarray(candidates)[None])[0]
+
+    def headings_many(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
         harmonics - 1, rows) references -> (b, m) radians in (-pi, pi].
 
