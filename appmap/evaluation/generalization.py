@@ -382,13 +382,10 @@ def score_rank1(node_truth: np.ndarray, query_truth: np.ndarray, rank1: np.ndarr
 
 
 def _code_digest() -> str:
-    """A digest of the library's source: a map built by other code is built again."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha1()
-    for path in sorted(root.rglob("*.py")):
-        if "evaluation" not in path.parts:
-            h.update(path.read_bytes())
-    return h.hexdigest()
+    """A digest of the library's source: a map built by other code is built again (the one
+    the map cache of ``appmap process --map LOG`` keys its entries by)."""
+    from appmap.cache import source_digest
+    return source_digest()
 
 
 def _map_file(map_log: Path, cache: Path, process: Path | None) -> Path:
