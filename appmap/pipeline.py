@@ -243,14 +243,26 @@ class Pipeline:
                 self.sink.frame(result)
                 results.append(result)
             return results
+        growing = None
+        t2 = time.perf_counter()
+        if self.localizer.grows_exactly(n):
+            # each frame against the nodes before it, the block's frames included, at once
+            growing = self.localizer.localize_growing(
+                np.array([f.stamp_ns for f in frames], dtype=np.int64), batch.position,
+                batch.orientation, records)
+        block_localize = (time.perf_counter() - t2) / n
         for i, frame in enumerate(frames):
             t2 = time.perf_counter()
             record = None if records is None else records[i]
             position, orientation = batch.position[i], batch.orientation[i]
-            localization = (self.localizer.localize(frame.stamp_ns, position, orientation,
-                                                    record)
-                            if self.store.size else None)
+            if growing is not None:
+                localization = growing[i]
+            else:
+                localization = (self.localizer.localize(frame.stamp_ns, position, orientation,
+                                                        record)
+                                if self.store.size else None)
             t3 = time.perf_counter()
+            localize_s = block_localize if growing is not None else t3 - t2
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
@@ -262,7 +274,7 @@ class Pipeline:
             snapshot = MapSnapshot(positions=self.map.positions, edges=self._edges.pairs,
                                    energy=np.asarray(update.energy), new_node=update.node,
                                    folded=update.folded)
-            per_frame = dict(timings, localize=t3 - t2, map=time.perf_counter() - t3)
+            per_frame = dict(timings, localize=localize_s, map=time.perf_counter() - t3)
             result = self._result(frame, described, i, localization, snapshot, per_frame)
             self.sink.frame(result)
             results.append(result)

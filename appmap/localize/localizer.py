@@ -20,7 +20,7 @@ from appmap.localize.verify import SHORTLIST, SpectralVerifier
 __all__ = ["Candidate", "Localization", "Localizer"]
 
 #: queries verified at once (bounds the (queries, shortlist, harmonics, rows) records gathered)
-_VERIFY_BLOCK = 16
+_VERIFY_BLOCK = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,6 +112,50 @@ class Localizer:
             out.append(self._localization(int(stamps_ns[i]), idx[i], dist[i], headings))
         return out
 
+    def grows_exactly(self, b: int) -> bool:
+        """Whether a block of ``b`` frames can go through :meth:`localize_growing`."""
+        verified = self.verifier is not None and self.store.verify is not None
+        return self.store.grows_exactly(b, self.shortlist if verified else max(self.k, 2))
+
+    def localize_growing(self, stamps_ns: np.ndarray, positions: np.ndarray,
+                         orientations: np.ndarray, verify: np.ndarray | None = None
+                         ) -> list[Localization]:
+        """The best nodes of each frame of a block among the stored nodes and the block's
+        frames before it (frame ``i`` as node ``store.size + i``): what :meth:`localize` gives
+        each frame of a map being built, when every frame is added after it is localized, to
+        the last digit (only when :meth:`grows_exactly`; the caller adds the frames)."""
+        b, n0 = len(stamps_ns), self.store.size
+        stamps = np.concatenate([self.store.stamps_ns, np.asarray(stamps_ns, np.int64)])
+        records = self.store.verify
+        if self.verifier is not None and records is not None and verify is not None:
+            shortlists, _ = self.store.nearest_growing(positions, self.shortlist)
+            out: list[Localization] = []
+            for s in range(0, b, _VERIFY_BLOCK):
+                idx = shortlists[s:s + _VERIFY_BLOCK]
+                old = idx < n0
+                cands = np.empty((*idx.shape, *records.shape[1:]), dtype=records.dtype)
+                cands[old] = records[idx[old]]
+                cands[~old] = verify[idx[~old] - n0]
+                query = verify[s:s + _VERIFY_BLOCK]
+                dist = self.verifier.distances_many(query, cands, keep=max(self.k, 2))
+                order = np.argsort(dist, axis=1, kind="stable")
+                idx = np.take_along_axis(idx, order, axis=1)
+                dist = np.take_along_axis(dist, order, axis=1)
+                top = np.take_along_axis(cands, order[:, :self.k, None, None], axis=1)
+                headings = self.verifier.headings_many(query, top)
+                out += [self._localization(int(stamps_ns[s + i]), idx[i], dist[i], headings[i],
+                                           stamps) for i in range(len(idx))]
+            return out
+        idx, dist = self.store.nearest_growing(positions, max(self.k, 2))
+        store_orient = self.store.orientation
+        out = []
+        for i in range(b):
+            headings = [self.descriptor.heading_rad(
+                orientations[i], store_orient[n] if n < n0 else orientations[n - n0])
+                for n in idx[i, :self.k]]
+            out.append(self._localization(int(stamps_ns[i]), idx[i], dist[i], headings, stamps))
+        return out
+
     def _verified(self, stamps_ns: np.ndarray, positions: np.ndarray, verify: np.ndarray,
                   records: np.ndarray) -> list[Localization]:
         idx, _ = self.store.nearest_many(positions, self.shortlist)
@@ -125,8 +169,8 @@ class Localizer:
                 for i in range(len(stamps_ns))]
 
     def _localization(self, stamp_ns: int, idx: np.ndarray, dist: np.ndarray,
-                      headings) -> Localization:
-        stamps = self.store.stamps_ns
+                      headings, stamps: np.ndarray | None = None) -> Localization:
+        stamps = self.store.stamps_ns if stamps is None else stamps
         candidates = tuple(
             Candidate(rank, int(node), int(stamps[node]), float(d),
                       float(math.remainder(float(h), 2 * math.pi)))

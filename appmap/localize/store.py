@@ -192,6 +192,34 @@ class DescriptorStore:
             idx, sq = self._nearest_exact(q, k)
         return idx, np.sqrt(np.maximum(sq, 0.0))
 
+    def grows_exactly(self, b: int, k: int) -> bool:
+        """Whether :meth:`nearest_growing` can take ``b`` queries for ``k`` neighbours: the
+        store holds at least ``k`` rows, and with the ``b`` added it stays below the index."""
+        return k <= self.size and self.size + b <= self.index_from
+
+    def nearest_growing(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(b, k) indices and distances of each query's ``k`` nearest among the stored rows
+        and the queries before it (query ``i`` as row ``size + i``): what :meth:`nearest`
+        gives each query when the queries before it have been added (a map being built),
+        to the last digit. Only when :meth:`grows_exactly`."""
+        q = np.ascontiguousarray(queries, dtype=np.float32).reshape(len(queries), -1)
+        n0, b = self.size, len(q)
+        if not self.grows_exactly(b, k):
+            raise ValueError(f"{b} queries for {k} neighbours in a store of {n0} rows")
+        idx, sq = self._nearest_exact(q, k)
+        # the queries among themselves, as _exact_rows measures a row against a query
+        among = np.empty((b, b), dtype=np.float32)
+        for j in range(b):
+            diff = q[:j] - q[j]
+            np.square(diff, out=diff)
+            among[j, :j] = diff.sum(axis=1)
+        among[np.triu_indices(b)] = np.inf    # not yet added: query j sees rows i < j
+        cand = np.concatenate([idx, np.broadcast_to(n0 + np.arange(b), (b, b))], axis=1)
+        both = np.concatenate([sq, among], axis=1)
+        order = np.lexsort((cand, both), axis=1)[:, :k]
+        sq = np.take_along_axis(both, order, axis=1)
+        return np.take_along_axis(cand, order, axis=1), np.sqrt(np.maximum(sq, 0.0))
+
     def _nearest_exact(self, q: np.ndarray, k: int, start: int = 0
                        ) -> tuple[np.ndarray, np.ndarray]:
         """The exact ``k`` nearest among rows ``start ..`` (``k`` at most their number)."""

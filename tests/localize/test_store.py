@@ -123,3 +123,37 @@ def test_verified_distances_kept_exact_for_the_nearest() -> None:
         np.testing.assert_array_equal(np.argsort(k, kind="stable")[:3], near)
         np.testing.assert_array_equal(k[near], f[near])
         assert np.all(k >= f)
+
+
+def test_a_growing_block_gets_what_frame_by_frame_insertion_gets() -> None:
+    """A map being built: each frame of a block against the nodes before it, the block's
+    own earlier frames included, equals localizing and adding the frames one at a time."""
+    from appmap.localize.verify import SpectralVerifier
+    fs, verifier = FourierSignature(), SpectralVerifier()
+    panos = smooth_panoramas(90, seed=9)
+    panos[70:75] = panos[69]            # repeated frames: ties with the block's own frames
+    batch, records = fs.describe(panos), verifier.records(panos)
+    stamps = np.arange(90) * 10
+
+    def store_of(n: int) -> DescriptorStore:
+        store = DescriptorStore(batch.position.shape[1], batch.orientation.shape[1:],
+                                batch.orientation.dtype, verify_shape=records.shape[1:])
+        for i in range(n):
+            store.add(batch.position[i], batch.orientation[i], stamps[i], records[i])
+        return store
+
+    for v in (verifier, None):
+        one = store_of(60)
+        loc = Localizer(fs, one, k=3, verifier=v)
+        alone = []
+        for i in range(60, 90):
+            alone.append(loc.localize(stamps[i], batch.position[i], batch.orientation[i],
+                                      records[i] if v else None))
+            one.add(batch.position[i], batch.orientation[i], stamps[i], records[i])
+        grown = Localizer(fs, store_of(60), k=3, verifier=v)
+        assert grown.grows_exactly(30)
+        block = grown.localize_growing(stamps[60:], batch.position[60:],
+                                       batch.orientation[60:], records[60:] if v else None)
+        assert block == alone
+        assert block[11].best.node == 69 and block[11].best.distance < 1e-6   # frame 71
+    assert not Localizer(fs, store_of(10), k=3, verifier=verifier).grows_exactly(5)
