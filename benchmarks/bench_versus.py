@@ -14,7 +14,10 @@ by
 
 The four run in turn, ``--repeat`` rounds (so that the machine's load falls on all of them
 alike); each figure is the median wall time of its runs, with the CPU time of the process
-(``os.wait4``) beside it. Ratios are appmap's time over the plain script's. Both CSVs are
+(``os.wait4``) and the best run beside it. Ratios are appmap's time over the plain
+script's, of the medians and of the best runs: the plain script's time swings with the
+kernel's time for its memory (it holds both logs' frames as float64, 600 MB; its system time
+was 0.3 s in most runs here and 2-4 s in some), so read both. Both CSVs are
 scored the same way against the logs' ground truth: the share of queries whose rank-1 map
 frame is the truly nearest one (ties within 1 mm), and of those the share whose heading is
 within 2 degrees.
@@ -157,6 +160,7 @@ def _measure(map_log: Path, query_log: Path, work: Path, repeat: int, n: int,
     wall = {name: statistics.median(t[0] for t in ts) for name, ts in times.items()}
     cpu = {name: statistics.median(t[1] for t in ts) for name, ts in times.items()}
     system = {name: statistics.median(t[2] for t in ts) for name, ts in times.items()}
+    best = {name: min(t[0] for t in ts) for name, ts in times.items()}
     labels = {
         "plain": "plain reference (benchmarks/plain_reference.py)",
         "cold": "appmap --map LOG.mcap, cold (empty map cache)",
@@ -165,24 +169,28 @@ def _measure(map_log: Path, query_log: Path, work: Path, repeat: int, n: int,
     }
     out(f"{n} queries against a {n}-frame map log (sim corridor2, random walks), whole "
         f"processes, median of {repeat}")
-    out(f"{'':<52} {'wall s':>8} {'cpu s':>8} {'x plain':>8} {'rank-1 right':>13} "
-        f"{'heading <= 2 deg':>17}")
+    out(f"{'':<52} {'wall s':>8} {'best s':>8} {'cpu s':>8} {'sys s':>8} {'x plain':>8} "
+        f"{'best x':>8} {'rank-1 right':>13} {'heading <= 2 deg':>17}")
     rows = []
     for name in runs:
         right, good = score(csvs[name], map_log, query_log)
         ratio = wall[name] / wall["plain"]
-        out(f"{labels[name]:<52} {wall[name]:>8.2f} {cpu[name]:>8.2f} {ratio:>8.2f} "
+        out(f"{labels[name]:<52} {wall[name]:>8.2f} {best[name]:>8.2f} {cpu[name]:>8.2f} "
+            f"{system[name]:>8.2f} {ratio:>8.2f} {best[name] / best['plain']:>8.2f} "
             f"{right:>13.3f} {good:>17.3f}")
-        note = (f"CPU {cpu[name]:.2f} s (system {system[name]:.2f} s); rank-1 truly nearest "
-                f"{right:.3f}, heading within 2 deg {good:.3f}")
+        note = (f"best {best[name]:.2f} s; CPU {cpu[name]:.2f} s (system {system[name]:.2f} s); "
+                f"rank-1 truly nearest {right:.3f}, heading within 2 deg {good:.3f}")
         rows.append(Measurement("versus", labels[name], wall[name], "s", note=note))
-    cpu_note = "CPU-time ratio {:.2f}"
+    def note(name: str) -> str:
+        return (f"medians; best against best {best[name] / best['plain']:.2f}, CPU-time ratio "
+                f"{cpu[name] / cpu['plain']:.2f}")
+
     rows.append(at_most("versus", "cold / plain", wall["cold"] / wall["plain"], "x", 0.5,
-                        cpu_note.format(cpu["cold"] / cpu["plain"])))
+                        note("cold")))
     rows.append(at_most("versus", "warm / plain", wall["warm"] / wall["plain"], "x", 0.3,
-                        cpu_note.format(cpu["warm"] / cpu["plain"])))
+                        note("warm")))
     rows.append(Measurement("versus", "saved map / plain", wall["saved"] / wall["plain"], "x",
-                            note=cpu_note.format(cpu["saved"] / cpu["plain"])))
+                            note=note("saved")))
     return rows
 
 
