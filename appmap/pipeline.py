@@ -14,25 +14,30 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from appmap.image.camera import CameraModel
 from appmap.config import ProcessConfig
-from appmap.descriptors.base import Descriptor
+from appmap.descriptors.base import Descriptor, DescriptorBatch
+from appmap.image.camera import CameraModel
 from appmap.image.filters import make_filter
+from appmap.image.unwarp import Unwarper
 from appmap.errors import AppmapError
 from appmap.localize.localizer import Localization, Localizer
 from appmap.localize.sequence import SequenceLocalizer
 from appmap.localize.store import DescriptorStore
-from appmap.mapping.mapfile import MapData
-from appmap.mapping import TopologicalMap
-from appmap.records import Frame, Pose2D
-from appmap.viz.sinks import FrameResult, MapSnapshot, NullSink, Sink
-from appmap.image.unwarp import Unwarper
 from appmap.localize.verify import SpectralVerifier
 
-__all__ = ["Pipeline", "Preprocessor", "angle_diff_deg"]
+if TYPE_CHECKING:
+    from appmap.mapping.topomap import TopologicalMap
+from appmap.mapping.mapfile import MapData
+from appmap.records import Frame, Pose2D
+from appmap.viz.sinks import FrameResult, MapSnapshot, NullSink, Sink
+
+__all__ = ["DescribedBlock", "FrameDescriber", "Pipeline", "Preprocessor", "angle_diff_deg"]
 
 
 def angle_diff_deg(a_rad: float, b_rad: float) -> float:
@@ -51,6 +56,49 @@ class Preprocessor:
     def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         panorama = self.unwarp(image)
         return panorama, self.filter(panorama[None])[0]
+
+
+@dataclass(frozen=True)
+class DescribedBlock:
+    """A block of frames after the image stages.
+
+    panoramas, filtered : (b, rows, cols) float32 unwarped and filtered panoramas
+    batch : the descriptors, (b, ...) each
+    records : (b, harmonics - 1, rows) complex64 verification records, or None
+    timings_s : seconds each stage took for the whole block
+    """
+
+    panoramas: np.ndarray
+    filtered: np.ndarray
+    batch: DescriptorBatch
+    records: np.ndarray | None
+    timings_s: dict[str, float]
+
+
+class FrameDescriber:
+    """Frames -> :class:`DescribedBlock`: unwarp, filter, describe, verification records.
+
+    Every stage works row by row (each frame's values are the same alone or in a block).
+    """
+
+    def __init__(self, config: ProcessConfig, camera: CameraModel, descriptor: Descriptor,
+                 verifier: SpectralVerifier | None) -> None:
+        self.prepare = Preprocessor(config, camera)
+        self.descriptor = descriptor
+        self.verifier = verifier
+
+    def __call__(self, frames: Sequence[Frame]) -> DescribedBlock:
+        t0 = time.perf_counter()
+        unwarp = self.prepare.unwarp
+        panoramas = np.stack([unwarp(frame.image) for frame in frames])
+        t1 = time.perf_counter()
+        filtered = self.prepare.filter(panoramas)
+        t2 = time.perf_counter()
+        batch = self.descriptor.describe(filtered)
+        records = self.verifier.records(filtered) if self.verifier is not None else None
+        t3 = time.perf_counter()
+        return DescribedBlock(panoramas, filtered, batch, records,
+                              {"unwarp": t1 - t0, "filter": t2 - t1, "describe": t3 - t2})
 
 
 class _Truths:
@@ -140,8 +188,9 @@ class Pipeline:
         self.config = config
         self.descriptor = descriptor
         self.sink = sink or NullSink()
-        self.prepare = Preprocessor(config, camera)
         self.verifier = SpectralVerifier() if config.verify else None
+        self.describer = FrameDescriber(config, camera, descriptor, self.verifier)
+        self.prepare = self.describer.prepare
         self.reference = reference
         self.map: TopologicalMap | None = None
         if reference is not None:
@@ -149,6 +198,9 @@ class Pipeline:
                                                      reference.stamps_ns, reference.verify)
             self.truths = _Truths(np.asarray(reference.truth, dtype=np.float64))
         else:
+            # GTSAM and the map's modules: imported only when a map is built
+            from appmap.mapping.topomap import TopologicalMap
+
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
             self.map = TopologicalMap(config.map, heading=self._heading_to)
@@ -162,6 +214,9 @@ class Pipeline:
             if self.verifier is None or self.store.verify is None:
                 raise AppmapError("sequence localization needs the map's verification records: "
                                   "rebuild the map with [localize] verify = true")
+            if reference.headings is None or np.isnan(np.asarray(reference.xy)).all():
+                raise AppmapError("sequence localization needs the map laid out (node "
+                                  "positions and headings), not only its descriptors")
             self.sequence = SequenceLocalizer(self.store, reference.xy, reference.headings,
                                               self.verifier, k=config.k,
                                               keep_history=keep_history)
@@ -170,46 +225,69 @@ class Pipeline:
             self.sink.reference_map(np.asarray(reference.xy), np.asarray(reference.edges))
 
     def process(self, frame: Frame) -> FrameResult:
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-        panorama = self.prepare.unwarp(frame.image)
+        """One frame through every stage (a live source's path: a block of one)."""
+        return self.process_block([frame])[0]
+
+    def process_block(self, frames: Sequence[Frame]) -> list[FrameResult]:
+        """Frames through every stage, in order; the sink gets one result per frame.
+
+        The frames are unwarped, filtered and described as one block; against a reference
+        map they are localized as one block too (a matrix product with the map), while a map
+        being built takes them one at a time (each frame is matched against the nodes before
+        it). Every result is the one :meth:`process` gives the frame alone, to the last digit.
+        """
+        if not frames:
+            return []
+        n = len(frames)
+        described = self.describer(frames)
         t1 = time.perf_counter()
-        filtered = self.prepare.filter(panorama[None])[0]
-        t2 = time.perf_counter()
-        batch = self.descriptor.describe(filtered[None])
-        position, orientation = batch.position[0], batch.orientation[0]
-        record = (self.verifier.records(filtered[None])[0] if self.verifier is not None
-                  else None)
-        t3 = time.perf_counter()
-        timings.update(unwarp=t1 - t0, filter=t2 - t1, describe=t3 - t2)
+        timings = {stage: seconds / n for stage, seconds in described.timings_s.items()}
+        batch, records = described.batch, described.records
 
         if self.store is None:
-            self.store = DescriptorStore(position.shape[0], orientation.shape,
-                                         orientation.dtype,
-                                         verify_shape=None if record is None else record.shape)
+            self.store = DescriptorStore(batch.position.shape[1], batch.orientation.shape[1:],
+                                         batch.orientation.dtype,
+                                         verify_shape=None if records is None
+                                         else records.shape[1:])
         if self.localizer is None:
             self.localizer = Localizer(self.descriptor, self.store, self.config.k,
                                        verifier=self.verifier)
-        localization = (self.localizer.localize(frame.stamp_ns, position, orientation, record)
-                        if self.store.size else None)
-        single = belief = pose = None
-        if self.sequence is not None and localization is not None:
-            odom = frame.odom if self.config.use_odometry else None
-            estimate = self.sequence.step(frame.stamp_ns, position, record, odom,
-                                          shortlist=localization.shortlist)
-            single = localization
-            localization = Localization(frame.stamp_ns, estimate.candidates,
-                                        float(estimate.posterior[0]))
-            belief, pose = (estimate.nodes, estimate.belief), estimate.pose
-        t4 = time.perf_counter()
-        timings["localize"] = t4 - t3
-
-        best_truth = pos_err = head_err = None
-        if localization is not None and localization.best is not None:
-            best_truth, pos_err, head_err = self.errors(localization.best, frame.truth)
-
-        snapshot = None
-        if self.map is not None:
+        results = []
+        if self.map is None:
+            stamps = np.array([f.stamp_ns for f in frames], dtype=np.int64)
+            localizations = (self.localizer.localize_many(stamps, batch.position,
+                                                          batch.orientation, records)
+                             if self.store.size else [None] * n)
+            per_frame = dict(timings, localize=(time.perf_counter() - t1) / n)
+            for i, frame in enumerate(frames):
+                if self.sequence is not None and localizations[i] is not None:
+                    result = self._filtered(frame, described, i, localizations[i], per_frame)
+                else:
+                    result = self._result(frame, described, i, localizations[i], None,
+                                          per_frame)
+                self.sink.frame(result)
+                results.append(result)
+            return results
+        growing = None
+        t2 = time.perf_counter()
+        if self.localizer.grows_exactly(n):
+            # each frame against the nodes before it, the block's frames included, at once
+            growing = self.localizer.localize_growing(
+                np.array([f.stamp_ns for f in frames], dtype=np.int64), batch.position,
+                batch.orientation, records)
+        block_localize = (time.perf_counter() - t2) / n
+        for i, frame in enumerate(frames):
+            t2 = time.perf_counter()
+            record = None if records is None else records[i]
+            position, orientation = batch.position[i], batch.orientation[i]
+            if growing is not None:
+                localization = growing[i]
+            else:
+                localization = (self.localizer.localize(frame.stamp_ns, position, orientation,
+                                                        record)
+                                if self.store.size else None)
+            t3 = time.perf_counter()
+            localize_s = block_localize if growing is not None else t3 - t2
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
@@ -221,11 +299,36 @@ class Pipeline:
             snapshot = MapSnapshot(positions=self.map.positions, edges=self._edges.pairs,
                                    energy=np.asarray(update.energy), new_node=update.node,
                                    folded=update.folded)
-            timings["map"] = time.perf_counter() - t4
+            per_frame = dict(timings, localize=localize_s, map=time.perf_counter() - t3)
+            result = self._result(frame, described, i, localization, snapshot, per_frame)
+            self.sink.frame(result)
+            results.append(result)
+        return results
 
-        map_heading = None
-        if localization is not None and localization.best is not None:
-            best = localization.best
+    def _filtered(self, frame: Frame, described: DescribedBlock, i: int,
+                  single: Localization, timings: dict[str, float]) -> FrameResult:
+        """One frame of a sequence: the filter's step after the frame's single-frame
+        localization (whose verified shortlist it weighs the frame at)."""
+        t0 = time.perf_counter()
+        odom = frame.odom if self.config.use_odometry else None
+        record = None if described.records is None else described.records[i]
+        estimate = self.sequence.step(frame.stamp_ns, described.batch.position[i], record,
+                                      odom, shortlist=single.shortlist)
+        localization = Localization(frame.stamp_ns, estimate.candidates,
+                                    float(estimate.posterior[0]))
+        timings = dict(timings, sequence=time.perf_counter() - t0)
+        return self._result(frame, described, i, localization, None, timings, single=single,
+                            belief=(estimate.nodes, estimate.belief), pose=estimate.pose)
+
+    def _result(self, frame: Frame, described: DescribedBlock, i: int,
+                localization: Localization | None, snapshot: MapSnapshot | None,
+                timings: dict[str, float], single: Localization | None = None,
+                belief: tuple[np.ndarray, np.ndarray] | None = None,
+                pose: Pose2D | None = None) -> FrameResult:
+        best_truth = pos_err = head_err = map_heading = None
+        best = localization.best if localization is not None else None
+        if best is not None:
+            best_truth, pos_err, head_err = self.errors(best, frame.truth)
             node_heading = (self.map.heading(best.node) if self.map is not None
                             else float(self.reference.headings[best.node]))
             if math.isfinite(node_heading):
@@ -234,15 +337,13 @@ class Pipeline:
                 if self.sequence is None:
                     x, y = self.node_xy()[best.node]
                     pose = Pose2D(float(x), float(y), map_heading)
-
-        result = FrameResult(frame=frame, panorama=panorama, filtered=filtered,
-                             position=position, orientation=orientation,
-                             localization=localization, map=snapshot, timings_s=timings,
-                             best_truth=best_truth, position_error_m=pos_err,
-                             heading_error_deg=head_err, map_heading_rad=map_heading,
-                             pose=pose, single=single, belief=belief)
-        self.sink.frame(result)
-        return result
+        return FrameResult(frame=frame, panorama=described.panoramas[i],
+                           filtered=described.filtered[i], position=described.batch.position[i],
+                           orientation=described.batch.orientation[i],
+                           localization=localization, map=snapshot, timings_s=timings,
+                           best_truth=best_truth, position_error_m=pos_err,
+                           heading_error_deg=head_err, map_heading_rad=map_heading,
+                           pose=pose, single=single, belief=belief)
 
     def errors(self, best, truth: Pose2D | None
                ) -> tuple[Pose2D | None, float | None, float | None]:

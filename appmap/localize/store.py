@@ -12,6 +12,13 @@ import scipy.linalg
 
 __all__ = ["DescriptorStore"]
 
+#: candidates measured exactly beyond the k asked for
+_MARGIN = 16
+#: elements of the (queries, rows) score matrix computed at once
+_SCORE_ELEMENTS = 1 << 21
+#: elements of the (queries, candidates, dims) differences computed at once
+_EXACT_ELEMENTS = 1 << 22
+
 
 class _Projection:
     """A PCA projection of the stored descriptors, for a coarse first pass over large maps."""
@@ -65,21 +72,26 @@ class DescriptorStore:
     def from_arrays(cls, position: np.ndarray, orientation: np.ndarray,
                     stamps_ns: np.ndarray, verify: np.ndarray | None = None,
                     **options) -> DescriptorStore:
+        """A store holding these rows; arrays already of the store's types are taken as they
+        are, not copied (a row added later copies them into a larger table)."""
         n = len(position)
-        store = cls(position.shape[1], orientation.shape[1:], orientation.dtype,
-                    capacity=max(1, n), verify_shape=None if verify is None else verify.shape[1:],
-                    **options)
-        store._pos[:n] = position
-        store._sq[:n] = np.einsum("ij,ij->i", store._pos[:n], store._pos[:n])
-        store._orient[:n] = orientation
-        store._stamps[:n] = stamps_ns
+        store = cls(position.shape[1], orientation.shape[1:], orientation.dtype, capacity=1,
+                    verify_shape=None if verify is None else verify.shape[1:], **options)
+        store._pos = np.ascontiguousarray(position, dtype=np.float32)
+        store._sq = np.einsum("ij,ij->i", store._pos, store._pos)
+        store._orient = np.ascontiguousarray(orientation)
+        store._stamps = np.ascontiguousarray(stamps_ns, dtype=np.int64)
         if verify is not None:
-            store._verify[:n] = verify
+            store._verify = np.ascontiguousarray(verify, dtype=np.complex64)
         store.size = n
+        if n == 0:
+            store._grow_to(1)
         return store
 
     def _grow(self) -> None:
-        cap = 2 * len(self._pos)
+        self._grow_to(2 * len(self._pos))
+
+    def _grow_to(self, cap: int) -> None:
         for name in ("_pos", "_sq", "_orient", "_stamps", "_verify"):
             old = getattr(self, name)
             if old is None:
@@ -132,33 +144,133 @@ class DescriptorStore:
             total += self._projection.rows.nbytes + self._projection.basis.nbytes
         return total
 
-    def _exact(self, q: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
-        return self._sq[rows] - 2.0 * (self._pos[rows] @ q) + np.float32(np.dot(q, q))
+    def _exact_rows(self, queries: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(b, d) queries, (b, m) row indices -> (b, m) float32 squared distances, each from
+        the difference of the two vectors, so that a query's value does not depend on the
+        other queries it is computed with (the batched and the per-frame paths agree to the
+        last digit)."""
+        out = np.empty(rows.shape, dtype=np.float32)
+        step = max(1, _EXACT_ELEMENTS // max(1, rows.shape[1] * queries.shape[1]))
+        for s in range(0, len(rows), step):
+            diff = self._pos[rows[s:s + step]] - queries[s:s + step, None, :]
+            np.square(diff, out=diff)
+            out[s:s + step] = diff.sum(axis=2)
+        return out
+
+    def _best(self, queries: np.ndarray, cand: np.ndarray, k: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``k`` best of each query's candidates by exact distance, ties to the lower row:
+        (indices (b, k), squared distances (b, k), all candidates' squared distances)."""
+        exact = self._exact_rows(queries, cand)
+        order = np.lexsort((cand, exact), axis=1)[:, :k]
+        return (np.take_along_axis(cand, order, axis=1),
+                np.take_along_axis(exact, order, axis=1), exact)
 
     def nearest(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(indices, Euclidean distances) of the ``k`` nearest rows, nearest first."""
-        n = self.size
-        if n == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)
-        q = np.asarray(query, dtype=np.float32)
+        idx, dist = self.nearest_many(np.asarray(query)[None], k)
+        return idx[0], dist[0]
+
+    def nearest_many(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(b, k) indices and Euclidean distances of each query's ``k`` nearest rows, nearest
+        first (ties to the lower row), for (b, d) queries: one matrix product for the block.
+
+        The product ranks the rows; the best ``k + margin`` are then measured exactly (from
+        the difference of the vectors). A query whose ranking could have left out one of its
+        true ``k`` nearest -- its last candidate's rank score is within the product's rounding
+        bound of its ``k``-th exact distance -- is measured exactly against every row. The
+        result is therefore the same whether a query comes alone or in a block.
+        """
+        q = np.ascontiguousarray(queries, dtype=np.float32).reshape(len(queries), -1)
+        n, b = self.size, len(q)
+        if n == 0 or b == 0:
+            return np.zeros((b, 0), dtype=np.int64), np.zeros((b, 0), dtype=np.float32)
         k = min(k, n)
-        if n < self.index_from or self.index_candidates <= k:
-            sq = self._exact(q, slice(0, n))
-            idx = np.argpartition(sq, k - 1)[:k] if k < n else np.arange(n)
+        if n >= self.index_from and self.index_candidates > k:
+            idx, sq = self._nearest_indexed(q, k)
         else:
-            proj = self._projection
-            if proj is None or n > 1.25 * proj.size:
-                proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
-            pq = (q - proj.mean) @ proj.basis
-            coarse = proj.sq - 2.0 * (proj.rows @ pq)
-            m = min(self.index_candidates, proj.size)
-            cand = np.argpartition(coarse, m - 1)[:m]
-            cand = np.concatenate([cand, np.arange(proj.size, n)])  # rows added since
-            sq_c = self._exact(q, cand)
-            keep = np.argpartition(sq_c, k - 1)[:k] if k < len(cand) else np.arange(len(cand))
-            idx, sq = cand[keep], None
-            sq = self._exact(q, idx)
-            order = np.argsort(sq, kind="stable")
-            return idx[order], np.sqrt(np.maximum(sq[order], 0.0))
-        idx = idx[np.argsort(sq[idx], kind="stable")]
-        return idx, np.sqrt(np.maximum(sq[idx], 0.0))
+            idx, sq = self._nearest_exact(q, k)
+        return idx, np.sqrt(np.maximum(sq, 0.0))
+
+    def grows_exactly(self, b: int, k: int) -> bool:
+        """Whether :meth:`nearest_growing` can take ``b`` queries for ``k`` neighbours: the
+        store holds at least ``k`` rows, and with the ``b`` added it stays below the index."""
+        return k <= self.size and self.size + b <= self.index_from
+
+    def nearest_growing(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(b, k) indices and distances of each query's ``k`` nearest among the stored rows
+        and the queries before it (query ``i`` as row ``size + i``): what :meth:`nearest`
+        gives each query when the queries before it have been added (a map being built),
+        to the last digit. Only when :meth:`grows_exactly`."""
+        q = np.ascontiguousarray(queries, dtype=np.float32).reshape(len(queries), -1)
+        n0, b = self.size, len(q)
+        if not self.grows_exactly(b, k):
+            raise ValueError(f"{b} queries for {k} neighbours in a store of {n0} rows")
+        idx, sq = self._nearest_exact(q, k)
+        # the queries among themselves, as _exact_rows measures a row against a query
+        among = np.empty((b, b), dtype=np.float32)
+        for j in range(b):
+            diff = q[:j] - q[j]
+            np.square(diff, out=diff)
+            among[j, :j] = diff.sum(axis=1)
+        among[np.triu_indices(b)] = np.inf    # not yet added: query j sees rows i < j
+        cand = np.concatenate([idx, np.broadcast_to(n0 + np.arange(b), (b, b))], axis=1)
+        both = np.concatenate([sq, among], axis=1)
+        order = np.lexsort((cand, both), axis=1)[:, :k]
+        sq = np.take_along_axis(both, order, axis=1)
+        return np.take_along_axis(cand, order, axis=1), np.sqrt(np.maximum(sq, 0.0))
+
+    def _nearest_exact(self, q: np.ndarray, k: int, start: int = 0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """The exact ``k`` nearest among rows ``start ..`` (``k`` at most their number)."""
+        n, b = self.size, len(q)
+        rows = n - start
+        m = min(rows, k + _MARGIN)
+        if m == rows:
+            return self._best(q, np.broadcast_to(np.arange(start, n), (b, rows)), k)[:2]
+        qq = np.einsum("ij,ij->i", q, q)
+        idx = np.empty((b, k), dtype=np.int64)
+        sq = np.empty((b, k), dtype=np.float32)
+        step = max(1, _SCORE_ELEMENTS // rows)
+        # rounding bound of |p|^2 - 2 p.q + |q|^2 in float32 over d terms (both ways of
+        # computing it), against the largest row norm
+        d = q.shape[1]
+        gamma = 2.0 * d * np.finfo(np.float32).eps
+        top = float(np.sqrt(self._sq[start:n].max()))
+        for s in range(0, b, step):
+            block = q[s:s + step]
+            scores = self._sq[None, start:n] - 2.0 * (block @ self._pos[start:n].T)
+            scores += qq[s:s + step, None]
+            cand = np.argpartition(scores, m - 1, axis=1)[:, :m]
+            last = np.take_along_axis(scores, cand[:, m - 1:m], axis=1)[:, 0]
+            best, best_sq, _ = self._best(block, cand + start, k)
+            bound = gamma * (top + np.sqrt(qq[s:s + step])) ** 2
+            unsure = np.flatnonzero(last - bound <= best_sq[:, -1])
+            for i in unsure:   # a near tie at the edge of the candidates: every row
+                best[i], best_sq[i], _ = self._best(block[i:i + 1],
+                                                    np.arange(start, n)[None], k)
+            idx[s:s + step], sq[s:s + step] = best, best_sq
+        return idx, sq
+
+    def _nearest_indexed(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        n = self.size
+        proj = self._projection
+        if proj is None or n > 1.25 * proj.size:
+            proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
+        m = min(self.index_candidates, proj.size)
+        idx = np.empty((len(q), k), dtype=np.int64)
+        sq = np.empty((len(q), k), dtype=np.float32)
+        step = max(1, _SCORE_ELEMENTS // proj.size)
+        for s in range(0, len(q), step):
+            pq = (q[s:s + step] - proj.mean) @ proj.basis
+            coarse = proj.sq[None, :] - 2.0 * (pq @ proj.rows.T)
+            cand = np.argpartition(coarse, m - 1, axis=1)[:, :m]
+            idx[s:s + step], sq[s:s + step], _ = self._best(q[s:s + step], cand, k)
+        if n > proj.size:   # rows added since the projection was made: searched exactly
+            new_idx, new_sq = self._nearest_exact(q, min(k, n - proj.size), start=proj.size)
+            both_idx = np.concatenate([idx, new_idx], axis=1)
+            both_sq = np.concatenate([sq, new_sq], axis=1)
+            order = np.lexsort((both_idx, both_sq), axis=1)[:, :k]
+            idx = np.take_along_axis(both_idx, order, axis=1)
+            sq = np.take_along_axis(both_sq, order, axis=1)
+        return idx, sq
