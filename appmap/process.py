@@ -455,8 +455,8 @@ def _run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | N
         lines.append(describe_quality(quality, metric))
     summary = Summary(frames_in_log=report.frames_in_log, frames_used=report.frames_used,
                       skipped=dict(report.skipped), map_nodes=len(xy), map_edges=len(edges),
-                      lines=tuple(lines), node_xy=xy, edges=edges, truth_xy=truth[:, :2] if len(truth) else None,
-                      truth_in_map=aligned)
+                      lines=tuple(lines), node_xy=xy, edges=edges,
+                      truth_xy=truth[:, :2] if len(truth) else None, truth_in_map=aligned)
     sink.finish(summary)
     if report.frames_used == 0:
         raise AppmapError(f"{log_path}: none of its {report.frames_in_log} frames could be used "

@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 import time
 
-_T_START = time.perf_counter()
+_T_START = time.perf_counter()  # before the other imports: they are part of start-up
 
 import argparse
 import json

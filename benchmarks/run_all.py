@@ -8,9 +8,9 @@ Run from the repository root::
     python -m benchmarks.run_all --only replay --only localize
 
 Numerical libraries are held to one thread (set by the package before numpy is imported, and
-in every child process); each timing is the best of ``--repeat`` runs (default 3), because the machine
-may be shared: the load average before and after is recorded with the results. Simulated logs
-are rendered once into ``--cache`` (default ``$TMPDIR/appmap-bench``) and reused.
+in every child process); each timing is the best of ``--repeat`` runs (default 3), because the
+machine may be shared: the load average before and after is recorded with the results.
+Simulated logs are rendered once into ``--cache`` (default ``$TMPDIR/appmap-bench``) and reused.
 """
 
 from __future__ import annotations
@@ -204,8 +204,8 @@ def pca_section(repeat: int, quick: bool, out) -> list[Measurement]:
     out(f"{'rotations N':>11} {'fit s':>8}  eigenproblems")
     rotations = (8, 32, 256) if quick else (8, 16, 32, 64, 128, 256)
     for n_rot in rotations:
-        seconds = best_of(lambda: RotationalPCA(PCAParams(rotations=n_rot, components=100))
-                          .fit(images), repeat, warmup=False)
+        seconds = best_of(lambda n_rot=n_rot: RotationalPCA(
+            PCAParams(rotations=n_rot, components=100)).fit(images), repeat, warmup=False)
         dim = 56 * 256 // n_rot
         kind = f"{n_rot // 2 + 1} x {min(dim, len(images))}^2" + (
             " (Gram)" if len(images) < dim else "")

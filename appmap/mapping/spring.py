@@ -77,9 +77,9 @@ def stiffness(distance: np.ndarray, law: StiffnessLaw, k0: float = 1.0,
 
 def _index(values, name: str) -> np.ndarray:
     array = np.asarray(values)
-    if array.size and not np.issubdtype(array.dtype, np.integer):
-        if not np.all(np.equal(np.mod(array, 1), 0)):
-            raise ValueError(f"spring end {name} must be integers, got {array.dtype}")
+    if (array.size and not np.issubdtype(array.dtype, np.integer)
+            and not np.all(np.equal(np.mod(array, 1), 0))):
+        raise ValueError(f"spring end {name} must be integers, got {array.dtype}")
     return np.ascontiguousarray(array, dtype=np.int64).reshape(-1)
 
 
