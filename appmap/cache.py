@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from appmap.atomic import AtomicFile, atomic_write_text
-from appmap.mapping.mapfile import MapData
+from appmap.mapping.mapfile import MapData, from_arrays, to_arrays
 
 __all__ = ["MapCache", "cache_root", "file_digest", "source_digest"]
 
@@ -150,33 +150,14 @@ class MapCache:
             header = json.loads(arrays.pop("header").tobytes().decode())
             if header.get("version") != _ENTRY_VERSION:
                 return None
-            state = {k.removeprefix("state."): v for k, v in arrays.items()
-                     if k.startswith("state.")}
-            return MapData(params=header["params"], position=arrays["position"],
-                           orientation=arrays["orientation"], stamps_ns=arrays["stamps_ns"],
-                           xy=arrays["xy"], edges=arrays["edges"], truth=arrays["truth"],
-                           state=state, headings=arrays["headings"],
-                           verify=arrays.get("verify"))
+            return from_arrays(header["params"], arrays)
         except (OSError, ValueError, KeyError, EOFError) as exc:
             log.warning("map cache entry %s does not load (%s); building it again", path, exc)
             return None
 
     def put(self, key: str, data: MapData) -> None:
         """Keep ``data`` as entry ``key`` (a cache that cannot be written is only warned of)."""
-        arrays = {
-            "header": np.frombuffer(json.dumps({"version": _ENTRY_VERSION,
-                                                "params": data.params}).encode(), np.uint8),
-            "position": data.position, "orientation": data.orientation,
-            "stamps_ns": np.asarray(data.stamps_ns, dtype=np.int64),
-            "xy": np.asarray(data.xy, dtype=np.float64),
-            "edges": np.asarray(data.edges, dtype=np.int64).reshape(-1, 2),
-            "truth": np.asarray(data.truth, dtype=np.float64).reshape(-1, 3),
-            "headings": np.asarray(data.headings, dtype=np.float64),
-        }
-        if data.verify is not None:
-            arrays["verify"] = data.verify
-        for name, value in data.state.items():
-            arrays[f"state.{name}"] = value
+        arrays = to_arrays(data, {"version": _ENTRY_VERSION, "params": data.params})
         try:
             self.root.mkdir(parents=True, exist_ok=True)
             with AtomicFile(self._path(key), "wb") as out:

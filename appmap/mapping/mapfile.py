@@ -24,7 +24,8 @@ import numpy as np
 from appmap.atomic import atomic_write_bytes
 from appmap.errors import MapFileError
 
-__all__ = ["FORMAT", "VERSION", "MapData", "save_map", "load_map", "is_map_file"]
+__all__ = ["FORMAT", "VERSION", "MapData", "from_arrays", "is_map_file", "load_map", "save_map",
+           "to_arrays"]
 
 FORMAT = "appmap-map"
 VERSION = 2
@@ -75,6 +76,13 @@ class MapData:
 
 def save_map(path: str | Path, data: MapData) -> None:
     header = {"format": FORMAT, "version": VERSION, "params": data.params, "nodes": len(data)}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **to_arrays(data, header))
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def to_arrays(data: MapData, header: dict) -> dict[str, np.ndarray]:
+    """The arrays a map is kept as (a saved map, a cache entry), ``header`` as JSON bytes."""
     arrays = {
         "header": np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8),
         "position": np.ascontiguousarray(data.position),
@@ -89,9 +97,16 @@ def save_map(path: str | Path, data: MapData) -> None:
         arrays["verify"] = np.ascontiguousarray(data.verify, dtype=np.complex64)
     for name, value in data.state.items():
         arrays[f"state.{name}"] = np.ascontiguousarray(value)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    return arrays
+
+
+def from_arrays(params: dict, arrays: dict[str, np.ndarray]) -> MapData:
+    """The map of :func:`to_arrays`'s arrays (the header already read and checked)."""
+    state = {k.removeprefix("state."): v for k, v in arrays.items() if k.startswith("state.")}
+    return MapData(params=params, position=arrays["position"],
+                   orientation=arrays["orientation"], stamps_ns=arrays["stamps_ns"],
+                   xy=arrays["xy"], edges=arrays["edges"], truth=arrays["truth"], state=state,
+                   headings=arrays.get("headings"), verify=arrays.get("verify"))
 
 
 def is_map_file(path: str | Path) -> bool:
@@ -167,8 +182,4 @@ def load_map(path: str | Path) -> MapData:
     if not np.all(np.isfinite(arrays["position"])) or not np.all(np.isfinite(arrays["xy"])) \
             or ("verify" in arrays and not np.all(np.isfinite(arrays["verify"]))):
         raise MapFileError(f"{path}: the map holds non-finite descriptors or positions")
-    state = {k.removeprefix("state."): v for k, v in arrays.items() if k.startswith("state.")}
-    return MapData(params=header.get("params", {}), position=arrays["position"],
-                   orientation=arrays["orientation"], stamps_ns=arrays["stamps_ns"],
-                   xy=arrays["xy"], edges=edges, truth=arrays["truth"], state=state,
-                   headings=arrays.get("headings"), verify=arrays.get("verify"))
+    return from_arrays(header.get("params", {}), arrays)
