@@ -128,3 +128,16 @@ def test_sequence_without_a_map_or_bad_mode_is_bad_usage(drive: Path, flag: list
     assert out.returncode == 2, out.stderr
     assert "Traceback" not in out.stderr
     assert "--map" in out.stderr or "viterbi" in out.stderr
+
+
+def test_evo_reads_the_trajectory_and_gives_its_error(filtered, drive: Path) -> None:
+    """evo_ape on the --trajectory of the localization run against the drive's exported truth:
+    evo reads both files and, aligned (the map frame is the odometry's), finds the filtered
+    poses within a fraction of the 50 cm grid of the truth."""
+    from tests.cli.test_export_truth import evo_ape
+    out_dir, _ = filtered
+    truth = out_dir / "truth.tum"
+    out = appmap("export-truth", drive, "-o", truth)
+    assert out.returncode == 0, out.stderr
+    rmse = evo_ape(truth, out_dir / "t.tum", "-a", home=out_dir)
+    assert 0.0 < rmse < 0.3, rmse
