@@ -167,25 +167,27 @@ def _variant_notes(doc: dict) -> list[str]:
         out.append(
             "**Lighting.** Without the lamps or at 40% light the Fourier signature and PCA "
             f"keep their day figures (grid A: Fourier {r1('dim', 'fourier')}, PCA "
-            f"{r1('dim', 'pca')} under dim light): the homomorphic filter and the per-image "
-            "normalisation remove a change of level and smooth shading. Gist-Gabor loses under "
+            f"{r1('dim', 'pca')} under dim light): the default filter (local contrast "
+            "normalisation, docs/generalization.md) and the per-image normalisation remove a "
+            "change of level and smooth shading. Gist-Gabor loses under "
             f"dim light (grid A {r1('dim', 'gist')}), most likely because its band means of "
             "Gabor magnitudes are not normalised and keep a trace of the contrast. At night "
-            f"every descriptor fails (grid A: Fourier {r1('night', 'fourier')}, PCA "
+            "every descriptor loses at least half its recall (grid A: Fourier "
+            f"{r1('night', 'fourier')}, PCA "
             f"{r1('night', 'pca')}, Gist {r1('night', 'gist')}): lamps instead of the window "
             "light other surfaces and cast other shadows, which no global filter undoes.")
     if "noise" in names:
         out.append(
             "**Sensor noise** (5% instead of 1%): the Fourier signature and PCA, which live in "
             f"the low frequencies, are unaffected (grid A {r1('noise', 'fourier')}, "
-            f"{r1('noise', 'pca')}); Gist-Gabor collapses (grid A {r1('noise', 'gist')}), most "
-            "likely because noise raises the mean Gabor magnitude in every band, which moves "
-            "every noisy query nearer to the map's most textured nodes than to its own place. "
+            f"{r1('noise', 'pca')}); Gist-Gabor is the most affected (grid A "
+            f"{r1('noise', 'gist')}), most likely because noise raises the mean Gabor magnitude "
+            "in every band, which moves a noisy query towards the map's most textured nodes. "
             "(Query logs share the map logs' noise stream, scaled.)")
     if "people" in names:
         out.append(
-            "**People walking** (4 in the scene) cost between half and most of the grid-A "
-            f"recall (Fourier {r1('people', 'fourier')}, PCA {r1('people', 'pca')}, Gist "
+            "**People walking** (4 in the scene) cost part of the grid-A recall, Gist-Gabor "
+            f"the most (Fourier {r1('people', 'fourier')}, PCA {r1('people', 'pca')}, Gist "
             f"{r1('people', 'gist')}): a person near the camera covers a large part of the "
             "panorama, and a global descriptor cannot leave part of the image out.")
     if {"random-walk", "off-grid"} & names:
