@@ -34,6 +34,7 @@ from appmap.mapping.appearance import (
 from appmap.mapping.folds import detect_folds
 from appmap.mapping.params import MapParams
 from appmap.mapping.posegraph import PoseGraph
+from appmap.mapping.quality import align_similarity
 from appmap.mapping.seed import RunningMedian, SeedMap
 from appmap.mapping.spring import Springs
 from appmap.mapping.update import MapUpdate
@@ -322,7 +323,10 @@ class TopologicalMap:
             layout = refine_layout(isomap_layout(graph), graph)
             n = len(self)
             if n >= 3:
-                layout = _align_rigid(layout, self._xy[:n])
+                # rotated (or mirrored) and shifted onto the map as it was, not scaled, so that
+                # the map does not jump between global passes
+                layout = align_similarity(layout, self._xy[:n], allow_reflection=True,
+                                          with_scale=False)[0]
             self._xy[:n] = layout
             coo = graph.tocoo()
             self._edges = np.unique((coo.row.astype(np.int64) << 32) | coo.col.astype(np.int64))
@@ -356,12 +360,3 @@ def _codes(pairs: np.ndarray) -> np.ndarray:
 def _decode(codes: np.ndarray) -> np.ndarray:
     codes = np.asarray(codes, dtype=np.int64)
     return np.stack([codes >> 32, codes & 0xFFFFFFFF], axis=1).reshape(-1, 2)
-
-
-def _align_rigid(layout: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """``layout`` rotated (or mirrored) and shifted onto ``target``, not scaled, so that the
-    map does not jump between global passes."""
-    a = layout - layout.mean(axis=0)
-    b = target - target.mean(axis=0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    return a @ (u @ vt) + target.mean(axis=0)
