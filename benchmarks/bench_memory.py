@@ -53,8 +53,8 @@ def per_node_bytes(position: np.ndarray, orientation: np.ndarray, map_nodes: int
 
 
 def measure(cache: Path = DEFAULT_CACHE, quick: bool = False, out=print) -> list[Measurement]:
-    from bench_localize import fourier_signatures
-    from bench_replay import run_child
+    from benchmarks.bench_localize import fourier_signatures
+    from benchmarks.bench_replay import run_child
 
     frames = (500, 1000, 2000) if quick else LOG_FRAMES
     logs = {n: sim_log(cache, "office", frames=n, trajectory="random", seed=0) for n in frames}
