@@ -33,12 +33,12 @@ import numpy as np
 
 from appmap.config import load_config
 from appmap.image.camera import METADATA_NAME
-from appmap.localize.sequence import SequenceLocalizer
+from appmap.localize.sequence import SequenceLocalizer, step_in_robot_frame
 from appmap.localize.store import DescriptorStore
 from appmap.localize.verify import SpectralVerifier
 from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
-from appmap.process import reference_map, run
+from appmap.process import Topics, reference_map, run
 from appmap.records import Pose2D
 from benchmarks.common import DEFAULT_CACHE, sim_log
 
@@ -81,7 +81,7 @@ def grid_step(xy: np.ndarray) -> float:
 
 
 def evaluate(map_path: Path, drive: Path, config) -> dict[str | None, dict[str, float]]:
-    reference = reference_map(map_path, config, None, _topics())
+    reference = reference_map(map_path, config, None, Topics())
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(drive))
@@ -93,11 +93,6 @@ def evaluate(map_path: Path, drive: Path, config) -> dict[str | None, dict[str, 
         answers = _answers(result, index)
         out[mode] = score(answers, node_truth, truth, radius)
     return out
-
-
-def _topics():
-    from appmap.process import Topics
-    return Topics()
 
 
 def _answers(result, index: dict[int, int]) -> list[tuple[int, list[int], float]]:
@@ -127,7 +122,7 @@ def splice(drive: Path, out: Path) -> int:
             stamp = frames[0].stamp_ns + i * period
             odom = frame.odom
             if i >= len(first):  # the odometry's step from the carry's start, from ``last``
-                fwd, lat = _relative(start, odom)
+                fwd, lat = step_in_robot_frame(start, odom)
                 c, s = math.cos(last.yaw_rad), math.sin(last.yaw_rad)
                 odom = Pose2D(last.x + c * fwd - s * lat, last.y + s * fwd + c * lat,
                               math.remainder(last.yaw_rad + odom.yaw_rad - start.yaw_rad,
@@ -138,16 +133,10 @@ def splice(drive: Path, out: Path) -> int:
     return len(first)
 
 
-def _relative(before: Pose2D, after: Pose2D) -> tuple[float, float]:
-    c, s = math.cos(before.yaw_rad), math.sin(before.yaw_rad)
-    dx, dy = after.x - before.x, after.y - before.y
-    return c * dx + s * dy, -s * dx + c * dy
-
-
 def relocalization_frames(map_path: Path, spliced: Path, carry: int, config) -> int | None:
     """Frames after the carry until the filter's rank-1 node is within 0.75 grid steps of the
     truth and stays so for the next 5 frames (None: never)."""
-    reference = reference_map(map_path, config, None, _topics())
+    reference = reference_map(map_path, config, None, Topics())
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(spliced))
@@ -175,7 +164,7 @@ def cost_per_frame_ms(map_path: Path, drive: Path, config,
     from appmap.descriptors.registry import make_descriptor
     from appmap.localize.localizer import Localizer
     from appmap.pipeline import Preprocessor
-    reference = reference_map(map_path, config, None, _topics())
+    reference = reference_map(map_path, config, None, Topics())
     n = len(reference.xy)
     reps = math.ceil(nodes / n)
 

@@ -49,7 +49,7 @@ from appmap.records import Pose2D
 from appmap.localize.verify import SHORTLIST, SpectralVerifier
 
 __all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "likelihood", "KIDNAP",
-           "PROPOSALS", "PRUNE", "GLOBAL"]
+           "PROPOSALS", "PRUNE", "GLOBAL", "step_in_robot_frame"]
 
 #: Least probability per frame that the robot was carried elsewhere.
 KIDNAP = 1e-3
@@ -106,7 +106,9 @@ class _Frame:
     record: np.ndarray = field(repr=False)
 
 
-def _step_in_robot_frame(before: Pose2D, after: Pose2D) -> tuple[float, float]:
+def step_in_robot_frame(before: Pose2D, after: Pose2D) -> tuple[float, float]:
+    """(forward, lateral) metres of the move from ``before`` to ``after``, in the robot's
+    frame at ``before``."""
     c, s = math.cos(before.yaw_rad), math.sin(before.yaw_rad)
     dx, dy = after.x - before.x, after.y - before.y
     return c * dx + s * dy, -s * dx + c * dy
@@ -159,7 +161,7 @@ class SequenceLocalizer:
         """Predicted positions of the earlier candidates, and the transition width."""
         nodes, _, heading = self._prev
         if self.metric and odom is not None and self._prev_odom is not None:
-            fwd, lat = _step_in_robot_frame(self._prev_odom, odom)
+            fwd, lat = step_in_robot_frame(self._prev_odom, odom)
             psi = self.headings[nodes] + heading
             c, s = np.cos(psi), np.sin(psi)
             step = np.stack([c * fwd - s * lat, s * fwd + c * lat], axis=1)

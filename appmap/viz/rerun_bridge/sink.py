@@ -292,7 +292,7 @@ class RerunSink:
         belief = np.asarray(belief, dtype=np.float64)
         shown = (nodes < len(positions)) & (belief >= BELIEF_FLOOR * belief.max())
         share = np.sqrt(belief[shown] / belief.max())
-        colours = np.stack([255 * share, 60 + 0 * share, 255 * (1 - share)], axis=1)
+        colours = np.stack([255 * share, np.full_like(share, 60), 255 * (1 - share)], axis=1)
         self._points["map/belief"].add(index, stamp, (positions[nodes[shown]],
                                                       colours.astype(np.uint8),
                                                       (0.02 + 0.08 * share).astype(np.float32),
