@@ -34,9 +34,33 @@ class _Projection:
         _, vectors = scipy.linalg.eigh(scatter, subset_by_index=[d - dims, d - 1],
                                        driver="evr")
         self.basis = np.ascontiguousarray(vectors[:, ::-1], dtype=np.float32)  # (d, dims)
-        self.rows = np.ascontiguousarray((rows - self.mean) @ self.basis)  # (n, dims)
-        self.sq = np.einsum("ij,ij->i", self.rows, self.rows)
-        self.size = len(rows)
+        self._rows = np.ascontiguousarray((rows - self.mean) @ self.basis)  # (cap, dims)
+        self._sq = np.einsum("ij,ij->i", self._rows, self._rows)
+        self.fitted = self.size = len(rows)  # rows the basis was fitted on; rows projected
+
+    @property
+    def rows(self) -> np.ndarray:
+        """(size, dims) float32 projected rows."""
+        return self._rows[: self.size]
+
+    @property
+    def sq(self) -> np.ndarray:
+        return self._sq[: self.size]
+
+    def extend(self, rows: np.ndarray) -> None:
+        """Project rows added to the store since (the basis as it is) and append them."""
+        n = self.size + len(rows)
+        if n > len(self._rows):
+            cap = max(n, 2 * len(self._rows))
+            for name in ("_rows", "_sq"):
+                old = getattr(self, name)
+                new = np.zeros((cap, *old.shape[1:]), dtype=old.dtype)
+                new[: self.size] = old[: self.size]
+                setattr(self, name, new)
+        projected = (rows - self.mean) @ self.basis
+        self._rows[self.size: n] = projected
+        self._sq[self.size: n] = np.einsum("ij,ij->i", projected, projected)
+        self.size = n
 
 
 class DescriptorStore:
@@ -44,7 +68,9 @@ class DescriptorStore:
 
     Nearest-neighbour queries scan the whole table exactly while it is small. From
     ``index_from`` rows on, a PCA projection of the rows to ``index_dims`` dimensions is kept
-    (rebuilt when the table has grown by a quarter): a query ranks all rows in the projection,
+    (rows added later are projected on the same basis as they come, and the basis is fitted
+    again when the table has doubled, so that a growing table's projections cost in total
+    about linearly in its rows): a query ranks all rows in the projection,
     then re-ranks the best ``index_candidates`` with the full descriptors, so its cost grows
     with ``index_dims`` instead of the full dimension. The result equals the exact scan
     whenever the true neighbours are among the candidates (checked by
@@ -255,22 +281,18 @@ class DescriptorStore:
     def _nearest_indexed(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         n = self.size
         proj = self._projection
-        if proj is None or n > 1.25 * proj.size:
+        if proj is None or n > 2 * proj.fitted:
             proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
+        elif n > proj.size:   # rows added since: projected with the basis as it is
+            proj.extend(self._pos[proj.size:n])
         m = min(self.index_candidates, proj.size)
         idx = np.empty((len(q), k), dtype=np.int64)
         sq = np.empty((len(q), k), dtype=np.float32)
         step = max(1, _SCORE_ELEMENTS // proj.size)
+        rows, rows_sq = proj.rows, proj.sq
         for s in range(0, len(q), step):
             pq = (q[s:s + step] - proj.mean) @ proj.basis
-            coarse = proj.sq[None, :] - 2.0 * (pq @ proj.rows.T)
+            coarse = rows_sq[None, :] - 2.0 * (pq @ rows.T)
             cand = np.argpartition(coarse, m - 1, axis=1)[:, :m]
             idx[s:s + step], sq[s:s + step], _ = self._best(q[s:s + step], cand, k)
-        if n > proj.size:   # rows added since the projection was made: searched exactly
-            new_idx, new_sq = self._nearest_exact(q, min(k, n - proj.size), start=proj.size)
-            both_idx = np.concatenate([idx, new_idx], axis=1)
-            both_sq = np.concatenate([sq, new_sq], axis=1)
-            order = np.lexsort((both_idx, both_sq), axis=1)[:, :k]
-            idx = np.take_along_axis(both_idx, order, axis=1)
-            sq = np.take_along_axis(both_sq, order, axis=1)
         return idx, sq
