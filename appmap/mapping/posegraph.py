@@ -107,6 +107,7 @@ class PoseGraph:
         self._odom = np.zeros((0, 3))  # odometry pose as given (NaN: none)
         self._chain = np.zeros(0, np.int64)  # first node of the node's odometry chain
         self._travel = np.zeros(0)  # odometry path length from the start of the chain
+        self._step = np.zeros((0, 3))  # odometry step into the node (x, y, yaw in t - 1's frame)
         # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
         self._pj = np.zeros(0, np.int64)
         self._pt = np.zeros(0, np.int64)
@@ -167,7 +168,7 @@ class PoseGraph:
             Edges added: the odometry step and the closures the current model accepts.
         """
         t = self.n
-        for name in ("_pose", "_odom", "_chain", "_travel"):
+        for name in ("_pose", "_odom", "_chain", "_travel", "_step"):
             setattr(self, name, grow(getattr(self, name), t + 1))
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
@@ -176,6 +177,7 @@ class PoseGraph:
         edges: list[tuple[int, int]] = []
         if linked:
             rel = _between(self._odom[t - 1], self._odom[t])
+            self._step[t] = rel
             step = math.hypot(rel[0], rel[1])
             self._chain[t] = self._chain[t - 1]
             self._travel[t] = self._travel[t - 1] + step
@@ -320,37 +322,42 @@ class PoseGraph:
                                          gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e-3, 1e-4])))
         loose = gtsam.noiseModel.Diagonal.Sigmas(list(_CHAIN_PRIOR))
         cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
+        # (plain floats: the same arithmetic as on the arrays, without numpy's per-element cost)
+        chain, steps = self._chain[: self.n].tolist(), self._step[: self.n].tolist()
+        bias, diagonal, robust = self.bias, gtsam.noiseModel.Diagonal.Sigmas, \
+            gtsam.noiseModel.Robust.Create
         for t in range(1, self.n):
-            if self._chain[t] == t:
-                graph.add(gtsam.PriorFactorPose2(t, gtsam.Pose2(*self._pose[t]), loose))
+            if chain[t] == t:
+                graph.add(gtsam.PriorFactorPose2(t, gtsam.Pose2(*self._pose[t].tolist()), loose))
                 continue
-            rel = _between(self._odom[t - 1], self._odom[t])
-            length = math.hypot(rel[0], rel[1])
-            rel[2] += self.bias * length
+            dx, dy, dth = steps[t]
+            length = math.hypot(dx, dy)
             sx, sth = nm.step_sigmas(length)
-            model = gtsam.noiseModel.Robust.Create(
-                cauchy, gtsam.noiseModel.Diagonal.Sigmas([sx, sx, sth]))
-            graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(*rel), model))
+            graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(dx, dy, dth + bias * length),
+                                               robust(cauchy, diagonal([sx, sx, sth]))))
         range_model = gtsam.noiseModel.Robust.Create(
             cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
-        for k in np.flatnonzero(heading | ranged).tolist():
-            i, t = int(self._pj[k]), int(self._pt[k])
-            d = self._pose[t, :2] - self._pose[i, :2]
-            if heading[k]:
-                sigma = math.sqrt(nm.heading_var(math.hypot(*d)))
-                model = gtsam.noiseModel.Robust.Create(
-                    cauchy, gtsam.noiseModel.Diagonal.Sigmas([_LOOSE, _LOOSE, sigma]))
-                graph.add(gtsam.BetweenFactorPose2(
-                    i, t, gtsam.Pose2(0.0, 0.0, float(self._phi[k] - d @ nm.w)), model))
-            if ranged[k]:
-                graph.add(gtsam.RangeFactorPose2(i, t, float(nm.range_m(self._dist[k])),
-                                                 range_model))
+        live = np.flatnonzero(heading | ranged)
+        pj, pt = self._pj[live], self._pt[live]
+        d = self._pose[pt, :2] - self._pose[pj, :2]
+        sep = np.array([math.hypot(x, y) for x, y in d.tolist()])
+        sigma = np.sqrt(nm.heading_var(sep))
+        turn = self._phi[live] - (d[:, 0] * nm.w[0] + d[:, 1] * nm.w[1])
+        metres = nm.range_m(self._dist[live])
+        for i, t, h, r, sig, phi, m in zip(pj.tolist(), pt.tolist(), heading[live].tolist(),
+                                           ranged[live].tolist(), sigma.tolist(), turn.tolist(),
+                                           metres.tolist()):
+            if h:
+                model = robust(cauchy, diagonal([_LOOSE, _LOOSE, sig]))
+                graph.add(gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model))
+            if r:
+                graph.add(gtsam.RangeFactorPose2(i, t, m, range_model))
         return graph
 
     def _values(self, poses: np.ndarray) -> gtsam.Values:
         values = gtsam.Values()
-        for t in range(self.n):
-            values.insert(t, gtsam.Pose2(*poses[t]))
+        for t, (x, y, yaw) in enumerate(np.asarray(poses)[: self.n].tolist()):
+            values.insert(t, gtsam.Pose2(x, y, yaw))
         return values
 
     def _solve(self, heading: np.ndarray, ranged: np.ndarray, start: np.ndarray
@@ -360,8 +367,7 @@ class PoseGraph:
         graph = self._graph(heading, ranged)
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, self._values(start), params)
         result = optimizer.optimize()
-        out = np.array([[p.x(), p.y(), p.theta()] for p in
-                        (result.atPose2(t) for t in range(self.n))])
+        out = np.array(gtsam.utilities.extractPose2(result), dtype=np.float64).reshape(-1, 3)
         return out, int(optimizer.iterations()), float(graph.error(result))
 
     def _residuals(self, poses: np.ndarray, heading: np.ndarray, ranged: np.ndarray
