@@ -157,3 +157,29 @@ def test_a_growing_block_gets_what_frame_by_frame_insertion_gets() -> None:
         assert block == alone
         assert block[11].best.node == 69 and block[11].best.distance < 1e-6   # frame 71
     assert not Localizer(fs, store_of(10), k=3, verifier=verifier).grows_exactly(5)
+
+
+def test_a_growing_indexed_store_finds_what_an_exact_scan_finds() -> None:
+    """A map being built: rows added after the PCA index was fitted are projected on its
+    basis as they come (no exact scan of them), the basis fitted again when the table has
+    doubled; each new row's nearest earlier rows are still the exact scan's."""
+    rng = np.random.default_rng(3)
+    n = 3000
+    t = np.linspace(0, 60, n)
+    feats = np.stack([np.sin(t * f + p) for f, p in rng.normal(size=(40, 2))], axis=1)
+    x = (feats @ rng.normal(size=(40, 256))).astype(np.float32)
+    x += rng.normal(0, 0.05, x.shape).astype(np.float32)
+    grown = DescriptorStore(256, (1,), np.complex64, index_from=500)
+    same = checked = 0
+    fitted = set()
+    for i, row in enumerate(x):
+        if i >= 500 and i % 10 == 0:
+            got = grown.nearest(row, 4)[0]
+            d = np.linalg.norm(x[:i] - row, axis=1)
+            same += np.array_equal(got, np.argsort(d, kind="stable")[:4])
+            checked += 1
+            fitted.add(grown._projection.fitted)
+            assert grown._projection.size == i     # every row is in the index
+        grown.add(row, np.zeros(1, np.complex64), i)
+    assert same >= 0.97 * checked
+    assert len(fitted) == 3                        # fitted at 500, 1001 and 2003 rows
