@@ -120,50 +120,62 @@ class _Truths:
 
 
 class _EdgeSet:
-    """The distinct node pairs joined by springs (``i < j``, sorted), kept up to date from
-    the springs each map update adds and removes, so that a per-frame snapshot costs a sorted
-    insert instead of re-sorting every spring of the map (``TopologicalMap.edges``); the final
-    map is still read from ``TopologicalMap.edges``."""
+    """The distinct node pairs joined by springs (``i < j``, in the order they came), kept up
+    to date from the springs each map update adds and removes, so that a per-frame snapshot
+    costs what the update added (an append to a growing table, whose first rows a snapshot
+    views) instead of copying or re-sorting every edge of the map; the final map is still read
+    from ``TopologicalMap.edges``."""
 
     def __init__(self) -> None:
-        self._codes = np.zeros(0, dtype=np.int64)  # i << 32 | j, sorted
-        self._pairs: np.ndarray | None = None
+        self._codes: set[int] = set()  # i << 32 | j
+        self._rows = np.zeros((64, 2), dtype=np.int64)
+        self._m = 0
 
     def add(self, i: np.ndarray, j: np.ndarray) -> None:
         i = np.asarray(i, dtype=np.int64)
         j = np.asarray(j, dtype=np.int64)
         if i.size == 0:
             return
-        codes = np.unique((np.minimum(i, j) << 32) | np.maximum(i, j))
-        at = np.searchsorted(self._codes, codes)
-        present = np.zeros(codes.shape, dtype=bool)
-        inside = at < len(self._codes)
-        present[inside] = self._codes[at[inside]] == codes[inside]
-        if not present.all():
-            self._codes = np.insert(self._codes, at[~present], codes[~present])
-            self._pairs = None
+        a, b = np.minimum(i, j), np.maximum(i, j)
+        new = [code for code in np.unique((a << 32) | b).tolist() if code not in self._codes]
+        if not new:
+            return
+        self._codes.update(new)
+        m = self._m + len(new)
+        if m > len(self._rows):
+            # a new table: the snapshots given out keep viewing the old one
+            rows = np.zeros((max(m, 2 * len(self._rows)), 2), dtype=np.int64)
+            rows[: self._m] = self._rows[: self._m]
+            self._rows = rows
+        codes = np.asarray(new, dtype=np.int64)
+        self._rows[self._m: m, 0] = codes >> 32
+        self._rows[self._m: m, 1] = codes & 0xFFFFFFFF
+        self._m = m
 
     def remove(self, pairs: np.ndarray) -> None:
         """Forget node pairs ``(i, j)``, ``i < j``, no longer joined."""
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
         if pairs.shape[0] == 0:
             return
-        codes = (pairs[:, 0] << 32) | pairs[:, 1]
-        keep = ~np.isin(self._codes, codes)
-        if not keep.all():
-            self._codes = self._codes[keep]
-            self._pairs = None
+        gone = {code for code in ((pairs[:, 0] << 32) | pairs[:, 1]).tolist()
+                if code in self._codes}
+        if not gone:
+            return
+        self._codes -= gone
+        rows = self._rows[: self._m]
+        keep = ~np.isin((rows[:, 0] << 32) | rows[:, 1], np.fromiter(gone, np.int64))
+        kept = rows[keep]
+        # a new table: the snapshots given out keep viewing the old one
+        self._rows = np.zeros((max(64, 2 * len(kept)), 2), dtype=np.int64)
+        self._rows[: len(kept)] = kept
+        self._m = len(kept)
 
     @property
     def pairs(self) -> np.ndarray:
         """(m, 2) int64, read-only."""
-        if self._pairs is None:
-            pairs = np.empty((len(self._codes), 2), dtype=np.int64)
-            np.right_shift(self._codes, 32, out=pairs[:, 0])
-            np.bitwise_and(self._codes, 0xFFFFFFFF, out=pairs[:, 1])
-            pairs.flags.writeable = False
-            self._pairs = pairs
-        return self._pairs
+        view = self._rows[: self._m]
+        view.flags.writeable = False
+        return view
 
 
 class Pipeline:
