@@ -130,3 +130,29 @@ def test_cache_commands(tmp_path: Path) -> None:
     out = appmap("cache", "clear")
     assert out.returncode == 0 and "removed 1" in out.stderr
     assert not list(root.glob("*.npz"))
+
+
+def test_the_snapshots_edge_set_is_the_maps_distinct_pairs_and_a_snapshot_stays_as_given() -> None:
+    """The pipeline's per-frame edge set (append-only, snapshots view its first rows): after
+    any sequence of adds and removes it holds each distinct pair ``i < j`` once, and a
+    snapshot taken earlier does not change when pairs are added or removed later."""
+    from appmap.pipeline import _EdgeSet
+
+    rng = np.random.default_rng(5)
+    edges, truth, kept = _EdgeSet(), set(), []
+    for t in range(1, 600):
+        j = rng.integers(0, t, 4)
+        ends = (np.append(j, t - 1), np.full(5, t))
+        edges.add(*(ends if t % 2 else ends[::-1]))      # repeats, and (j, t) or (t, j) alike
+        truth |= {(int(a), t) for a in np.append(j, t - 1)}
+        if t % 97 == 0:
+            gone = np.array(sorted(truth))[rng.choice(len(truth), 20, replace=False)]
+            edges.remove(gone)
+            truth -= {tuple(p) for p in gone.tolist()}
+        snap = edges.pairs
+        assert not snap.flags.writeable
+        kept.append((snap, snap.copy()))
+    got = edges.pairs
+    assert len(got) == len(truth) and set(map(tuple, got.tolist())) == truth
+    for snap, copy in kept:
+        np.testing.assert_array_equal(snap, copy)
