@@ -80,7 +80,7 @@ class FourierSignature:
     ``k = 1 .. K-1``, row-major, unit norm; with ``paper``: (n, rows*K), the raw moduli) and
     ``orientation`` (n, rows, K) complex64 (the coefficients, unnormalised DFT of pixel values).
 
-    The DFT of the first ``K`` bins is one matrix product with a precomputed float32
+    The DFT of the first ``K`` bins is a matrix product per panorama with a precomputed float32
     ``(cols, 2K)`` cos/-sin matrix whose interleaved output is read as complex64 without a copy;
     for ``K << cols`` that is about twice as fast as an FFT per row.
     """
@@ -132,20 +132,23 @@ class FourierSignature:
         n, rows, cols = images.shape
         k = self.params.coefficients
         basis = self._dft_matrix(cols)
-        flat = images.reshape(n * rows, cols)
-        coeffs = np.empty((n * rows, 2 * k), dtype=np.float32)
-        moduli = np.empty((n * rows, k), dtype=np.float32)
-        step = self._CHUNK * rows
-        for start in range(0, n * rows, step):
-            out = np.matmul(flat[start : start + step], basis, out=coeffs[start : start + step])
-            mod = moduli[start : start + step]
-            np.multiply(out[:, 0::2], out[:, 0::2], out=mod)
-            mod += out[:, 1::2] * out[:, 1::2]
+        coeffs = np.empty((n, rows, 2 * k), dtype=np.float32)
+        moduli = np.empty((n, rows, k), dtype=np.float32)
+        for start in range(0, n, self._CHUNK):
+            # a stacked product: one (rows, cols) x (cols, 2K) product per panorama, so a
+            # panorama's coefficients are the same bits whatever block it comes in (one
+            # product over all rows of a block tiles them by the block's size, and BLAS
+            # kernels round a tile's edge rows differently)
+            end = start + self._CHUNK
+            out = np.matmul(images[start:end], basis, out=coeffs[start:end])
+            mod = moduli[start:end]
+            np.multiply(out[..., 0::2], out[..., 0::2], out=mod)
+            mod += out[..., 1::2] * out[..., 1::2]
             np.sqrt(mod, out=mod)
-        orientation = coeffs.view(np.complex64).reshape(n, rows, k)
+        orientation = coeffs.view(np.complex64)
         if self.params.paper:
             return DescriptorBatch(position=moduli.reshape(n, rows * k), orientation=orientation)
-        position = np.sqrt(moduli.reshape(n, rows, k)[:, :, 1:]).reshape(n, rows * (k - 1))
+        position = np.sqrt(moduli[:, :, 1:]).reshape(n, rows * (k - 1))
         norm = np.sqrt(np.einsum("ij,ij->i", position, position))
         norm[norm == 0] = 1.0
         position /= norm[:, None]

@@ -11,7 +11,7 @@ from appmap.descriptors import maximise_trig_poly
 from appmap.descriptors.fourier import FourierParams, FourierSignature
 from appmap.descriptors.registry import descriptor_params
 from appmap.errors import ConfigError
-from tests.synthetic import harmonic_panoramas
+from tests.synthetic import harmonic_panoramas, smooth_panoramas
 
 ROWS, COLS = 12, 64
 
@@ -138,3 +138,18 @@ def test_registry_builds_fourier_and_refuses_unknown() -> None:
         make_descriptor("hog", None)
     with pytest.raises(ConfigError, match="valid keys"):
         make_descriptor("fourier", {"k": 4})
+
+
+def test_a_panorama_is_described_to_the_bit_whatever_its_block() -> None:
+    """The batched replay's promise (issue 15) starts here: one panorama's descriptor is the
+    same bits alone, in a block of 7 or in one of 300 (more than a product's chunk)."""
+
+    panos = smooth_panoramas(300, seed=3)
+    fs = FourierSignature()
+    every = fs.describe(panos)
+    for size in (1, 7):
+        for i in (0, 5, 6, 299):
+            start = min(i, 300 - size)
+            part = fs.describe(panos[start:start + size])
+            np.testing.assert_array_equal(part.position[i - start], every.position[i])
+            np.testing.assert_array_equal(part.orientation[i - start], every.orientation[i])
