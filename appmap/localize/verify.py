@@ -34,18 +34,30 @@ import math
 import numpy as np
 import scipy.fft
 
-__all__ = ["HARMONICS", "HEADING_HARMONICS", "SHORTLIST", "SpectralVerifier"]
+__all__ = ["HARMONICS", "HEADING_HARMONICS", "SECTORS", "SHORTLIST", "SpectralVerifier"]
 
 #: Harmonics of the record (k = 1 .. HARMONICS - 1).
 HARMONICS = 64
-#: Harmonics the heading is measured on (k = 1 .. HEADING_HARMONICS - 1).
-HEADING_HARMONICS = 16
+#: Harmonics the heading is measured on (k = 1 .. HEADING_HARMONICS - 1): all of the record's.
+HEADING_HARMONICS = HARMONICS
 #: Candidates of the descriptor search that are verified.
 SHORTLIST = 50
 #: Points of the coarse search of the best rotation (0.7 degrees apart).
 _GRID = 512
 #: Points of the coarse search of the heading (0.18 degrees apart).
 _HEADING_GRID = 2048
+#: Azimuth sectors the heading is refined over (11.25 degrees apart; docs/generalization.md).
+SECTORS = 32
+#: Sector spacing over the standard deviation of a sector's Gaussian window.
+_SECTOR_WIDTH = 1.2
+#: Points of the search of each sector's rotation (0.35 degrees apart).
+_SECTOR_GRID = 1024
+#: Fewest sectors with a rotation of their own for the fit (it has three parameters).
+_MIN_SECTORS = 4
+#: Reweighting steps of the least-absolute-deviations fit.
+_LAD_STEPS = 10
+#: Smallest residual the reweighting divides by (radians: 0.006 degrees).
+_LAD_FLOOR = 1e-4
 
 
 class SpectralVerifier:
@@ -157,9 +169,20 @@ class SpectralVerifier:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
         harmonics - 1, rows) references -> (b, m) radians in (-pi, pi].
 
-        The maximiser of ``c(theta)`` over the first harmonics, as
-        :func:`appmap.descriptors.maximise_trig_poly` finds it (the best of a 2048-point grid,
-        then up to four Newton steps that stay within one grid step), for all pairs at once.
+        Two stages, for all pairs at once (each pair's value is the same alone or in a block):
+
+        1. *coarse*: the maximiser of ``c(theta)`` over the first ``heading_harmonics - 1``
+           harmonics (the best of a 2048-point grid, then up to four Newton steps that stay
+           within one grid step, as :func:`appmap.descriptors.maximise_trig_poly` finds it);
+        2. *sectors* (:func:`_sector_refine`): the query's panorama is cut into ``SECTORS``
+           azimuth sectors by Gaussian windows; each sector's own best rotation near the coarse
+           one is found, and the heading is the constant term of a least-absolute-deviations fit
+           ``t(phi) = theta + a sin(phi) + b cos(phi)`` of the sectors' rotations ``t`` against
+           their azimuths ``phi``. A sector whose content the other lighting changed (a lamp, a
+           dark window, a shadow) is an outlier the fit ignores, where the whole-panorama
+           correlation is pulled towards it; and a small translation of the query from the
+           node turns near things by ``a sin(phi) + b cos(phi)`` to first order (parallax),
+           which the fit absorbs instead of reading it as heading.
         """
         h = self.heading_harmonics - 1
         q = np.asarray(queries)[:, None, :h]
@@ -190,10 +213,110 @@ class SpectralVerifier:
             move = active & (second < 0.0) & (np.abs(new - theta0) <= step)
             theta = np.where(move, new, theta)
             active = move & (np.abs(delta) >= 1e-12)
+        shape = (b * m, h, qr.shape[-1])
+        theta = theta + _sector_refine(np.broadcast_to(qr, (b, m) + qr.shape[2:]).reshape(shape),
+                                       np.broadcast_to(qi, (b, m) + qi.shape[2:]).reshape(shape),
+                                       rr.reshape(shape), ri.reshape(shape), theta)
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
         theta[~np.any(cross, axis=1)] = 0.0
         return theta.reshape(b, m)
+
+
+def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarray,
+                   theta0: np.ndarray) -> np.ndarray:
+    """The correction to add to the coarse headings ``theta0`` (n,) of n pairs of records
+    (real and imaginary parts, (n, h, rows) each), from the rotations of azimuth sectors.
+
+    Sector ``s`` is the query's panorama times ``w_s(phi) = exp(-(phi - phi_s)^2 / 2 sigma^2)``
+    (``phi_s = 2 pi s / SECTORS``, ``sigma`` the spacing ``/ _SECTOR_WIDTH``, wrapped); in the
+    spectrum that is a convolution with ``g_l exp(-j l phi_s)``, ``g_l = exp(-(l sigma)^2 / 2)``,
+    so its cross-spectrum with the reference is
+
+        X_s[k] = sum_l g_l exp(-j l phi_s) P_l[k],   P_l[k] = sum_rows q[k - l] conj(r[k])
+
+    (``q[-k] = conj(q[k])``, ``q[0] = 0``, no harmonic above the record's). Each sector's
+    correlation ``c_s(theta) = Re sum_k X_s[k] exp(-j k theta)`` is searched within one
+    spacing of ``theta0`` (a 1024-point grid, then Newton steps); a sector whose best lies on
+    the edge of that range or whose correlation there is not positive has no rotation of its
+    own and is left out. The correction is the constant term of the least-absolute-deviations
+    fit (iteratively reweighted least squares) of the sectors' rotations less ``theta0`` by
+    ``[1, sin phi_s, cos phi_s]``; with fewer than ``_MIN_SECTORS`` sectors, none.
+    """
+    n, h, rows = qr.shape
+    if n == 0:
+        return np.zeros(0)
+    spacing = 2.0 * math.pi / SECTORS
+    sigma = spacing / _SECTOR_WIDTH
+    reach = int(math.ceil(3.5 / sigma))               # g_l < 0.3 % beyond
+    lags = np.arange(-reach, reach + 1)
+    g = np.exp(-0.5 * (lags * sigma) ** 2)
+    # the query's harmonics 1 - reach .. h + reach (index a + reach - 1 for harmonic a), the
+    # real parts beside the imaginary ones, so that one real product gives sum_rows q conj(r)
+    span = h + 2 * reach
+    ext = np.zeros((n, span, 2 * rows), dtype=np.float32)
+    ext[:, reach:reach + h, :rows], ext[:, reach:reach + h, rows:] = qr, qi
+    neg = min(reach - 1, h)                             # harmonics -1 .. -neg: conj(q)
+    if neg:
+        ext[:, reach - 1 - neg:reach - 1, :rows] = qr[:, neg - 1::-1]
+        ext[:, reach - 1 - neg:reach - 1, rows:] = -qi[:, neg - 1::-1]
+    ref = np.empty((n, 2 * rows, 2 * h), dtype=np.float32)   # [[rr, ri], [ri, -rr]]^T
+    ref[:, :rows, :h], ref[:, rows:, :h] = rr.transpose(0, 2, 1), ri.transpose(0, 2, 1)
+    ref[:, :rows, h:], ref[:, rows:, h:] = ri.transpose(0, 2, 1), -rr.transpose(0, 2, 1)
+    # (n, span, 2h): Re and Im of sum_rows q[a] conj(r[k]) (Im = sum qi rr - qr ri)
+    gram = np.matmul(ext, ref).astype(np.float64)
+    # P_l[k] = gram[k - l + reach - 1, k], real and imaginary parts
+    index = (np.arange(1, h + 1)[None, :] - lags[:, None] + reach - 1)        # (lags, h)
+    column = np.broadcast_to(np.arange(h), index.shape)
+    p_re, p_im = gram[:, index, column], -gram[:, index, column + h]          # (n, lags, h)
+    centres = spacing * np.arange(SECTORS)
+    e_re = g * np.cos(np.outer(centres, lags))          # (S, lags): g_l exp(-j l phi_s)
+    e_im = -g * np.sin(np.outer(centres, lags))
+    x_re = np.matmul(e_re, p_re) - np.matmul(e_im, p_im)   # (n, S, h)
+    x_im = np.matmul(e_re, p_im) + np.matmul(e_im, p_re)
+    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
+    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
+    k = np.arange(1, h + 1, dtype=np.float64)
+    c0, s0 = np.cos(np.outer(theta0, k))[:, None], np.sin(np.outer(theta0, k))[:, None]
+    y_re, y_im = x_re * c0 + x_im * s0, x_im * c0 - x_re * s0
+    limit = 2.0 * math.pi / _SECTOR_GRID
+    steps = int(spacing / limit)
+    t_grid = limit * np.arange(-steps, steps + 1)
+    angle = np.outer(k, t_grid)
+    values = np.matmul(y_re, np.cos(angle)) + np.matmul(y_im, np.sin(angle))  # (n, S, grid)
+    best = np.clip(np.argmax(values, axis=2), 1, len(t_grid) - 2)
+    peak = np.take_along_axis(values, best[..., None], axis=2)[..., 0]
+    before = np.take_along_axis(values, best[..., None] - 1, axis=2)[..., 0]
+    after = np.take_along_axis(values, best[..., None] + 1, axis=2)[..., 0]
+    # a best on the edge of the range is no peak of the sector's own; inside, the vertex of
+    # the parabola through the best grid point and its neighbours
+    use = (peak > before) & (peak >= after) & (peak > 0.0)
+    curve = before - 2.0 * peak + after
+    vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
+                      0.0)
+    t = t_grid[best] + limit * np.clip(vertex, -0.5, 0.5)
+    return _lad_constant(centres, t, use)
+
+
+def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
+    ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
+    reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
+    basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
+    outer = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1).T         # (S, 9)
+    weight = use.astype(np.float64)
+    t = np.where(use, t, 0.0)
+    ridge = 1e-9 * np.eye(3)
+    fit = np.zeros((len(t), 3))
+    # (every product is one per row, (1, S) by (S, .), so that a row's fit does not depend on
+    # the other rows: the same alone or in a block)
+    for _ in range(_LAD_STEPS):
+        normal = np.matmul(weight[:, None], outer).reshape(-1, 3, 3) + ridge
+        rhs = np.matmul((weight * t)[:, None], basis.T)[:, 0]
+        fit = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        residual = np.abs(t - np.matmul(fit[:, None], basis)[:, 0])
+        weight = use / np.maximum(residual, _LAD_FLOOR)
+    return np.where(use.sum(axis=1) >= _MIN_SECTORS, fit[:, 0], 0.0)
 
 
 def _parts(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
