@@ -22,9 +22,21 @@ panoramas at the best rotation, in [0, 4].  Why these choices (docs/generalizati
 * *moduli as they are*: a square-root compression of the moduli (measured too) weights the
   fine detail more, which loses on coarse grids, where a query stands far from every node.
 
-The heading is the maximiser of ``c`` over the first ``HEADING_HARMONICS - 1`` harmonics only,
-refined by Newton steps: the low harmonics come from distant structure, which parallax moves
-least when the query stands away from the node.
+The heading (:meth:`SpectralVerifier.headings_many`) is found in two stages: the maximiser of
+``c`` over all the record's harmonics, then a refinement over azimuth sectors. The query's
+panorama is cut into ``SECTORS`` overlapping sectors; each sector's own best rotation near the
+first one is measured, and the heading is the constant term of a least-absolute-deviations
+fit ``t(phi) = theta + a sin(phi) + b cos(phi)`` of the sectors' rotations against their
+azimuths. Why (docs/generalization.md, "Heading"):
+
+* *a query away from its node sees near things turned* by parallax, ``a sin + b cos`` of the
+  azimuth to first order; the whole panorama's correlation reads part of that as heading (on
+  the simulator's 50 cm grid: 8 % of the correct matches off by more than 2 degrees), the fit
+  takes it out;
+* *under other lighting some sectors change* (a lit lamp, a dark window, a shadow): the whole
+  panorama's correlation is pulled towards them, or to a wrong peak entirely when its low
+  harmonics are dominated by the light (the simulator's night: 25-60 % within 2 degrees); in
+  the fit they are outliers.
 """
 
 from __future__ import annotations

@@ -100,3 +100,39 @@ def test_the_localizer_reranks_the_shortlist_and_reports_verified_distances() ->
     # without the verifier, the two look the same to the descriptor
     plain = Localizer(fourier, store, k=3).localize(0, q.position[0], q.orientation[0])
     assert {plain.candidates[0].node, plain.candidates[1].node} == {0, len(map_images) - 1}
+
+
+def warped(image: np.ndarray, theta_rad: float, parallax_rad: float, towards_rad: float
+           ) -> np.ndarray:
+    """The panorama seen turned by theta and moved a little: the feature a query column at
+    azimuth phi sees is the reference's at phi + theta + parallax sin(phi - towards) (a
+    translation's first-order effect at one depth), sampled by Fourier interpolation."""
+    spectrum = np.fft.rfft(image.astype(np.float64), axis=-1)
+    k = np.arange(spectrum.shape[-1])
+    weight = np.where((k == 0) | (k == COLS // 2), 1.0, 2.0) / COLS
+    phi = 2 * math.pi * np.arange(COLS) / COLS
+    at = phi + theta_rad + parallax_rad * np.sin(phi - towards_rad)
+    basis = np.exp(1j * np.outer(k, at))                       # (harmonics, cols)
+    return np.real((spectrum * weight) @ basis).astype(np.float32)
+
+
+@pytest.mark.parametrize("theta_deg, towards_deg", [(12.0, 0.0), (-75.0, 130.0), (40.0, 250.0)])
+def test_the_heading_ignores_parallax_and_a_changed_sector(theta_deg: float,
+                                                          towards_deg: float) -> None:
+    """A query moved from the node (its view warped by 5 degrees of parallax) and with a sixth
+    of its panorama changed (a lamp lit, a window dark): the heading stays within 0.2 degrees,
+    where the whole-panorama correlation's best rotation is pulled two degrees off."""
+    verifier = SpectralVerifier()
+    ref = textured(1, seed=11)[0]
+    query = warped(ref, math.radians(theta_deg), math.radians(5.0), math.radians(towards_deg))
+    changed = slice(40, 83)                                     # 60 degrees of other content
+    query[:, changed] = textured(1, seed=12)[0][:, changed]
+    rq, rr = verifier.records(np.stack([query, ref]))
+    heading = math.degrees(verifier.heading_rad(rq, rr))
+    assert abs(math.remainder(heading - theta_deg, 360.0)) < 0.2
+    # what the whole panorama's correlation gives (brute force over rotations)
+    k = np.arange(1, HARMONICS)[:, None]
+    thetas = np.radians(np.arange(-180.0, 180.0, 0.01))
+    cross = np.sum(rq * np.conj(rr), axis=1)
+    whole = thetas[np.argmax([np.real(np.sum(cross * np.exp(-1j * k[:, 0] * t))) for t in thetas])]
+    assert abs(math.remainder(math.degrees(whole) - theta_deg, 360.0)) > 2.0
