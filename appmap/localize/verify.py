@@ -36,7 +36,8 @@ azimuths. Why (docs/generalization.md, "Heading"):
 * *under other lighting some sectors change* (a lit lamp, a dark window, a shadow): the whole
   panorama's correlation is pulled towards them, or to a wrong peak entirely when its low
   harmonics are dominated by the light (the simulator's night: 25-60 % within 2 degrees); in
-  the fit they are outliers.
+  the fit they are outliers. A surface lit from the other side reverses its contrast: its
+  sector is aligned where its correlation is most negative.
 """
 
 from __future__ import annotations
@@ -249,9 +250,13 @@ def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarra
 
     (``q[-k] = conj(q[k])``, ``q[0] = 0``, no harmonic above the record's). Each sector's
     correlation ``c_s(theta) = Re sum_k X_s[k] exp(-j k theta)`` is searched within one
-    spacing of ``theta0`` (a 1024-point grid, then Newton steps); a sector whose best lies on
-    the edge of that range or whose correlation there is not positive has no rotation of its
-    own and is left out. The correction is the constant term of the least-absolute-deviations
+    spacing of ``theta0`` for its largest *magnitude* (a 1024-point grid, then the vertex of
+    the parabola through the best point and its neighbours): a surface lit from the other side
+    reverses its contrast (the simulator's night against a day map: sectors correlated -0.7 at
+    the true heading), and its rotation is then where the correlation is most negative; the
+    most positive one lies where an edge of the other polarity lines up, degrees away. A
+    sector whose extremum lies on the edge of the range has no rotation of its own and is left
+    out. The correction is the constant term of the least-absolute-deviations
     fit (iteratively reweighted least squares) of the sectors' rotations less ``theta0`` by
     ``[1, sin phi_s, cos phi_s]``; with fewer than ``_MIN_SECTORS`` sectors, none.
     """
@@ -296,11 +301,12 @@ def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarra
     t_grid = limit * np.arange(-steps, steps + 1)
     angle = np.outer(k, t_grid)
     values = np.matmul(y_re, np.cos(angle)) + np.matmul(y_im, np.sin(angle))  # (n, S, grid)
-    best = np.clip(np.argmax(values, axis=2), 1, len(t_grid) - 2)
-    peak = np.take_along_axis(values, best[..., None], axis=2)[..., 0]
-    before = np.take_along_axis(values, best[..., None] - 1, axis=2)[..., 0]
-    after = np.take_along_axis(values, best[..., None] + 1, axis=2)[..., 0]
-    # a best on the edge of the range is no peak of the sector's own; inside, the vertex of
+    best = np.clip(np.argmax(np.abs(values), axis=2), 1, len(t_grid) - 2)
+    sign = np.sign(np.take_along_axis(values, best[..., None], axis=2))
+    peak = sign[..., 0] * np.take_along_axis(values, best[..., None], axis=2)[..., 0]
+    before = sign[..., 0] * np.take_along_axis(values, best[..., None] - 1, axis=2)[..., 0]
+    after = sign[..., 0] * np.take_along_axis(values, best[..., None] + 1, axis=2)[..., 0]
+    # an extremum on the edge of the range is none of the sector's own; inside, the vertex of
     # the parabola through the best grid point and its neighbours
     use = (peak > before) & (peak >= after) & (peak > 0.0)
     curve = before - 2.0 * peak + after
