@@ -136,3 +136,17 @@ def test_the_heading_ignores_parallax_and_a_changed_sector(theta_deg: float,
     cross = np.sum(rq * np.conj(rr), axis=1)
     whole = thetas[np.argmax([np.real(np.sum(cross * np.exp(-1j * k[:, 0] * t))) for t in thetas])]
     assert abs(math.remainder(math.degrees(whole) - theta_deg, 360.0)) > 2.0
+
+
+def test_a_sector_of_reversed_contrast_is_aligned_not_shifted() -> None:
+    """A surface lit from the other side than in the map reverses its contrast: a query with a
+    third of its panorama negated, and 3 degrees of parallax, still gets its heading within 0.1
+    degrees (aligning each sector at its most positive correlation only: 0.46 degrees off)."""
+    verifier = SpectralVerifier()
+    ref = textured(1, seed=13)[0]
+    theta_deg = -20.0
+    query = warped(ref, math.radians(theta_deg), math.radians(3.0), math.radians(60.0))
+    query[:, 100:186] *= -1.0
+    rq, rr = verifier.records(np.stack([query, ref]))
+    heading = math.degrees(verifier.heading_rad(rq, rr))
+    assert abs(math.remainder(heading - theta_deg, 360.0)) < 0.1
