@@ -324,14 +324,20 @@ def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray
     outer = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1).T         # (S, 9)
     weight = use.astype(np.float64)
     t = np.where(use, t, 0.0)
-    ridge = 1e-9 * np.eye(3)
     fit = np.zeros((len(t), 3))
-    # (every product is one per row, (1, S) by (S, .), so that a row's fit does not depend on
-    # the other rows: the same alone or in a block)
+    # every product is one per row ((1, S) by (S, .)), so that a row's fit does not depend on
+    # the other rows: the same alone or in a block. The 3 x 3 systems are solved by their
+    # cofactors, all nine of a flattened (row-major) matrix N at once: N[a] N[b] - N[c] N[d]
+    # for the columns (a, b, c, d) of ``i``
+    i = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
+                  [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
     for _ in range(_LAD_STEPS):
-        normal = np.matmul(weight[:, None], outer).reshape(-1, 3, 3) + ridge
-        rhs = np.matmul((weight * t)[:, None], basis.T)[:, 0]
-        fit = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        normal = np.matmul(weight[:, None], outer)[:, 0]                      # (n, 9)
+        rhs = np.matmul((weight * t)[:, None], basis.T)                       # (n, 1, 3)
+        cof = normal[:, i[0]] * normal[:, i[1]] - normal[:, i[2]] * normal[:, i[3]]
+        det = np.sum(normal[:, :3] * cof[:, :3], axis=1)
+        det[det <= 1e-12] = np.inf          # too few sectors: no fit (see below)
+        fit = np.matmul(rhs, cof.reshape(-1, 3, 3))[:, 0] / det[:, None]     # (n, 3)
         residual = np.abs(t - np.matmul(fit[:, None], basis)[:, 0])
         weight = use / np.maximum(residual, _LAD_FLOOR)
     return np.where(use.sum(axis=1) >= _MIN_SECTORS, fit[:, 0], 0.0)
