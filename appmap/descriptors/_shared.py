@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.fft
 
 __all__ = ["check_panoramas", "wrap_angle_rad", "maximise_trig_poly"]
 
@@ -81,6 +80,7 @@ def maximise_trig_poly(
         spectrum = np.zeros(size, dtype=np.complex128)
         np.add.at(spectrum, freqs % size, cross)
         # fft computes sum_f X_f exp(-j 2 pi f m / size) = c(theta_m), theta_m = 2 pi m / size.
+        import scipy.fft  # here: the descriptors' module imports stay free of scipy
         values = scipy.fft.fft(spectrum).real
         best = int(np.argmax(values))
         theta0 = 2.0 * math.pi * best / size

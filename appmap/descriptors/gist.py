@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-import scipy.fft
 
 from appmap.descriptors._shared import check_panoramas, wrap_angle_rad
 from appmap.descriptors.base import DescriptorBatch
@@ -207,6 +206,7 @@ class GistGabor:
 
     def _prefilter(self, padded: np.ndarray) -> np.ndarray:
         """Log, subtract the local mean, divide by the local contrast (on the padded grid)."""
+        import scipy.fft  # here, not with the registry: a run without Gist never needs it
         axes = (1, 2)
         # LEAR's log(1 + v) on 0..255 values; negative pixels (ringing) would give NaN.
         log_image = np.log1p(np.maximum(padded, 0.0) * _F32(255.0))
@@ -219,6 +219,7 @@ class GistGabor:
 
     def _chunks(self, images: np.ndarray):
         """Yield ``(start, magnitudes)`` with magnitudes (chunk, filters, rows, cols) float32."""
+        import scipy.fft
         n, rows, cols = images.shape
         self._prepare(rows, cols)
         pad = self.params.vertical_padding

@@ -38,8 +38,6 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-import scipy.fft
-import scipy.linalg
 
 from appmap.descriptors._shared import check_panoramas, maximise_trig_poly
 from appmap.descriptors.base import DescriptorBatch
@@ -139,6 +137,8 @@ class RotationalPCA:
         panoramas : (P, rows, cols) float32
             The map's panoramas, CONVENTIONS orientation.
         """
+        import scipy.fft  # here, not with the registry: a run without PCA never needs scipy
+        import scipy.linalg
         images = check_panoramas(panoramas)
         count, rows, cols = images.shape
         n_rot = self._rotations_for(cols)
@@ -234,6 +234,7 @@ class RotationalPCA:
         -------
         (n, k) complex64 ndarray
         """
+        import scipy.fft
         rows, cols, n_rot = self._require_fit()
         images = check_panoramas(panoramas)
         if images.shape[1:] != (rows, cols):
@@ -280,6 +281,7 @@ class RotationalPCA:
         -------
         (n, rows, cols) float32 ndarray
         """
+        import scipy.fft
         rows, cols, n_rot = self._require_fit()
         assert self.basis is not None and self.classes is not None and self.mean is not None
         proj = np.asarray(projections, dtype=np.complex128)
@@ -310,6 +312,7 @@ class RotationalPCA:
             Heading in radians in (-pi, pi]: the best of the ``N`` simulated rotations of the
             reference, refined between steps.
         """
+        import scipy.fft
         _, _, n_rot = self._require_fit()
         assert self.classes is not None
         q = np.asarray(query, dtype=np.complex128)

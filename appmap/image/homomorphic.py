@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import scipy.fft
 
 from appmap.errors import ConfigError
 
@@ -205,6 +204,7 @@ class HomomorphicFilter:
     def _filter_log(self, images: np.ndarray) -> np.ndarray:
         """Eqs. 1-3 on a chunk: ``exp(IDFT(H * DFT(ln(eps + f))))`` (minus eps if not
         normalised)."""
+        import scipy.fft  # here, not with the filter registry: the default filter never needs it
         p = self.params
         eps = np.float32(p.eps)
         log_image = np.maximum(images, 0.0)

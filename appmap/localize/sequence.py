@@ -41,7 +41,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from appmap.localize.localizer import Candidate
 from appmap.localize.store import DescriptorStore
@@ -145,6 +144,7 @@ class SequenceLocalizer:
         self.headings = np.asarray(node_headings, dtype=np.float64).reshape(-1)
         self.verifier = verifier
         self.k = k
+        from scipy.spatial import cKDTree  # here: localizing without the filter never needs it
         self.tree = cKDTree(self.xy)
         n = len(self.xy)
         spacing = self.tree.query(self.xy, 2)[0][:, 1] if n > 1 else np.ones(1)

@@ -8,7 +8,6 @@ projection ranks them first (see :class:`DescriptorStore`).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 __all__ = ["DescriptorStore"]
 
@@ -24,6 +23,7 @@ class _Projection:
     """A PCA projection of the stored descriptors, for a coarse first pass over large maps."""
 
     def __init__(self, rows: np.ndarray, dims: int, rng: np.random.Generator) -> None:
+        import scipy.linalg  # here: a map below index_from rows never needs it (0.1 s)
         sample = rows if len(rows) <= 4096 else rows[rng.choice(len(rows), 4096, replace=False)]
         self.mean = sample.mean(axis=0)
         centred = sample - self.mean

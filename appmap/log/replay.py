@@ -224,11 +224,10 @@ class Replay:
         """The pixels of one frame message; a compressed frame is sized from its header first,
         and not decoded when that size is not the camera model's."""
         msgtype = self.image_channel.msgtype
-        msg = ros.decode(msgtype, data)
         if msgtype == ros.IMAGE:
-            image = decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.is_bigendian,
-                               msg.data)
+            image = decode_raw(*ros.decode_image(data))
         else:
+            msg = ros.decode(msgtype, data)
             _check_size(*image_size(msg.data), expected)
             image = decode_compressed(msg.format, msg.data)
         _check_size(image.shape[1], image.shape[0], expected)
