@@ -102,10 +102,11 @@ class Localizer:
         b = len(stamps_ns)
         records = self.store.verify
         if self.verifier is not None and records is not None and verify is not None:
+            shortlists, _ = self.store.nearest_many(positions, self.shortlist)
             out: list[Localization] = []
             for s in range(0, b, _VERIFY_BLOCK):
                 out += self._verified(stamps_ns[s:s + _VERIFY_BLOCK],
-                                      positions[s:s + _VERIFY_BLOCK],
+                                      shortlists[s:s + _VERIFY_BLOCK],
                                       verify[s:s + _VERIFY_BLOCK], records)
             return out
         idx, dist = self.store.nearest_many(positions, max(self.k, 2))
@@ -160,11 +161,11 @@ class Localizer:
             out.append(self._localization(int(stamps_ns[i]), idx[i], dist[i], headings, stamps))
         return out
 
-    def _verified(self, stamps_ns: np.ndarray, positions: np.ndarray, verify: np.ndarray,
+    def _verified(self, stamps_ns: np.ndarray, idx: np.ndarray, verify: np.ndarray,
                   records: np.ndarray) -> list[Localization]:
-        idx, _ = self.store.nearest_many(positions, self.shortlist)
         # only the best k (and the second, for the confidence) need exact distances
-        dist = self.verifier.distances_many(verify, records[idx], keep=max(self.k, 2))
+        cross = self.verifier.cross_gathered(verify, records, idx)
+        dist = self.verifier.distances_of_cross(cross, keep=max(self.k, 2))
         order = np.argsort(dist, axis=1, kind="stable")
         idx = np.take_along_axis(idx, order, axis=1)
         dist = np.take_along_axis(dist, order, axis=1)
@@ -177,13 +178,16 @@ class Localizer:
                       headings, stamps: np.ndarray | None = None,
                       shortlist: tuple[np.ndarray, np.ndarray] | None = None) -> Localization:
         stamps = self.store.stamps_ns if stamps is None else stamps
+        nodes = idx[:self.k]
+        # as Python numbers first (tolist gives what int() and float() of each element give)
         candidates = tuple(
-            Candidate(rank, int(node), int(stamps[node]), float(d),
-                      float(math.remainder(float(h), 2 * math.pi)))
-            for rank, (node, d, h) in enumerate(zip(idx[:self.k], dist[:self.k], headings),
-                                                start=1))
+            Candidate(rank, node, stamp, d, float(math.remainder(float(h), 2 * math.pi)))
+            for rank, (node, stamp, d, h) in enumerate(
+                zip(nodes.tolist(), stamps[nodes].tolist(), dist[:self.k].tolist(), headings),
+                start=1))
         if len(dist) >= 2 and dist[1] > 0:
-            confidence = float(np.clip(1.0 - dist[0] / dist[1], 0.0, 1.0))
+            # the ratio in the distances' own precision, clipped to [0, 1] (NaN stays NaN)
+            confidence = min(max(float(1.0 - dist[0] / dist[1]), 0.0), 1.0)
         else:
             confidence = 1.0 if len(dist) == 1 else 0.0
         return Localization(stamp_ns, candidates, confidence, shortlist)

@@ -15,8 +15,10 @@ __all__ = ["DescriptorStore"]
 _MARGIN = 16
 #: elements of the (queries, rows) score matrix computed at once
 _SCORE_ELEMENTS = 1 << 21
-#: elements of the (queries, candidates, dims) differences computed at once
-_EXACT_ELEMENTS = 1 << 22
+#: elements of the (queries, candidates, dims) differences computed at once (2 MB: the
+#: gathered rows stay in the cache while they are subtracted, squared and summed; 16 MB at a
+#: time took three times as long)
+_EXACT_ELEMENTS = 1 << 19
 
 
 class _Projection:

@@ -32,7 +32,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.fft
+
+from appmap import fft
 
 __all__ = ["HARMONICS", "HEADING_HARMONICS", "SHORTLIST", "SpectralVerifier"]
 
@@ -76,7 +77,7 @@ class SpectralVerifier:
         if self.harmonics > cols // 2:
             raise ValueError(f"{self.harmonics} harmonics need at least {2 * self.harmonics} "
                              f"columns, the panoramas have {cols}")
-        spectrum = scipy.fft.rfft(images, axis=2)[:, :, 1:self.harmonics]
+        spectrum = fft.rfft(images, axis=2)[:, :, 1:self.harmonics]
         norm = np.sqrt(np.einsum("nrk,nrk->n", spectrum.real, spectrum.real)
                        + np.einsum("nrk,nrk->n", spectrum.imag, spectrum.imag))
         norm[norm == 0] = 1.0
@@ -97,6 +98,18 @@ class SpectralVerifier:
         c = np.asarray(candidates, dtype=np.complex64).transpose(0, 2, 1, 3)
         return np.conj(np.matmul(c, q[:, :, :, None])[:, :, :, 0].transpose(0, 2, 1))
 
+    def cross_gathered(self, queries: np.ndarray, records: np.ndarray,
+                       rows: np.ndarray) -> np.ndarray:
+        """:meth:`cross_many` of ``records[rows]``: (b, harmonics - 1, rows) query records,
+        (n, harmonics - 1, rows) records, (b, m) each query's candidate rows -> (b, m,
+        harmonics - 1), every value as :meth:`cross_many` gives it. One query's candidates are
+        gathered and multiplied at a time: they stay in the cache between the two (50
+        candidates' records are 1.4 MB; a block's, gathered at once, were not)."""
+        out = np.empty((*rows.shape, self.harmonics - 1), dtype=np.complex64)
+        for i in range(len(rows)):
+            out[i] = self.cross_many(queries[i:i + 1], records[rows[i:i + 1]])[0]
+        return out
+
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:
         the best of a coarse grid of rotations, refined by two Newton steps on ``c``."""
@@ -115,14 +128,18 @@ class SpectralVerifier:
         grid value (its distance is then an upper bound, still beyond the ``keep`` nearest),
         and the ``keep`` nearest come out exactly as without ``keep``.
         """
-        cross = self.cross_many(queries, candidates)
+        return self.distances_of_cross(self.cross_many(queries, candidates), keep)
+
+    def distances_of_cross(self, cross: np.ndarray, keep: int | None = None) -> np.ndarray:
+        """:meth:`distances_many` from the (b, m, harmonics - 1) cross-spectra of the queries
+        with their candidates (:meth:`cross_many`, :meth:`cross_gathered`)."""
         b, m, h = cross.shape
         cross = cross.reshape(b * m, h)
         spectrum = np.zeros((b * m, _GRID // 2 + 1), dtype=np.complex64)
         spectrum[:, 1:h + 1] = np.conj(cross)
         # the real inverse transform (unscaled) of conj(X) is
         # 2 Re sum_k X_k exp(-j 2 pi k m / G) = 2 c(theta_m) at theta_m = 2 pi m / G
-        values = scipy.fft.irfft(spectrum, n=_GRID, axis=1, norm="forward")
+        values = fft.irfft(spectrum, n=_GRID, axis=1, norm="forward")
         values *= 0.5
         theta = 2.0 * np.pi * np.argmax(values, axis=1) / _GRID
         best = values.max(axis=1).astype(np.float64)
@@ -175,7 +192,7 @@ class SpectralVerifier:
         cross = cross.reshape(b * m, h)
         spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
         spectrum[:, 1:h + 1] = np.conj(cross)
-        values = scipy.fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
+        values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
         step = 2.0 * math.pi / _HEADING_GRID
         theta0 = step * np.argmax(values, axis=1)
         f = np.arange(1, h + 1, dtype=np.float64)
