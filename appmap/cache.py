@@ -71,6 +71,7 @@ def source_digest() -> str:
     return h.hexdigest()
 
 
+@lru_cache(maxsize=1)
 def _versions() -> dict[str, str]:
     out = {}
     for name in _LIBRARIES:

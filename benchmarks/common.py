@@ -83,8 +83,12 @@ def best_of(func: Callable[[], object], repeat: int = 3, warmup: bool = True) ->
 
 
 def child_env() -> dict[str, str]:
-    """The environment for child processes: one thread, the repository importable."""
+    """The environment for child processes: one thread, the repository importable, and
+    Python's bytecode cache on (an installed package has its modules compiled; a shell with
+    ``PYTHONDONTWRITEBYTECODE`` set would have every child compile appmap's sixty-odd modules
+    again, 0.1-0.2 s a process, which the plain reference's one file does not pay)."""
     env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     for var in THREAD_VARIABLES:
         env[var] = "1"
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])

@@ -68,7 +68,7 @@ class DescriptorStore:
         self.index_dims = min(index_dims, dim)
         self.index_candidates = index_candidates
         self._projection: _Projection | None = None
-        self._rng = np.random.default_rng(0)
+        self._rng: np.random.Generator | None = None   # made with the first index
 
     @classmethod
     def from_arrays(cls, position: np.ndarray, orientation: np.ndarray,
@@ -258,6 +258,8 @@ class DescriptorStore:
         n = self.size
         proj = self._projection
         if proj is None or n > 1.25 * proj.size:
+            if self._rng is None:
+                self._rng = np.random.default_rng(0)
             proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
         m = min(self.index_candidates, proj.size)
         idx = np.empty((len(q), k), dtype=np.int64)
