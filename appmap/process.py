@@ -274,20 +274,30 @@ def _nearest_truth_recall(query_truth: np.ndarray, node_truth: np.ndarray,
                           ranked_nodes: list[list[int]], ks=(1, 2, 3)) -> dict[int, float]:
     """Share of queries whose truly nearest map node is among their first k candidates
     (ties within 1 mm count, as the devsets scorer counts them)."""
-    ok = {k: 0 for k in ks}
     valid = ~np.isnan(node_truth[:, 0])
-    n = 0
-    for q, nodes in zip(query_truth, ranked_nodes):
-        if np.isnan(q[0]) or not nodes or not valid.any():
-            continue
-        d = np.hypot(node_truth[:, 0] - q[0], node_truth[:, 1] - q[1])
-        d[~valid] = np.inf
-        best = d.min()
-        n += 1
-        for k in ks:
-            if any(d[node] <= best + 1e-3 for node in nodes[:k]):
-                ok[k] += 1
-    return {k: ok[k] / n for k in ks} if n else {}
+    used = [i for i, (q, nodes) in enumerate(zip(query_truth, ranked_nodes))
+            if not np.isnan(q[0]) and nodes]
+    if not used or not valid.any():
+        return {}
+    top = max(ks)
+    # each query's first candidates, -1 past its last
+    ranked = np.full((len(used), top), -1, dtype=np.int64)
+    for row, i in enumerate(used):
+        nodes = ranked_nodes[i][:top]
+        ranked[row, :len(nodes)] = nodes
+    hits = np.zeros(ranked.shape, dtype=bool)
+    step = max(1, (1 << 20) // len(node_truth))    # queries against every node at a time
+    for s in range(0, len(used), step):
+        q = np.asarray(query_truth)[used[s:s + step]]
+        d = np.hypot(node_truth[None, :, 0] - q[:, 0, None],
+                     node_truth[None, :, 1] - q[:, 1, None])
+        d[:, ~valid] = np.inf
+        best = d.min(axis=1)
+        cand = ranked[s:s + step]
+        near = np.take_along_axis(d, np.maximum(cand, 0), axis=1) <= (best + 1e-3)[:, None]
+        hits[s:s + step] = near & (cand >= 0)
+    found = np.logical_or.accumulate(hits, axis=1)   # found among the first r + 1
+    return {k: float(np.count_nonzero(found[:, k - 1])) / len(used) for k in ks}
 
 
 def map_quality(xy: np.ndarray, truth_xy: np.ndarray, edges: np.ndarray, metric: bool):

@@ -85,12 +85,22 @@ class LocalContrast:
 
     def one(self, panorama: np.ndarray) -> np.ndarray:
         """(rows, cols) float panorama -> (rows, cols) float32 local contrast."""
-        padded = np.ascontiguousarray(panorama[:, self._wrap], dtype=np.float32)
+        out = np.empty(self.shape, dtype=np.float32)
+        self._into(np.asarray(panorama, dtype=np.float32), out)
+        return out
+
+    def _into(self, panorama: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`one` of a float32 panorama, written into ``out``."""
+        m, cols = self._margin, self.shape[1]
+        if m <= cols:   # the columns wrapped on either side, as three copies
+            padded = np.concatenate((panorama[:, cols - m:], panorama, panorama[:, :m]), axis=1)
+        else:
+            padded = np.ascontiguousarray(panorama[:, self._wrap])
         high = padded - self._blur(padded)
         var = self._blur(high * high)
         var += self._eps2
-        keep = slice(self._margin, self._margin + self.shape[1])
-        return high[:, keep] / np.sqrt(var[:, keep])
+        np.sqrt(var[:, m:m + cols], out=out)
+        np.divide(high[:, m:m + cols], out, out=out)
 
     def __call__(self, panoramas: np.ndarray) -> np.ndarray:
         """(n, rows, cols) or (rows, cols) float panoramas -> float32 of the same shape."""
@@ -101,7 +111,7 @@ class LocalContrast:
             return self.one(images)
         out = np.empty(images.shape, dtype=np.float32)
         for i, image in enumerate(images):
-            out[i] = self.one(image)
+            self._into(image, out[i])
         return out
 
 
