@@ -19,8 +19,12 @@ from appmap.localize.verify import SHORTLIST, SpectralVerifier
 
 __all__ = ["Candidate", "Localization", "Localizer"]
 
-#: queries verified at once (bounds the (queries, shortlist, harmonics, rows) records gathered)
-_VERIFY_BLOCK = 8
+#: queries verified at once against a fixed map (each query's candidates are gathered in turn;
+#: this bounds the block's (queries * shortlist, grid) rotation search, 3 MB at 32)
+_VERIFY_BLOCK = 32
+#: queries verified at once in a growing map (bounds the (queries, shortlist, harmonics, rows)
+#: records gathered)
+_GROW_BLOCK = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,13 +139,13 @@ class Localizer:
         if self.verifier is not None and records is not None and verify is not None:
             shortlists, _ = self.store.nearest_growing(positions, self.shortlist)
             out: list[Localization] = []
-            for s in range(0, b, _VERIFY_BLOCK):
-                idx = shortlists[s:s + _VERIFY_BLOCK]
+            for s in range(0, b, _GROW_BLOCK):
+                idx = shortlists[s:s + _GROW_BLOCK]
                 old = idx < n0
                 cands = np.empty((*idx.shape, *records.shape[1:]), dtype=records.dtype)
                 cands[old] = records[idx[old]]
                 cands[~old] = verify[idx[~old] - n0]
-                query = verify[s:s + _VERIFY_BLOCK]
+                query = verify[s:s + _GROW_BLOCK]
                 dist = self.verifier.distances_many(query, cands, keep=max(self.k, 2))
                 order = np.argsort(dist, axis=1, kind="stable")
                 idx = np.take_along_axis(idx, order, axis=1)

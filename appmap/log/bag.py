@@ -139,6 +139,11 @@ class SplitScanner:
             self.channels[self._ids[key]] = ChannelInfo(self._ids[key], *key)
         return self.channels[self._ids[key]]
 
+    def keep_chunks(self, budget: int) -> None:
+        """:meth:`LogScanner.keep_chunks` of the parts (the budget is each part's)."""
+        for part in self._parts:
+            part.keep_chunks(budget)
+
     def messages(self, channel_ids: set[int] | None = None
                  ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
         """Yield (channel, log_time_ns, publish_time_ns, data): each part in file order, the

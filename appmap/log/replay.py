@@ -33,6 +33,9 @@ log = logging.getLogger(__name__)
 
 IMAGE_TYPES = (ros.IMAGE, ros.COMPRESSED_IMAGE)
 _REORDER = 32  # frames held back to sort out-of-order stamps
+#: decompressed chunks kept from the first pass for the frames' (64 MB: the whole of a log of
+#: 1,500 raw 256 x 56 colour frames; of a longer one, its start)
+_KEEP_BYTES = 64 << 20
 
 
 @dataclass
@@ -156,7 +159,9 @@ class Replay:
         bad_pose: Counter = Counter()
         image_ids: set[int] = set()
 
-        # pass 1: everything but frame payloads
+        # pass 1: everything but frame payloads; its decompressed chunks are kept (up to
+        # _KEEP_BYTES) for the frames' pass, which then need not decompress them again
+        scanner.keep_chunks(_KEEP_BYTES)
         for channel, log_time, _, data in scanner.messages():
             counts[channel.id] += 1
             if channel.msgtype in IMAGE_TYPES:
@@ -174,6 +179,7 @@ class Replay:
                 stamps, poses = small.setdefault(channel.id, ([], []))
                 stamps.append(log_time)
                 poses.append(pose)
+        scanner.keep_chunks(0)
         self.damage = scanner.damage
         self.report.damage = self.damage
         channels = list(scanner.channels.values())

@@ -102,6 +102,16 @@ class LogScanner:
         self._chunked = False
         self._decoded: tuple[int, list[Any]] | None = None
         self._seen = 0
+        self._kept: dict[int, tuple[ChunkHead, list[Any]]] = {}
+        self._kept_bytes = 0
+        self._keep_budget = 0
+
+    def keep_chunks(self, budget: int) -> None:
+        """From now on keep the decoded chunks the scans read, up to ``budget`` bytes of them
+        (0: keep no more), each for the next scan that reaches it, which takes it instead of
+        reading and decompressing it again and lets it go (a replay reads a log twice: its
+        poses, then its frames). A chunk is taken only if its head reads the same again."""
+        self._keep_budget = budget
 
     def _add_channel(self, record: Channel) -> None:
         schema = self.schemas.get(record.schema_id)
@@ -323,6 +333,11 @@ class LogScanner:
             records = self._decoded[1]
             self._decoded = None
             return records
+        kept = self._kept.pop(pos, None)
+        if kept is not None:
+            self._kept_bytes -= kept[0].uncompressed_size
+            if kept[0] == head:
+                return kept[1]
         if head.uncompressed_size > self.limits.max_chunk_bytes:
             return None
         data = self._read_at(pos + 9 + head.header_length, head.records_length)
@@ -336,6 +351,9 @@ class LogScanner:
         except Exception as exc:  # noqa: BLE001 - any failure means this chunk is lost
             log.debug("corrupt chunk at byte %d: %r", pos, exc)
             return None
+        if self._kept_bytes + head.uncompressed_size <= self._keep_budget:
+            self._kept[pos] = (head, records)
+            self._kept_bytes += head.uncompressed_size
         return records
 
     def _chunk_at(self, pos: int, length: int | None
