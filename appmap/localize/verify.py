@@ -99,15 +99,15 @@ class SpectralVerifier:
         return np.conj(np.matmul(c, q[:, :, :, None])[:, :, :, 0].transpose(0, 2, 1))
 
     def cross_gathered(self, queries: np.ndarray, records: np.ndarray,
-                       rows: np.ndarray) -> np.ndarray:
-        """:meth:`cross_many` of ``records[rows]``: (b, harmonics - 1, rows) query records,
-        (n, harmonics - 1, rows) records, (b, m) each query's candidate rows -> (b, m,
+                       picks: np.ndarray) -> np.ndarray:
+        """:meth:`cross_many` of ``records[picks]``: (b, harmonics - 1, rows) query records,
+        (n, harmonics - 1, rows) records, (b, m) indices of each query's candidates -> (b, m,
         harmonics - 1), every value as :meth:`cross_many` gives it. One query's candidates are
         gathered and multiplied at a time: they stay in the cache between the two (50
         candidates' records are 1.4 MB; a block's, gathered at once, were not)."""
-        out = np.empty((*rows.shape, self.harmonics - 1), dtype=np.complex64)
-        for i in range(len(rows)):
-            out[i] = self.cross_many(queries[i:i + 1], records[rows[i:i + 1]])[0]
+        out = np.empty((*picks.shape, self.harmonics - 1), dtype=np.complex64)
+        for i in range(len(picks)):
+            out[i] = self.cross_many(queries[i:i + 1], records[picks[i:i + 1]])[0]
         return out
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:

@@ -1,0 +1,26 @@
+"""The verification from the records in place (SpectralVerifier.cross_gathered and
+distances_of_cross) against the records gathered first (cross_many, distances_many)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from appmap.localize.verify import SpectralVerifier
+from tests.synthetic import smooth_panoramas
+
+
+def test_gathered_cross_spectra_and_distances_are_those_of_the_gathered_records() -> None:
+    verifier = SpectralVerifier()
+    records = verifier.records(smooth_panoramas(40, seed=3))
+    queries = verifier.records(smooth_panoramas(6, seed=4))
+    picks = np.random.default_rng(5).integers(0, len(records), (6, 25))
+    gathered = records[picks]
+    cross = verifier.cross_gathered(queries, records, picks)
+    assert cross.dtype == np.complex64 and cross.shape == (6, 25, records.shape[1])
+    assert np.array_equal(cross, verifier.cross_many(queries, gathered))
+    for keep in (None, 3):
+        assert np.array_equal(verifier.distances_of_cross(cross, keep),
+                              verifier.distances_many(queries, gathered, keep=keep))
+    # each query's own candidates: a query alone gets what it gets in the block
+    assert np.array_equal(verifier.cross_gathered(queries[2:3], records, picks[2:3])[0],
+                          cross[2])
