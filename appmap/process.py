@@ -5,6 +5,7 @@ The CLI is thin glue over :func:`run`; tests and the evaluation call it directly
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import logging
@@ -13,6 +14,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -44,6 +46,7 @@ __all__ = [
     "describe_log",
     "localization_stats",
     "make_fitted_descriptor",
+    "one_thread",
     "reference_map",
     "run",
     "write_nodes",
@@ -186,7 +189,7 @@ def describe_log(log_path: str | Path, config: ProcessConfig, camera: CameraMode
     """The nodes of the map ``appmap process LOG`` would build, without laying it out: every
     usable frame's descriptors, verification record, stamp and ground truth, as the map would
     hold them (``xy`` and ``headings`` NaN, no edges)."""
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_thread():
         replay = _open(log_path, config, camera, topics)
         descriptor = make_fitted_descriptor(config, replay)
         verifier = SpectralVerifier() if config.verify else None
@@ -214,6 +217,21 @@ def describe_log(log_path: str | Path, config: ProcessConfig, camera: CameraMode
                    edges=np.zeros((0, 2), dtype=np.int64), truth=np.asarray(truth, np.float64),
                    state=descriptor.state(), headings=None,
                    verify=np.concatenate(records) if records else None)
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """BLAS and OpenCV on one thread meanwhile (see :func:`run`): the products, remaps and
+    filters here are small, and threads that wait for a busy core cost more than they give
+    (OpenCV's two threads took 15 % more CPU time for the image stages of 1,000 frames, and
+    more wall time, on a loaded 2-core machine). The values are the same either way."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def blocks(frames: Iterable[Frame], size: int) -> Iterator[list[Frame]]:
@@ -375,13 +393,13 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     The frames go through the pipeline in blocks of ``block`` (default :data:`BLOCK`; 1: one
     at a time); the results are the same to the last digit whatever the block.
 
-    BLAS runs on one thread: the products here are small, and threads that wait for a busy
-    core cost more than they give (a query against a 1,000-node map took 11 ms on two
-    threads of a loaded 2-core machine, 0.35 ms on one).
+    BLAS and OpenCV run on one thread (:func:`one_thread`): the products here are small, and
+    threads that wait for a busy core cost more than they give (a query against a 1,000-node
+    map took 11 ms on two threads of a loaded 2-core machine, 0.35 ms on one).
     """
     if sequence is not None and sequence not in SEQUENCE_MODES:
         raise ValueError(f"sequence must be one of {SEQUENCE_MODES}, got {sequence!r}")
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_thread():
         return _run(log_path, config, camera=camera, topics=topics, reference=reference,
                     sink=sink, matches=matches, progress=progress, descriptor=descriptor,
                     sequence=sequence, block=BLOCK if block is None else block)
