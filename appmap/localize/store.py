@@ -8,7 +8,6 @@ projection ranks them first (see :class:`DescriptorStore`).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 __all__ = ["DescriptorStore"]
 
@@ -16,14 +15,17 @@ __all__ = ["DescriptorStore"]
 _MARGIN = 16
 #: elements of the (queries, rows) score matrix computed at once
 _SCORE_ELEMENTS = 1 << 21
-#: elements of the (queries, candidates, dims) differences computed at once
-_EXACT_ELEMENTS = 1 << 22
+#: elements of the (queries, candidates, dims) differences computed at once (2 MB: the
+#: gathered rows stay in the cache while they are subtracted, squared and summed; 16 MB at a
+#: time took three times as long)
+_EXACT_ELEMENTS = 1 << 19
 
 
 class _Projection:
     """A PCA projection of the stored descriptors, for a coarse first pass over large maps."""
 
     def __init__(self, rows: np.ndarray, dims: int, rng: np.random.Generator) -> None:
+        import scipy.linalg  # here: a map below index_from rows never needs it (0.1 s)
         sample = rows if len(rows) <= 4096 else rows[rng.choice(len(rows), 4096, replace=False)]
         self.mean = sample.mean(axis=0)
         centred = sample - self.mean
@@ -66,7 +68,7 @@ class DescriptorStore:
         self.index_dims = min(index_dims, dim)
         self.index_candidates = index_candidates
         self._projection: _Projection | None = None
-        self._rng = np.random.default_rng(0)
+        self._rng: np.random.Generator | None = None   # made with the first index
 
     @classmethod
     def from_arrays(cls, position: np.ndarray, orientation: np.ndarray,
@@ -256,6 +258,8 @@ class DescriptorStore:
         n = self.size
         proj = self._projection
         if proj is None or n > 1.25 * proj.size:
+            if self._rng is None:
+                self._rng = np.random.default_rng(0)
             proj = self._projection = _Projection(self._pos[:n], self.index_dims, self._rng)
         m = min(self.index_candidates, proj.size)
         idx = np.empty((len(q), k), dtype=np.int64)
