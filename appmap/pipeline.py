@@ -313,7 +313,7 @@ class Pipeline:
         odom = frame.odom if self.config.use_odometry else None
         record = None if described.records is None else described.records[i]
         estimate = self.sequence.step(frame.stamp_ns, described.batch.position[i], record,
-                                      odom, shortlist=single.shortlist)
+                                      odom, single=single)
         localization = Localization(frame.stamp_ns, estimate.candidates,
                                     float(estimate.posterior[0]))
         timings = dict(timings, sequence=time.perf_counter() - t0)

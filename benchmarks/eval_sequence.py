@@ -25,12 +25,14 @@ The simulated logs are rendered once into the benchmarks' cache (``--cache``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 
+from appmap.cache import MapCache
 from appmap.config import load_config
 from appmap.image.camera import METADATA_NAME
 from appmap.localize.sequence import SequenceLocalizer, step_in_robot_frame
@@ -38,6 +40,7 @@ from appmap.localize.store import DescriptorStore
 from appmap.localize.verify import SpectralVerifier
 from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
+from appmap.mapping.mapfile import MapData
 from appmap.process import Topics, reference_map, run
 from appmap.records import Pose2D
 from benchmarks.common import DEFAULT_CACHE, sim_log
@@ -80,8 +83,9 @@ def grid_step(xy: np.ndarray) -> float:
     return float(np.median(cKDTree(xy).query(xy, 2)[0][:, 1]))
 
 
-def evaluate(map_path: Path, drive: Path, config) -> dict[str | None, dict[str, float]]:
-    reference = reference_map(map_path, config, None, Topics())
+def evaluate(map_path: Path, drive: Path, config,
+             maps: MapCache | None = None) -> dict[str | None, dict[str, float]]:
+    reference = reference_map(map_path, config, None, Topics(), cache=maps)
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(drive))
@@ -133,10 +137,11 @@ def splice(drive: Path, out: Path) -> int:
     return len(first)
 
 
-def relocalization_frames(map_path: Path, spliced: Path, carry: int, config) -> int | None:
+def relocalization_frames(map_path: Path, spliced: Path, carry: int, config,
+                          maps: MapCache | None = None) -> int | None:
     """Frames after the carry until the filter's rank-1 node is within 0.75 grid steps of the
     truth and stays so for the next 5 frames (None: never)."""
-    reference = reference_map(map_path, config, None, Topics())
+    reference = reference_map(map_path, config, None, Topics(), cache=maps)
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(spliced))
@@ -154,28 +159,21 @@ def relocalization_frames(map_path: Path, spliced: Path, carry: int, config) -> 
 # --------------------------------------------------------------------------- the cost
 
 
-def cost_per_frame_ms(map_path: Path, drive: Path, config,
-                      nodes: int = 10_000) -> tuple[float, float]:
-    """Median times (ms) of the single-frame localization and of the filter step on top of it,
-    per frame, over ``nodes`` map nodes: the real map's nodes and far-away copies of them (the
-    same shapes; the motion model never reaches them, the descriptor search weighs them all).
-    As in the pipeline, the filter weighs the frame at the single-frame localizer's verified
-    shortlist and verifies only the nodes its motion model adds."""
+def cost_per_frame_ms(reference: MapData, xy: np.ndarray, headings: np.ndarray, drive: Path,
+                      config) -> dict[str, float]:
+    """Median process CPU times (ms) per frame of ``drive`` against ``reference`` (its nodes
+    at ``xy`` facing ``headings``): ``single``, the single-frame localization (descriptor
+    search over every node and verification of its shortlist); ``filter``, the filter's step
+    on top of it (as in the pipeline, it weighs the frame at the single-frame localizer's
+    verified shortlist and verifies only the nodes its motion model adds); ``total``, the
+    median of their sum; ``proposals``, the median number of nodes the motion model added
+    (verified by the filter)."""
     from appmap.descriptors.registry import make_descriptor
     from appmap.localize.localizer import Localizer
     from appmap.pipeline import Preprocessor
-    reference = reference_map(map_path, config, None, Topics())
-    n = len(reference.xy)
-    reps = math.ceil(nodes / n)
-
-    def tiled(a):
-        a = np.asarray(a)
-        return np.tile(a, (reps,) + (1,) * (a.ndim - 1))[:nodes]
-
-    xy = np.concatenate([np.asarray(reference.xy) + 1000.0 * r for r in range(reps)])[:nodes]
-    store = DescriptorStore.from_arrays(tiled(reference.position), tiled(reference.orientation),
-                                        np.arange(nodes, dtype=np.int64),
-                                        tiled(reference.verify))
+    n = len(reference.position)
+    store = DescriptorStore.from_arrays(reference.position, reference.orientation,
+                                        np.arange(n, dtype=np.int64), reference.verify)
     verifier = SpectralVerifier()
     replay = Replay(drive)
     prepare = Preprocessor(config, replay.camera)
@@ -183,8 +181,8 @@ def cost_per_frame_ms(map_path: Path, drive: Path, config,
     if descriptor.needs_fit:
         descriptor.load_state(reference.state)
     localizer = Localizer(descriptor, store, config.k, verifier=verifier)
-    seq = SequenceLocalizer(store, xy, tiled(reference.headings), verifier, k=config.k)
-    single, step = [], []
+    seq = SequenceLocalizer(store, xy, headings, verifier, k=config.k)
+    single, step, added = [], [], []
     for frame in replay:
         filtered = prepare(frame.image)[1]
         batch = descriptor.describe(filtered[None])
@@ -193,11 +191,49 @@ def cost_per_frame_ms(map_path: Path, drive: Path, config,
         loc = localizer.localize(frame.stamp_ns, batch.position[0], batch.orientation[0],
                                  record)
         t1 = time.process_time()
-        seq.step(frame.stamp_ns, batch.position[0], record, frame.odom, shortlist=loc.shortlist)
+        estimate = seq.step(frame.stamp_ns, batch.position[0], record, frame.odom, single=loc)
         t2 = time.process_time()
         single.append(t1 - t0)
         step.append(t2 - t1)
-    return 1e3 * float(np.median(single[1:])), 1e3 * float(np.median(step[1:]))
+        added.append(len(np.setdiff1d(estimate.nodes, loc.shortlist[0])))
+    single, step = np.array(single[1:]), np.array(step[1:])  # the first frame warms up
+    return {"single": 1e3 * float(np.median(single)), "filter": 1e3 * float(np.median(step)),
+            "total": 1e3 * float(np.median(single + step)),
+            "proposals": float(np.median(added[1:]))}
+
+
+def random_walk_map(cache: Path, config, maps: MapCache | None, frames: int = 10_000
+                    ) -> tuple[MapData, np.ndarray, np.ndarray]:
+    """A map of ``frames`` nodes: corridor1 as a ``frames``-frame random walk sees it (every
+    frame a node, a few cm apart), its nodes at their true poses (the cost does not depend on
+    how the map was laid out, and the layout of 10,000 nodes is not needed here)."""
+    walk = sim_log(cache, "corridor1", trajectory="random", frames=frames)
+    reference = reference_map(walk, config, None, Topics(), layout=False, cache=maps)
+    truth = np.asarray(reference.truth, dtype=np.float64)
+    return reference, truth[:, :2], truth[:, 2]
+
+
+def aliased_map(reference: MapData, nodes: int = 10_000
+                ) -> tuple[MapData, np.ndarray, np.ndarray]:
+    """The worst case of ``nodes`` nodes: ``reference``'s nodes and far-away exact copies of
+    them. Every place then looks the same as its copies, so that the belief never settles: it
+    is spread over the copies, and the filter carries the most nodes it carries
+    (:data:`~appmap.localize.sequence.PROPOSALS`) every frame, each far from the others."""
+    n = len(reference.xy)
+    reps = math.ceil(nodes / n)
+
+    def tiled(a):
+        a = np.asarray(a)
+        return np.tile(a, (reps,) + (1,) * (a.ndim - 1))[:nodes]
+
+    xy = np.concatenate([np.asarray(reference.xy) + 1000.0 * r for r in range(reps)])[:nodes]
+    padded = dataclasses.replace(reference, position=tiled(reference.position),
+                                 orientation=tiled(reference.orientation),
+                                 stamps_ns=np.arange(nodes, dtype=np.int64), xy=xy,
+                                 edges=np.zeros((0, 2), np.int64), truth=tiled(reference.truth),
+                                 headings=tiled(reference.headings),
+                                 verify=tiled(reference.verify))
+    return padded, xy, padded.headings
 
 
 # --------------------------------------------------------------------------- the report
@@ -222,14 +258,42 @@ def table(rows: list[tuple[str, dict]]) -> list[str]:
     return lines
 
 
+def cost_section(cache: Path, config, maps: MapCache | None) -> list[str]:
+    """The report's cost section: corridor1's loop drive over the two 10,000-node maps."""
+    drive = sim_log(cache, "corridor1", trajectory="loop")
+    grid = reference_map(sim_log(cache, "corridor1"), config, None, Topics(), cache=maps)
+    rows = [("corridor1 mapped by a 10,000-frame random walk (nodes ~2 cm apart)",
+             cost_per_frame_ms(*random_walk_map(cache, config, maps), drive, config)),
+            ("worst case: corridor1's grid and far-away exact copies of it",
+             cost_per_frame_ms(*aliased_map(grid), drive, config))]
+    lines = ["## Cost", "",
+             "Per frame of corridor1's loop drive (day) over a 10,000-node map, medians over "
+             "the drive's frames of the process CPU time, one process (`python -m "
+             "benchmarks.eval_sequence --cost-only`): *single frame*, the single-frame "
+             "localization (descriptor search over the 10,000 nodes and verification of its "
+             "shortlist); *filter*, the filter's step on top of it (`--sequence` runs both); "
+             "*proposals*, the nodes the motion model added to the shortlist (those the filter "
+             "verifies itself).", "",
+             "| map | single frame | filter | total | proposals |", "|---|---|---|---|---|"]
+    for name, c in rows:
+        lines.append(f"| {name} | {c['single']:.2f} ms | **{c['filter']:.2f} ms** | "
+                     f"{c['total']:.2f} ms | {c['proposals']:.0f} |")
+    return lines + [""]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--devsets", type=Path, help="../shared/devsets: add a-drive vs a-grid")
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     parser.add_argument("--out", type=Path, help="write the report (markdown) here")
     parser.add_argument("--quick", action="store_true", help="two simulator drives only")
+    parser.add_argument("--cost-only", action="store_true", help="the cost section only")
     args = parser.parse_args()
     config = load_config()
+    maps = MapCache(args.cache / "maps")  # every map built once, whatever needs it
+    if args.cost_only:
+        print("\n".join(cost_section(args.cache, config, maps)))
+        return
     lines = ["# Sequence localization: results", "",
              "From `python -m benchmarks.eval_sequence"
              + (" --devsets ../shared/devsets" if args.devsets else "") + "` "
@@ -240,12 +304,12 @@ def main() -> None:
     for set_name, lighting in drives:
         map_path = sim_log(args.cache, set_name)
         drive = sim_log(args.cache, set_name, trajectory="loop", lighting=lighting)
-        rows.append((f"sim {set_name} loop, {lighting}", evaluate(map_path, drive, config)))
+        rows.append((f"sim {set_name} loop, {lighting}", evaluate(map_path, drive, config, maps)))
         print("\n".join(table(rows[-1:])[2:]), flush=True)
     if args.devsets:
         d = args.devsets
         rows.append(("devsets a-drive vs a-grid", evaluate(d / "a-grid.mcap",
-                                                           d / "a-drive.mcap", config)))
+                                                           d / "a-drive.mcap", config, maps)))
         print("\n".join(table(rows[-1:])[2:]), flush=True)
     lines += ["## Drives", ""] + table(rows) + [""]
 
@@ -260,24 +324,18 @@ def main() -> None:
         drive = sim_log(args.cache, set_name, trajectory="loop", lighting=lighting)
         spliced = args.cache / f"{drive.stem}_kidnap.mcap"
         carry = splice(drive, spliced)
-        got = relocalization_frames(map_path, spliced, carry, config)
+        got = relocalization_frames(map_path, spliced, carry, config, maps)
         lines.append(f"| sim {set_name} loop, {lighting} | {got if got is not None else 'never'} |")
     if args.devsets:
         spliced = args.cache / "a-drive_kidnap.mcap"
         carry = splice(args.devsets / "a-drive.mcap", spliced)
-        got = relocalization_frames(args.devsets / "a-grid.mcap", spliced, carry, config)
+        got = relocalization_frames(args.devsets / "a-grid.mcap", spliced, carry, config,
+                                    maps)
         lines.append(f"| devsets a-drive vs a-grid | {got if got is not None else 'never'} |")
     print("\n".join(lines[-len(kidnaps) - 1:]), flush=True)
 
-    map_path = sim_log(args.cache, "corridor1")
-    drive = sim_log(args.cache, "corridor1", trajectory="loop")
-    single_ms, step_ms = cost_per_frame_ms(map_path, drive, config)
-    lines += ["", "## Cost", "",
-              "Per frame over a 10,000-node map (corridor1's nodes and far-away copies), median "
-              "over the drive's frames, one process: the single-frame localization (descriptor "
-              f"search and verification of its shortlist) **{single_ms:.2f} ms**; the filter "
-              f"step on top of it (`--sequence` runs both) **{step_ms:.2f} ms**.", ""]
-    print(lines[-2], flush=True)
+    lines += cost_section(args.cache, config, maps)
+    print("\n".join(lines[-4:]), flush=True)
     if args.out:
         args.out.write_text("\n".join(lines) + "\n")
 

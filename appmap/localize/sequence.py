@@ -37,19 +37,22 @@ robot stands nearest to; the belief over the nodes is carried from frame to fram
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.fft
 from scipy.spatial import cKDTree
 
-from appmap.localize.localizer import Candidate
+from appmap.localize.localizer import Candidate, Localization
 from appmap.localize.store import DescriptorStore
 from appmap.records import Pose2D
 from appmap.localize.verify import SHORTLIST, SpectralVerifier
 
 __all__ = ["SequenceLocalizer", "SequenceEstimate", "smooth", "likelihood", "KIDNAP",
-           "PROPOSALS", "PRUNE", "GLOBAL", "step_in_robot_frame"]
+           "PROPOSALS", "PRUNE", "GLOBAL", "ROUGH_GRID", "rough_headings",
+           "step_in_robot_frame"]
 
 #: Least probability per frame that the robot was carried elsewhere.
 KIDNAP = 1e-3
@@ -62,6 +65,8 @@ PRUNE = 1e-4
 #: The descriptor's best nodes that join every frame's candidates: the single-frame localizer's
 #: verified shortlist.
 GLOBAL = SHORTLIST
+#: Rotations of the grid the carriers' headings are found on (0.7 degrees apart; rough_headings).
+ROUGH_GRID = 512
 
 
 @dataclass(frozen=True)
@@ -118,8 +123,33 @@ def likelihood(distances: np.ndarray) -> np.ndarray:
     """The per-frame calibrated likelihood of verified distances (module docstring)."""
     d = np.asarray(distances, dtype=np.float64)
     best = float(d.min())
-    tau = max(float(np.median(d)) - best, 1e-9) / 3.0
+    half = len(d) // 2  # the median, as np.median takes it
+    middle = np.partition(d, [half - 1, half] if len(d) % 2 == 0 else [half])
+    median = 0.5 * (middle[half - 1] + middle[half]) if len(d) % 2 == 0 else middle[half]
+    tau = max(float(median) - best, 1e-9) / 3.0
     return np.exp(-(d - best) / tau)
+
+
+def rough_headings(verifier: SpectralVerifier, query: np.ndarray, records: np.ndarray,
+                   nodes: np.ndarray) -> np.ndarray:
+    """The query's heading relative to each of ``nodes`` (radians in (-pi, pi]), as
+    :meth:`SpectralVerifier.headings_rad` measures it (the maximiser of the correlation over
+    the verifier's heading harmonics) but on a grid of :data:`ROUGH_GRID` rotations, unrefined.
+
+    What the motion model needs: it rotates the odometry's step by the heading, and an error
+    of half a grid step (0.35 degrees) moves a 10 cm step's prediction by 0.6 mm, far below the
+    map's node spacing. Only the first harmonics of each record are read.
+    """
+    h = verifier.heading_harmonics - 1
+    refs = records[nodes, :h]                                   # (m, h, rows)
+    # per harmonic: sum_rows r conj(q) = conj(sum_rows q conj(r)), what the inverse
+    # transform of the correlation takes (as in SpectralVerifier.distances_many)
+    q = np.conj(np.asarray(query[:h], dtype=np.complex64))[:, :, None]
+    spectrum = np.zeros((len(refs), ROUGH_GRID // 2 + 1), dtype=np.complex64)
+    spectrum[:, 1:h + 1] = np.matmul(refs.transpose(1, 0, 2), q)[:, :, 0].T
+    values = scipy.fft.irfft(spectrum, n=ROUGH_GRID, axis=1)
+    theta = (2.0 * math.pi / ROUGH_GRID) * np.argmax(values, axis=1)
+    return np.where(theta > math.pi, theta - 2.0 * math.pi, theta)
 
 
 class SequenceLocalizer:
@@ -169,19 +199,24 @@ class SequenceLocalizer:
         return self.xy[nodes], 2.0 * self.spacing
 
     def step(self, stamp_ns: int, position: np.ndarray, record: np.ndarray,
-             odom: Pose2D | None = None,
-             shortlist: tuple[np.ndarray, np.ndarray] | None = None) -> SequenceEstimate:
+             odom: Pose2D | None = None, single: Localization | None = None) -> SequenceEstimate:
         """One frame: its position descriptor, verification record and odometry pose.
 
-        ``shortlist``: the frame's ``GLOBAL`` nearest nodes by descriptor and their verified
-        distances, when the single-frame localizer has them already
-        (:attr:`~appmap.localize.localizer.Localization.shortlist`); found here otherwise.
+        ``single``: the frame's single-frame localization against the same store, when there
+        is one: the frame is then weighed at its verified shortlist (``GLOBAL`` nodes,
+        :attr:`~appmap.localize.localizer.Localization.shortlist`) without verifying them again,
+        and its candidates' headings are taken as they are; found here otherwise.
         """
-        if shortlist is None:
+        records = self.store.verify  # indexed where needed: a copy of all m would cost more
+        keep = max(self.k, 2)
+        if single is not None and single.shortlist is not None:
+            base, base_distance = single.shortlist
+            known = {c.node: c.heading_rad for c in single.candidates}
+        else:  # as the single-frame localizer verifies its shortlist
             base, _ = self.store.nearest(position, GLOBAL)
-            base_distance = None
-        else:
-            base, base_distance = shortlist
+            base_distance = self.verifier.distances_many(record[None], records[base][None],
+                                                         keep=keep)[0]
+            known = {}
         base = np.asarray(base, dtype=np.int64)
         nodes = base
         transition = carriers = None
@@ -190,13 +225,16 @@ class SequenceLocalizer:
             predicted, width = self._predicted(odom)
             belief = self._prev[1]
             near = self.tree.query_ball_point(predicted, 1.5 * width)
-            extra = np.fromiter((j for group in near for j in group), dtype=np.int64)
+            extra = np.fromiter(itertools.chain.from_iterable(near), dtype=np.int64)
             nodes = np.concatenate([nodes, extra])
         nodes = np.unique(nodes)
+        at_base = np.searchsorted(nodes, base)
         if self._prev is not None:
-            gap = np.linalg.norm(self.xy[nodes][None, :, :] - predicted[:, None, :], axis=2)
-            transition = np.exp(-0.5 * (gap / width) ** 2) / (2 * math.pi
-                                                              * (width / self.spacing) ** 2)
+            dx = self.xy[nodes, 0][None, :] - predicted[:, 0, None]
+            dy = self.xy[nodes, 1][None, :] - predicted[:, 1, None]
+            gap2 = dx * dx + dy * dy
+            transition = np.exp(-0.5 / width ** 2 * gap2) * (
+                self.spacing ** 2 / (2 * math.pi * width ** 2))
             # of the nodes the motion model adds, those that receive all but PRUNE of the
             # moved belief (the shortlist's are weighed anyway)
             moved = belief @ transition
@@ -204,23 +242,26 @@ class SequenceLocalizer:
             enough = int(np.searchsorted(np.cumsum(moved[order]), (1 - PRUNE) * moved.sum()))
             wanted = np.zeros(len(nodes), dtype=bool)
             wanted[order[: enough + 1]] = True
-            wanted[np.searchsorted(nodes, base)] = True
+            wanted[at_base] = True
             nodes, transition = nodes[wanted], transition[:, wanted]
-        records = self.store.verify  # indexed where needed: a copy of all m would cost more
-        if base_distance is None:
-            distance = self.verifier.distances(record, records[nodes])
-        else:  # verify only the nodes the motion model added
-            distance = np.full(len(nodes), np.nan)
-            distance[np.searchsorted(nodes, base)] = base_distance
-            todo = np.isnan(distance)
-            if todo.any():
-                distance[todo] = self.verifier.distances(record, records[nodes[todo]])
+            moved = moved[wanted]
+            at_base = np.searchsorted(nodes, base)
+        distance = np.full(len(nodes), np.nan)
+        distance[at_base] = base_distance
+        todo = np.flatnonzero(np.isnan(distance))
+        if len(todo):
+            # the nodes the motion model added, verified beside the shortlist's best: exactly
+            # where they may be among the frame's best, the rotation grid's upper bound
+            # elsewhere, as the shortlist's own distances are (distances_many's keep)
+            anchors = base[np.argsort(base_distance, kind="stable")[:keep]]
+            both = np.concatenate([anchors, nodes[todo]])
+            distance[todo] = self.verifier.distances_many(
+                record[None], records[both][None], keep=keep)[0, len(anchors):]
         like = likelihood(distance)
         jump = 1.0
         if transition is None:
             prior = np.full(len(nodes), 1.0 / len(nodes))
         else:
-            moved = belief @ transition
             fit = float(moved @ like / max(moved.sum(), 1e-300))
             fast, slow = self._fit or (fit, fit)
             fast += FAST * (fit - fast)
@@ -230,28 +271,49 @@ class SequenceLocalizer:
             prior = (1.0 - jump) * moved + jump / len(nodes)
         post = prior * like
         post /= post.sum()
-        # the nodes that carry the belief on, and the headings the motion model needs there
+        # the nodes that carry the belief on (the most probable, holding all but PRUNE of it;
+        # the reported ones among them), and the headings the motion model needs there
         order = np.argsort(-post, kind="stable")
-        keep = order[: min(PROPOSALS, int(np.searchsorted(np.cumsum(post[order]), 1 - PRUNE)) + 1)]
-        keep = np.union1d(keep, order[: self.k])
+        held = int(np.searchsorted(np.cumsum(post[order]), 1 - PRUNE)) + 1
+        carry = order[: max(min(PROPOSALS, held), self.k)]
         heading = np.full(len(nodes), np.nan)
-        heading[keep] = self.verifier.headings_rad(record, records[nodes[keep]])
+        self._headings(heading, nodes, carry[: self.k], record, known)
+        carried_heading = heading[carry]
+        if len(carry) > self.k:  # for the motion model only, which needs less
+            carried_heading[self.k:] = rough_headings(self.verifier, record, records,
+                                                      nodes[carry[self.k:]])
         if self.history is not None:
             self.history.append(_Frame(stamp_ns, nodes, distance, heading, like, transition,
                                        carriers, jump, post, record))
-        carried = post[keep] / post[keep].sum()
-        self._prev, self._prev_odom = (nodes[keep], carried, heading[keep]), odom
-        self._carriers = keep
+        carried = post[carry] / post[carry].sum()
+        self._prev, self._prev_odom = (nodes[carry], carried, carried_heading), odom
+        self._carriers = carry
         return self._estimate(stamp_ns, nodes, post, distance, heading, record)
+
+    def _headings(self, heading: np.ndarray, nodes: np.ndarray, which: np.ndarray,
+                  record: np.ndarray, known: dict[int, float]) -> None:
+        """Fill ``heading[which]`` as the verifier measures it: the single-frame localizer's
+        where it has one for the node (``known``), measured here otherwise."""
+        missing = []
+        for i in which:
+            h = known.get(int(nodes[i]))
+            if h is None:
+                missing.append(i)
+            else:
+                heading[i] = h
+        if missing:
+            heading[missing] = self.verifier.headings_rad(record,
+                                                          self.store.verify[nodes[missing]])
 
     def _estimate(self, stamp_ns: int, nodes: np.ndarray, post: np.ndarray,
                   distance: np.ndarray, heading: np.ndarray,
                   record: np.ndarray) -> SequenceEstimate:
         order = np.argsort(-post, kind="stable")
-        missing = [i for i in order[: self.k] if not np.isfinite(heading[i])]
-        if missing:  # the smoother may rank first a node the filter did not carry
+        if np.isnan(heading[order[: self.k]]).any():
+            # the smoother may rank first a node the filter did not report
             heading = heading.copy()
-            heading[missing] = self.verifier.headings_rad(record, self.store.verify[nodes[missing]])
+            which = order[: self.k]
+            self._headings(heading, nodes, which[np.isnan(heading[which])], record, {})
         stamps = self.store.stamps_ns
         candidates = tuple(
             Candidate(rank, int(nodes[i]), int(stamps[nodes[i]]), float(distance[i]),
@@ -260,9 +322,10 @@ class SequenceLocalizer:
         pose = None
         best = order[0]
         if math.isfinite(self.headings[nodes[best]]):
-            near = np.linalg.norm(self.xy[nodes] - self.xy[nodes[best]], axis=1) <= self.spacing
-            w = post * near
-            x, y = (w[:, None] * self.xy[nodes]).sum(axis=0) / w.sum()
+            xy = self.xy[nodes]
+            dx, dy = xy[:, 0] - xy[best, 0], xy[:, 1] - xy[best, 1]
+            w = post * (dx * dx + dy * dy <= self.spacing ** 2)
+            x, y = (w @ xy) / w.sum()
             yaw = math.remainder(self.headings[nodes[best]] + heading[best], 2 * math.pi)
             pose = Pose2D(float(x), float(y), yaw)
         return SequenceEstimate(stamp_ns, candidates, post[order[: self.k]], pose, nodes, post)
