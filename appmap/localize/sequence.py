@@ -194,8 +194,10 @@ class SequenceLocalizer:
             fwd, lat = step_in_robot_frame(self._prev_odom, odom)
             psi = self.headings[nodes] + heading
             c, s = np.cos(psi), np.sin(psi)
-            step = np.stack([c * fwd - s * lat, s * fwd + c * lat], axis=1)
-            return self.xy[nodes] + step, self.spacing
+            predicted = self.xy[nodes]   # a copy
+            predicted[:, 0] += c * fwd - s * lat
+            predicted[:, 1] += s * fwd + c * lat
+            return predicted, self.spacing
         return self.xy[nodes], 2.0 * self.spacing
 
     def step(self, stamp_ns: int, position: np.ndarray, record: np.ndarray,

@@ -9,7 +9,8 @@ import pytest
 
 from appmap.localize.store import DescriptorStore
 from appmap.records import Pose2D
-from appmap.localize.sequence import SequenceLocalizer, likelihood, smooth
+from appmap.localize.sequence import (ROUGH_GRID, SequenceLocalizer, likelihood, rough_headings,
+                                     smooth)
 from appmap.localize.verify import SpectralVerifier
 
 H, ROWS = 63, 8
@@ -144,3 +145,32 @@ def test_turned_frames_give_the_heading() -> None:
     assert est.best.node == 5
     assert abs(math.degrees(est.best.heading_rad) - 25.0) < 0.1
     assert abs(math.degrees(est.pose.yaw_rad) - 25.0) < 0.1
+
+
+def test_rough_headings_are_the_verifiers_within_half_a_grid_step() -> None:
+    _, _, _, looks = corridor(8, period=None, seed=11)
+    verifier = SpectralVerifier()
+    k = np.arange(1, H + 1)[:, None]
+    rng = np.random.default_rng(4)
+    for theta in rng.uniform(-math.pi, math.pi, size=6):
+        rec = (looks[2] * np.exp(1j * k * theta)).astype(np.complex64)
+        nodes = np.arange(8)
+        rough = rough_headings(verifier, rec, looks, nodes)
+        exact = verifier.headings_rad(rec, looks)
+        assert np.all(np.abs(np.remainder(rough - exact + math.pi, 2 * math.pi) - math.pi)
+                      <= math.pi / ROUGH_GRID + 1e-9)
+        assert np.all((rough > -math.pi) & (rough <= math.pi))
+
+
+def test_the_weighed_distances_are_exact_among_the_best_and_bounds_elsewhere() -> None:
+    """The shortlist's and the motion model's nodes are weighed alike: the frame's best
+    exactly, every other node at an upper bound of its verified distance."""
+    store, xy, headings, looks = corridor(200, period=None, seed=13)
+    verifier = SpectralVerifier()
+    loc = SequenceLocalizer(store, xy, headings, verifier, keep_history=True)
+    drive(loc, looks, list(range(20, 45)), noise=0.1)
+    for frame in loc.history[1:]:
+        exact = verifier.distances(frame.record, store.verify[frame.nodes])
+        assert np.all(frame.distance >= exact - 1e-12)
+        best = np.argsort(exact, kind="stable")[: max(loc.k, 2)]
+        np.testing.assert_array_equal(frame.distance[best], exact[best])
