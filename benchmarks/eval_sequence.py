@@ -160,14 +160,16 @@ def relocalization_frames(map_path: Path, spliced: Path, carry: int, config,
 
 
 def cost_per_frame_ms(reference: MapData, xy: np.ndarray, headings: np.ndarray, drive: Path,
-                      config) -> dict[str, float]:
-    """Median process CPU times (ms) per frame of ``drive`` against ``reference`` (its nodes
-    at ``xy`` facing ``headings``): ``single``, the single-frame localization (descriptor
-    search over every node and verification of its shortlist); ``filter``, the filter's step
-    on top of it (as in the pipeline, it weighs the frame at the single-frame localizer's
-    verified shortlist and verifies only the nodes its motion model adds); ``total``, the
-    median of their sum; ``proposals``, the median number of nodes the motion model added
-    (verified by the filter)."""
+                      config, passes: int = 3) -> dict[str, float]:
+    """Process CPU times (ms) per frame of ``drive`` against ``reference`` (its nodes at
+    ``xy`` facing ``headings``): ``single``, the single-frame localization (descriptor search
+    over every node and verification of its shortlist); ``filter``, the filter's step on top of
+    it (as in the pipeline, it weighs the frame at the single-frame localizer's verified
+    shortlist and verifies only the nodes its motion model adds); ``total``, their sum; each
+    the median over the frames (the first left out: it warms up) of the frame's best of
+    ``passes`` passes over the drive (another process on the machine only ever adds time).
+    ``proposals``: the median number of nodes the motion model added (verified by the
+    filter)."""
     from appmap.descriptors.registry import make_descriptor
     from appmap.localize.localizer import Localizer
     from appmap.pipeline import Preprocessor
@@ -180,23 +182,28 @@ def cost_per_frame_ms(reference: MapData, xy: np.ndarray, headings: np.ndarray, 
     descriptor = make_descriptor(config.descriptor, config.params_of())
     if descriptor.needs_fit:
         descriptor.load_state(reference.state)
-    localizer = Localizer(descriptor, store, config.k, verifier=verifier)
-    seq = SequenceLocalizer(store, xy, headings, verifier, k=config.k)
-    single, step, added = [], [], []
+    frames = []
     for frame in replay:
         filtered = prepare(frame.image)[1]
         batch = descriptor.describe(filtered[None])
-        record = verifier.records(filtered[None])[0]
-        t0 = time.process_time()
-        loc = localizer.localize(frame.stamp_ns, batch.position[0], batch.orientation[0],
-                                 record)
-        t1 = time.process_time()
-        estimate = seq.step(frame.stamp_ns, batch.position[0], record, frame.odom, single=loc)
-        t2 = time.process_time()
-        single.append(t1 - t0)
-        step.append(t2 - t1)
-        added.append(len(np.setdiff1d(estimate.nodes, loc.shortlist[0])))
-    single, step = np.array(single[1:]), np.array(step[1:])  # the first frame warms up
+        frames.append((frame.stamp_ns, batch.position[0], batch.orientation[0],
+                       verifier.records(filtered[None])[0], frame.odom))
+    localizer = Localizer(descriptor, store, config.k, verifier=verifier)
+    single = np.full((passes, len(frames)), np.inf)
+    step = np.full((passes, len(frames)), np.inf)
+    added = []
+    for p in range(passes):
+        seq = SequenceLocalizer(store, xy, headings, verifier, k=config.k)
+        for i, (stamp, position, orientation, record, odom) in enumerate(frames):
+            t0 = time.process_time()
+            loc = localizer.localize(stamp, position, orientation, record)
+            t1 = time.process_time()
+            estimate = seq.step(stamp, position, record, odom, single=loc)
+            t2 = time.process_time()
+            single[p, i], step[p, i] = t1 - t0, t2 - t1
+            if p == 0:
+                added.append(len(np.setdiff1d(estimate.nodes, loc.shortlist[0])))
+    single, step = single.min(axis=0)[1:], step.min(axis=0)[1:]
     return {"single": 1e3 * float(np.median(single)), "filter": 1e3 * float(np.median(step)),
             "total": 1e3 * float(np.median(single + step)),
             "proposals": float(np.median(added[1:]))}
@@ -262,14 +269,16 @@ def cost_section(cache: Path, config, maps: MapCache | None) -> list[str]:
     """The report's cost section: corridor1's loop drive over the two 10,000-node maps."""
     drive = sim_log(cache, "corridor1", trajectory="loop")
     grid = reference_map(sim_log(cache, "corridor1"), config, None, Topics(), cache=maps)
-    rows = [("corridor1 mapped by a 10,000-frame random walk (nodes ~2 cm apart)",
-             cost_per_frame_ms(*random_walk_map(cache, config, maps), drive, config)),
+    walk = random_walk_map(cache, config, maps)
+    rows = [(f"corridor1 mapped by a 10,000-frame random walk (nodes {100 * grid_step(walk[1]):.1f}"
+             " cm apart, median)", cost_per_frame_ms(*walk, drive, config)),
             ("worst case: corridor1's grid and far-away exact copies of it",
              cost_per_frame_ms(*aliased_map(grid), drive, config))]
     lines = ["## Cost", "",
-             "Per frame of corridor1's loop drive (day) over a 10,000-node map, medians over "
-             "the drive's frames of the process CPU time, one process (`python -m "
-             "benchmarks.eval_sequence --cost-only`): *single frame*, the single-frame "
+             "Per frame of corridor1's loop drive (day) over a 10,000-node map, process CPU "
+             "time, one process, the median over the drive's frames of each frame's best of 3 "
+             "passes (`python -m benchmarks.eval_sequence --cost-only`): *single frame*, the "
+             "single-frame "
              "localization (descriptor search over the 10,000 nodes and verification of its "
              "shortlist); *filter*, the filter's step on top of it (`--sequence` runs both); "
              "*proposals*, the nodes the motion model added to the shortlist (those the filter "

@@ -278,19 +278,27 @@ class SequenceLocalizer:
         order = np.argsort(-post, kind="stable")
         held = int(np.searchsorted(np.cumsum(post[order]), 1 - PRUNE)) + 1
         carry = order[: max(min(PROPOSALS, held), self.k)]
+        # headings as the verifier measures them (NaN elsewhere): the best node's, and the
+        # other nodes' the single-frame localization measured; the rest of the carriers' on
+        # a rough grid (rough_headings), which is what the motion model needs
         heading = np.full(len(nodes), np.nan)
-        self._headings(heading, nodes, carry[: self.k], record, known)
+        for i in carry[1:]:
+            heading[i] = known.get(int(nodes[i]), math.nan)
+        self._headings(heading, nodes, carry[:1], record, known)
         carried_heading = heading[carry]
-        if len(carry) > self.k:  # for the motion model only, which needs less
-            carried_heading[self.k:] = rough_headings(self.verifier, record, records,
-                                                      nodes[carry[self.k:]])
+        rough = np.flatnonzero(np.isnan(carried_heading))
+        if len(rough):
+            carried_heading[rough] = rough_headings(self.verifier, record, records,
+                                                    nodes[carry[rough]])
         if self.history is not None:
             self.history.append(_Frame(stamp_ns, nodes, distance, heading, like, transition,
                                        carriers, jump, post, record))
         carried = post[carry] / post[carry].sum()
         self._prev, self._prev_odom = (nodes[carry], carried, carried_heading), odom
         self._carriers = carry
-        return self._estimate(stamp_ns, nodes, post, distance, heading, record)
+        shown = heading.copy()   # the other reported nodes' headings: within half a grid step
+        shown[carry[: self.k]] = carried_heading[: self.k]
+        return self._estimate(stamp_ns, nodes, post, distance, shown, record)
 
     def _headings(self, heading: np.ndarray, nodes: np.ndarray, which: np.ndarray,
                   record: np.ndarray, known: dict[int, float]) -> None:
@@ -312,7 +320,7 @@ class SequenceLocalizer:
                   record: np.ndarray) -> SequenceEstimate:
         order = np.argsort(-post, kind="stable")
         if np.isnan(heading[order[: self.k]]).any():
-            # the smoother may rank first a node the filter did not report
+            # the smoother may rank first a node whose heading the filter did not measure
             heading = heading.copy()
             which = order[: self.k]
             self._headings(heading, nodes, which[np.isnan(heading[which])], record, {})
