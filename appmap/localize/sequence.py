@@ -29,7 +29,17 @@ robot stands nearest to; the belief over the nodes is carried from frame to fram
 * **Measurement model.**  The verified distance ``d`` (:mod:`appmap.localize.verify`) as a
   likelihood ``exp(-(d - d_min) / tau)``, ``d_min`` the frame's best and ``tau`` a third of the
   spread from the best to the median candidate: calibrated per frame, so that what another
-  light or camera adds to every distance of a frame drops out.
+  light or camera adds to every distance of a frame drops out.  Every candidate's ``d`` is
+  what :meth:`~appmap.localize.verify.SpectralVerifier.distances_many` gives with ``keep``:
+  exact where the node may be among the frame's best, the rotation grid's upper bound
+  elsewhere (within about 0.01 of exact, where ``tau`` is about 0.4) -- the shortlist's, which
+  the single-frame localizer verified, and the motion model's, verified here beside the
+  shortlist's best, alike.
+* **Headings.**  The motion model needs the heading at every carrying node, to a fraction
+  of the node spacing over one step: :func:`rough_headings`, on a grid of
+  :data:`ROUGH_GRID` rotations (within 0.35 degrees).  The best node's is the verifier's
+  (the single-frame localization's, when it measured that node); the other reported nodes'
+  are the single-frame localization's where it measured them, the rough one otherwise.
 
 :meth:`SequenceLocalizer.step` is the filter (one frame in, the belief out);
 :func:`smooth` is the offline smoother (forward-backward over the stored frames).
