@@ -167,9 +167,9 @@ def cost_per_frame_ms(reference: MapData, xy: np.ndarray, headings: np.ndarray, 
     it (as in the pipeline, it weighs the frame at the single-frame localizer's verified
     shortlist and verifies only the nodes its motion model adds); ``total``, their sum; each
     the median over the frames (the first left out: it warms up) of the frame's best of
-    ``passes`` passes over the drive (another process on the machine only ever adds time).
-    ``proposals``: the median number of nodes the motion model added (verified by the
-    filter)."""
+    ``passes`` passes over the drive (another process on the machine only ever adds time),
+    ``filter p95`` the 95th percentile of the filter's. ``proposals`` (median, ``proposals
+    p95``): the nodes the motion model added (verified by the filter)."""
     from appmap.descriptors.registry import make_descriptor
     from appmap.localize.localizer import Localizer
     from appmap.pipeline import Preprocessor
@@ -205,8 +205,10 @@ def cost_per_frame_ms(reference: MapData, xy: np.ndarray, headings: np.ndarray, 
                 added.append(len(np.setdiff1d(estimate.nodes, loc.shortlist[0])))
     single, step = single.min(axis=0)[1:], step.min(axis=0)[1:]
     return {"single": 1e3 * float(np.median(single)), "filter": 1e3 * float(np.median(step)),
+            "filter p95": 1e3 * float(np.percentile(step, 95)),
             "total": 1e3 * float(np.median(single + step)),
-            "proposals": float(np.median(added[1:]))}
+            "proposals": float(np.median(added[1:])),
+            "proposals p95": float(np.percentile(added[1:], 95))}
 
 
 def random_walk_map(cache: Path, config, maps: MapCache | None, frames: int = 10_000
@@ -282,11 +284,14 @@ def cost_section(cache: Path, config, maps: MapCache | None) -> list[str]:
              "localization (descriptor search over the 10,000 nodes and verification of its "
              "shortlist); *filter*, the filter's step on top of it (`--sequence` runs both); "
              "*proposals*, the nodes the motion model added to the shortlist (those the filter "
-             "verifies itself).", "",
-             "| map | single frame | filter | total | proposals |", "|---|---|---|---|---|"]
+             "verifies itself); the filter's and the proposals' 95th percentiles after the "
+             "medians.", "",
+             "| map | single frame | filter (95th pct) | total | proposals (95th pct) |",
+             "|---|---|---|---|---|"]
     for name, c in rows:
-        lines.append(f"| {name} | {c['single']:.2f} ms | **{c['filter']:.2f} ms** | "
-                     f"{c['total']:.2f} ms | {c['proposals']:.0f} |")
+        lines.append(f"| {name} | {c['single']:.2f} ms | **{c['filter']:.2f} ms** "
+                     f"({c['filter p95']:.2f} ms) | {c['total']:.2f} ms | "
+                     f"{c['proposals']:.0f} ({c['proposals p95']:.0f}) |")
     return lines + [""]
 
 
