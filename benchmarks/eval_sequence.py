@@ -285,7 +285,8 @@ def cost_section(cache: Path, config, maps: MapCache | None) -> list[str]:
              "shortlist); *filter*, the filter's step on top of it (`--sequence` runs both); "
              "*proposals*, the nodes the motion model added to the shortlist (those the filter "
              "verifies itself); the filter's and the proposals' 95th percentiles after the "
-             "medians.", "",
+             "medians. The times move with what else runs on the machine: the single-frame "
+             "column of the same run is the yardstick.", "",
              "| map | single frame | filter (95th pct) | total | proposals (95th pct) |",
              "|---|---|---|---|---|"]
     for name, c in rows:
