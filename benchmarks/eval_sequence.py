@@ -12,14 +12,19 @@ smoother, scored as ``../shared/devsets/score.py drive`` scores a drive:
   within 2 degrees; **answered**: share of the frames with an answer.
 
 Then the re-localization after a kidnap (a drive spliced: its first half, then the robot
-carried to the third quarter, the odometry unaware), and the cost per frame of the filter over
-a 10,000-node map (the real map padded with far-away nodes of the same shapes).
+carried to the third quarter, the odometry unaware), and the cost per frame of the
+single-frame localization and of the filter on top of it over two 10,000-node maps: corridor1
+as a 10,000-frame random walk saw it, and the worst case, corridor1's grid padded with
+far-away exact copies of it (:func:`cost_section`).
 
     python -m benchmarks.eval_sequence                   # simulator drives, kidnap, cost
     python -m benchmarks.eval_sequence --devsets ../shared/devsets   # and a-drive vs a-grid
     python -m benchmarks.eval_sequence --out docs/sequence-results.md
+    python -m benchmarks.eval_sequence --cost-only       # the cost alone
 
-The simulated logs are rendered once into the benchmarks' cache (``--cache``).
+The simulated logs are rendered once into the benchmarks' cache (``--cache``; the random walk
+is 10,000 frames, about 370 MB and some minutes), and every map is built once, into the
+cache's ``maps`` folder (a :class:`~appmap.cache.MapCache`).
 """
 
 from __future__ import annotations
