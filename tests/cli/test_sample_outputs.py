@@ -13,7 +13,12 @@ rewrites them the same way, in the same commit, and says why; a change of layout
 must leave them as they are. Where two branches meet, write them from the one whose behaviour
 is the reference (``ROOT`` a checkout of it) and run the test on the merged tree. Text is
 compared exactly; a CSV number to within one and a half units of its last printed digit (the
-last digits of a float may differ between machines' maths libraries), everything else exactly.
+last digits of a float may differ between machines' maths libraries), everything else exactly;
+but the laid-out map's node positions (``process.nodes.csv``, ``route.txt``) to within
+:data:`LAYOUT_MM` millimetres: they are a least-squares solution fed by float32 descriptors,
+whose last bits differ between CPUs' BLAS kernels (the same log gave nodes 0.7 mm apart on an
+AMD EPYC and the machine the files were first written on), and a millimetre is far below what
+the map's measures (RMSE, disparity) resolve on a 50 cm grid.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ import pytest
 from tests.conftest import ROOT, TEST_DATA
 
 EXPECTED = TEST_DATA / "sample-outputs"
+#: Tolerance of a laid-out node position, millimetres (see the module docstring).
+LAYOUT_MM = 2.0
 
 #: name -> (command-line arguments, files it writes); ``{out}`` is the output folder. Paths
 #: of the inputs are relative to the repository root, where the commands run.
@@ -84,7 +91,19 @@ def run_case(name: str, out: Path, root: Path = ROOT) -> dict[str, str]:
     return got
 
 
-def _same_csv(got: str, expected: str) -> bool:
+def _same_numbers(got: str, expected: str, tolerance: float) -> bool:
+    """The same text but for numbers with a decimal point, each within ``tolerance``."""
+    number = re.compile(r"-?\d+\.\d+")
+    if number.sub("#", got) != number.sub("#", expected):
+        return False
+    a, b = number.findall(got), number.findall(expected)
+    return all(abs(float(u) - float(v)) <= tolerance for u, v in zip(a, b))
+
+
+def _same_csv(got: str, expected: str, layout: bool = False) -> bool:
+    """``layout``: the file of a laid-out map, its positions within :data:`LAYOUT_MM`."""
+    if layout:
+        return _same_numbers(got, expected, LAYOUT_MM / 1000.0)
     a, b = list(csv.reader(got.splitlines())), list(csv.reader(expected.splitlines()))
     if len(a) != len(b) or any(len(x) != len(y) for x, y in zip(a, b)):
         return False
@@ -111,7 +130,8 @@ def test_sample_outputs_are_unchanged(name: str, tmp_path: Path) -> None:
     for file, text in got.items():
         expected = (EXPECTED / file).read_text()
         if file.endswith(".csv"):
-            assert _same_csv(text, expected), f"{file} differs from {EXPECTED / file}"
+            assert _same_csv(text, expected, layout=file == "process.nodes.csv"), \
+                f"{file} differs from {EXPECTED / file}"
         else:
             assert text == expected, file
 
@@ -131,7 +151,7 @@ def test_a_saved_map_localizes_as_the_log_it_was_built_from(tmp_path: Path) -> N
                      (EXPECTED / "localize.matches.csv").read_text())
     done = appmap(tuple(a.format(map=saved) for a in ROUTE))
     assert done.returncode == 0, done.stderr
-    assert done.stdout == (EXPECTED / "route.txt").read_text()
+    assert _same_numbers(done.stdout, (EXPECTED / "route.txt").read_text(), LAYOUT_MM / 1000.0)
 
 
 def main(argv: list[str]) -> int:
