@@ -22,9 +22,22 @@ panoramas at the best rotation, in [0, 4].  Why these choices (docs/generalizati
 * *moduli as they are*: a square-root compression of the moduli (measured too) weights the
   fine detail more, which loses on coarse grids, where a query stands far from every node.
 
-The heading is the maximiser of ``c`` over the first ``HEADING_HARMONICS - 1`` harmonics only,
-refined by Newton steps: the low harmonics come from distant structure, which parallax moves
-least when the query stands away from the node.
+The heading (:meth:`SpectralVerifier.headings_many`) is found in two stages: the maximiser of
+``c`` over all the record's harmonics, then a refinement over azimuth sectors. The query's
+panorama is cut into ``SECTORS`` overlapping sectors; each sector's own best rotation near the
+first one is measured, and the heading is the constant term of a least-absolute-deviations
+fit ``t(phi) = theta + a sin(phi) + b cos(phi)`` of the sectors' rotations against their
+azimuths. Why (docs/generalization.md, "Heading"):
+
+* *a query away from its node sees near things turned* by parallax, ``a sin + b cos`` of the
+  azimuth to first order; the whole panorama's correlation reads part of that as heading (on
+  the simulator's 50 cm grid: 8 % of the correct matches off by more than 2 degrees), the fit
+  takes it out;
+* *under other lighting some sectors change* (a lit lamp, a dark window, a shadow): the whole
+  panorama's correlation is pulled towards them, or to a wrong peak entirely when its low
+  harmonics are dominated by the light (the simulator's night: 25-60 % within 2 degrees); in
+  the fit they are outliers. A surface lit from the other side reverses its contrast: its
+  sector is aligned where its correlation is most negative.
 """
 
 from __future__ import annotations
@@ -32,20 +45,33 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.fft
 
-__all__ = ["HARMONICS", "HEADING_HARMONICS", "SHORTLIST", "SpectralVerifier"]
+from appmap import fft
+
+__all__ = ["HARMONICS", "HEADING_HARMONICS", "SECTORS", "SHORTLIST", "SpectralVerifier"]
 
 #: Harmonics of the record (k = 1 .. HARMONICS - 1).
 HARMONICS = 64
-#: Harmonics the heading is measured on (k = 1 .. HEADING_HARMONICS - 1).
-HEADING_HARMONICS = 16
+#: Harmonics the heading is measured on (k = 1 .. HEADING_HARMONICS - 1): all of the record's.
+HEADING_HARMONICS = HARMONICS
 #: Candidates of the descriptor search that are verified.
 SHORTLIST = 50
 #: Points of the coarse search of the best rotation (0.7 degrees apart).
 _GRID = 512
 #: Points of the coarse search of the heading (0.18 degrees apart).
 _HEADING_GRID = 2048
+#: Azimuth sectors the heading is refined over (11.25 degrees apart; docs/generalization.md).
+SECTORS = 32
+#: Sector spacing over the standard deviation of a sector's Gaussian window.
+_SECTOR_WIDTH = 1.2
+#: Points of the search of each sector's rotation (0.35 degrees apart).
+_SECTOR_GRID = 1024
+#: Fewest sectors with a rotation of their own for the fit (it has three parameters).
+_MIN_SECTORS = 4
+#: Reweighting steps of the least-absolute-deviations fit.
+_LAD_STEPS = 10
+#: Smallest residual the reweighting divides by (radians: 0.006 degrees).
+_LAD_FLOOR = 1e-4
 
 
 class SpectralVerifier:
@@ -76,7 +102,7 @@ class SpectralVerifier:
         if self.harmonics > cols // 2:
             raise ValueError(f"{self.harmonics} harmonics need at least {2 * self.harmonics} "
                              f"columns, the panoramas have {cols}")
-        spectrum = scipy.fft.rfft(images, axis=2)[:, :, 1:self.harmonics]
+        spectrum = fft.rfft(images, axis=2)[:, :, 1:self.harmonics]
         norm = np.sqrt(np.einsum("nrk,nrk->n", spectrum.real, spectrum.real)
                        + np.einsum("nrk,nrk->n", spectrum.imag, spectrum.imag))
         norm[norm == 0] = 1.0
@@ -97,6 +123,18 @@ class SpectralVerifier:
         c = np.asarray(candidates, dtype=np.complex64).transpose(0, 2, 1, 3)
         return np.conj(np.matmul(c, q[:, :, :, None])[:, :, :, 0].transpose(0, 2, 1))
 
+    def cross_gathered(self, queries: np.ndarray, records: np.ndarray,
+                       picks: np.ndarray) -> np.ndarray:
+        """:meth:`cross_many` of ``records[picks]``: (b, harmonics - 1, rows) query records,
+        (n, harmonics - 1, rows) records, (b, m) indices of each query's candidates -> (b, m,
+        harmonics - 1), every value as :meth:`cross_many` gives it. One query's candidates are
+        gathered and multiplied at a time: they stay in the cache between the two (50
+        candidates' records are 1.4 MB; a block's, gathered at once, were not)."""
+        out = np.empty((*picks.shape, self.harmonics - 1), dtype=np.complex64)
+        for i in range(len(picks)):
+            out[i] = self.cross_many(queries[i:i + 1], records[picks[i:i + 1]])[0]
+        return out
+
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Verified distances ``2 - 2 max_theta c(theta)`` of the query to each candidate:
         the best of a coarse grid of rotations, refined by two Newton steps on ``c``."""
@@ -115,14 +153,18 @@ class SpectralVerifier:
         grid value (its distance is then an upper bound, still beyond the ``keep`` nearest),
         and the ``keep`` nearest come out exactly as without ``keep``.
         """
-        cross = self.cross_many(queries, candidates)
+        return self.distances_of_cross(self.cross_many(queries, candidates), keep)
+
+    def distances_of_cross(self, cross: np.ndarray, keep: int | None = None) -> np.ndarray:
+        """:meth:`distances_many` from the (b, m, harmonics - 1) cross-spectra of the queries
+        with their candidates (:meth:`cross_many`, :meth:`cross_gathered`)."""
         b, m, h = cross.shape
         cross = cross.reshape(b * m, h)
         spectrum = np.zeros((b * m, _GRID // 2 + 1), dtype=np.complex64)
         spectrum[:, 1:h + 1] = np.conj(cross)
         # the real inverse transform (unscaled) of conj(X) is
         # 2 Re sum_k X_k exp(-j 2 pi k m / G) = 2 c(theta_m) at theta_m = 2 pi m / G
-        values = scipy.fft.irfft(spectrum, n=_GRID, axis=1, norm="forward")
+        values = fft.irfft(spectrum, n=_GRID, axis=1, norm="forward")
         values *= 0.5
         theta = 2.0 * np.pi * np.argmax(values, axis=1) / _GRID
         best = values.max(axis=1).astype(np.float64)
@@ -157,9 +199,20 @@ class SpectralVerifier:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
         harmonics - 1, rows) references -> (b, m) radians in (-pi, pi].
 
-        The maximiser of ``c(theta)`` over the first harmonics, as
-        :func:`appmap.descriptors.maximise_trig_poly` finds it (the best of a 2048-point grid,
-        then up to four Newton steps that stay within one grid step), for all pairs at once.
+        Two stages, for all pairs at once (each pair's value is the same alone or in a block):
+
+        1. *coarse*: the maximiser of ``c(theta)`` over the first ``heading_harmonics - 1``
+           harmonics (the best of a 2048-point grid, then up to four Newton steps that stay
+           within one grid step, as :func:`appmap.descriptors.maximise_trig_poly` finds it);
+        2. *sectors* (:func:`_sector_refine`): the query's panorama is cut into ``SECTORS``
+           azimuth sectors by Gaussian windows; each sector's own best rotation near the coarse
+           one is found, and the heading is the constant term of a least-absolute-deviations fit
+           ``t(phi) = theta + a sin(phi) + b cos(phi)`` of the sectors' rotations ``t`` against
+           their azimuths ``phi``. A sector whose content the other lighting changed (a lamp, a
+           dark window, a shadow) is an outlier the fit ignores, where the whole-panorama
+           correlation is pulled towards it; and a small translation of the query from the
+           node turns near things by ``a sin(phi) + b cos(phi)`` to first order (parallax),
+           which the fit absorbs instead of reading it as heading.
         """
         h = self.heading_harmonics - 1
         q = np.asarray(queries)[:, None, :h]
@@ -175,7 +228,7 @@ class SpectralVerifier:
         cross = cross.reshape(b * m, h)
         spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
         spectrum[:, 1:h + 1] = np.conj(cross)
-        values = scipy.fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
+        values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
         step = 2.0 * math.pi / _HEADING_GRID
         theta0 = step * np.argmax(values, axis=1)
         f = np.arange(1, h + 1, dtype=np.float64)
@@ -190,10 +243,121 @@ class SpectralVerifier:
             move = active & (second < 0.0) & (np.abs(new - theta0) <= step)
             theta = np.where(move, new, theta)
             active = move & (np.abs(delta) >= 1e-12)
+        shape = (b * m, h, qr.shape[-1])
+        theta = theta + _sector_refine(np.broadcast_to(qr, (b, m) + qr.shape[2:]).reshape(shape),
+                                       np.broadcast_to(qi, (b, m) + qi.shape[2:]).reshape(shape),
+                                       rr.reshape(shape), ri.reshape(shape), theta)
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
         theta[~np.any(cross, axis=1)] = 0.0
         return theta.reshape(b, m)
+
+
+def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarray,
+                   theta0: np.ndarray) -> np.ndarray:
+    """The correction to add to the coarse headings ``theta0`` (n,) of n pairs of records
+    (real and imaginary parts, (n, h, rows) each), from the rotations of azimuth sectors.
+
+    Sector ``s`` is the query's panorama times ``w_s(phi) = exp(-(phi - phi_s)^2 / 2 sigma^2)``
+    (``phi_s = 2 pi s / SECTORS``, ``sigma`` the spacing ``/ _SECTOR_WIDTH``, wrapped); in the
+    spectrum that is a convolution with ``g_l exp(-j l phi_s)``, ``g_l = exp(-(l sigma)^2 / 2)``,
+    so its cross-spectrum with the reference is
+
+        X_s[k] = sum_l g_l exp(-j l phi_s) P_l[k],   P_l[k] = sum_rows q[k - l] conj(r[k])
+
+    (``q[-k] = conj(q[k])``, ``q[0] = 0``, no harmonic above the record's). Each sector's
+    correlation ``c_s(theta) = Re sum_k X_s[k] exp(-j k theta)`` is searched within one
+    spacing of ``theta0`` for its largest *magnitude* (a 1024-point grid, then the vertex of
+    the parabola through the best point and its neighbours): a surface lit from the other side
+    reverses its contrast (the simulator's night against a day map: sectors correlated -0.7 at
+    the true heading), and its rotation is then where the correlation is most negative; the
+    most positive one lies where an edge of the other polarity lines up, degrees away. A
+    sector whose extremum lies on the edge of the range has no rotation of its own and is left
+    out. The correction is the constant term of the least-absolute-deviations
+    fit (iteratively reweighted least squares) of the sectors' rotations less ``theta0`` by
+    ``[1, sin phi_s, cos phi_s]``; with fewer than ``_MIN_SECTORS`` sectors, none.
+    """
+    n, h, rows = qr.shape
+    if n == 0:
+        return np.zeros(0)
+    spacing = 2.0 * math.pi / SECTORS
+    sigma = spacing / _SECTOR_WIDTH
+    reach = int(math.ceil(3.5 / sigma))               # g_l < 0.3 % beyond
+    lags = np.arange(-reach, reach + 1)
+    g = np.exp(-0.5 * (lags * sigma) ** 2)
+    # the query's harmonics 1 - reach .. h + reach (index a + reach - 1 for harmonic a), the
+    # real parts beside the imaginary ones, so that one real product gives sum_rows q conj(r)
+    span = h + 2 * reach
+    ext = np.zeros((n, span, 2 * rows), dtype=np.float32)
+    ext[:, reach:reach + h, :rows], ext[:, reach:reach + h, rows:] = qr, qi
+    neg = min(reach - 1, h)                             # harmonics -1 .. -neg: conj(q)
+    if neg:
+        ext[:, reach - 1 - neg:reach - 1, :rows] = qr[:, neg - 1::-1]
+        ext[:, reach - 1 - neg:reach - 1, rows:] = -qi[:, neg - 1::-1]
+    ref = np.empty((n, 2 * rows, 2 * h), dtype=np.float32)   # [[rr, ri], [ri, -rr]]^T
+    ref[:, :rows, :h], ref[:, rows:, :h] = rr.transpose(0, 2, 1), ri.transpose(0, 2, 1)
+    ref[:, :rows, h:], ref[:, rows:, h:] = ri.transpose(0, 2, 1), -rr.transpose(0, 2, 1)
+    # (n, span, 2h): Re and Im of sum_rows q[a] conj(r[k]) (Im = sum qi rr - qr ri)
+    gram = np.matmul(ext, ref).astype(np.float64)
+    # P_l[k] = gram[k - l + reach - 1, k], real and imaginary parts
+    index = (np.arange(1, h + 1)[None, :] - lags[:, None] + reach - 1)        # (lags, h)
+    column = np.broadcast_to(np.arange(h), index.shape)
+    p_re, p_im = gram[:, index, column], -gram[:, index, column + h]          # (n, lags, h)
+    centres = spacing * np.arange(SECTORS)
+    e_re = g * np.cos(np.outer(centres, lags))          # (S, lags): g_l exp(-j l phi_s)
+    e_im = -g * np.sin(np.outer(centres, lags))
+    x_re = np.matmul(e_re, p_re) - np.matmul(e_im, p_im)   # (n, S, h)
+    x_im = np.matmul(e_re, p_im) + np.matmul(e_im, p_re)
+    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
+    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
+    k = np.arange(1, h + 1, dtype=np.float64)
+    c0, s0 = np.cos(np.outer(theta0, k))[:, None], np.sin(np.outer(theta0, k))[:, None]
+    y_re, y_im = x_re * c0 + x_im * s0, x_im * c0 - x_re * s0
+    limit = 2.0 * math.pi / _SECTOR_GRID
+    steps = int(spacing / limit)
+    t_grid = limit * np.arange(-steps, steps + 1)
+    angle = np.outer(k, t_grid)
+    values = np.matmul(y_re, np.cos(angle)) + np.matmul(y_im, np.sin(angle))  # (n, S, grid)
+    best = np.clip(np.argmax(np.abs(values), axis=2), 1, len(t_grid) - 2)
+    sign = np.sign(np.take_along_axis(values, best[..., None], axis=2))
+    peak = sign[..., 0] * np.take_along_axis(values, best[..., None], axis=2)[..., 0]
+    before = sign[..., 0] * np.take_along_axis(values, best[..., None] - 1, axis=2)[..., 0]
+    after = sign[..., 0] * np.take_along_axis(values, best[..., None] + 1, axis=2)[..., 0]
+    # an extremum on the edge of the range is none of the sector's own; inside, the vertex of
+    # the parabola through the best grid point and its neighbours
+    use = (peak > before) & (peak >= after) & (peak > 0.0)
+    curve = before - 2.0 * peak + after
+    vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
+                      0.0)
+    t = t_grid[best] + limit * np.clip(vertex, -0.5, 0.5)
+    return _lad_constant(centres, t, use)
+
+
+def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
+    ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
+    reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
+    basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
+    outer = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1).T         # (S, 9)
+    weight = use.astype(np.float64)
+    t = np.where(use, t, 0.0)
+    fit = np.zeros((len(t), 3))
+    # every product is one per row ((1, S) by (S, .)), so that a row's fit does not depend on
+    # the other rows: the same alone or in a block. The 3 x 3 systems are solved by their
+    # cofactors, all nine of a flattened (row-major) matrix N at once: N[a] N[b] - N[c] N[d]
+    # for the columns (a, b, c, d) of ``i``
+    i = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
+                  [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
+    for _ in range(_LAD_STEPS):
+        normal = np.matmul(weight[:, None], outer)[:, 0]                      # (n, 9)
+        rhs = np.matmul((weight * t)[:, None], basis.T)                       # (n, 1, 3)
+        cof = normal[:, i[0]] * normal[:, i[1]] - normal[:, i[2]] * normal[:, i[3]]
+        det = np.sum(normal[:, :3] * cof[:, :3], axis=1)
+        det[det <= 1e-12] = np.inf          # too few sectors: no fit (see below)
+        fit = np.matmul(rhs, cof.reshape(-1, 3, 3))[:, 0] / det[:, None]     # (n, 3)
+        residual = np.abs(t - np.matmul(fit[:, None], basis)[:, 0])
+        weight = use / np.maximum(residual, _LAD_FLOOR)
+    return np.where(use.sum(axis=1) >= _MIN_SECTORS, fit[:, 0], 0.0)
 
 
 def _parts(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,6 +33,9 @@ log = logging.getLogger(__name__)
 
 IMAGE_TYPES = (ros.IMAGE, ros.COMPRESSED_IMAGE)
 _REORDER = 32  # frames held back to sort out-of-order stamps
+#: decompressed chunks kept from the first pass for the frames' (64 MB: the whole of a log of
+#: 1,500 raw 256 x 56 colour frames; of a longer one, its start)
+_KEEP_BYTES = 64 << 20
 
 
 @dataclass
@@ -156,7 +159,9 @@ class Replay:
         bad_pose: Counter = Counter()
         image_ids: set[int] = set()
 
-        # pass 1: everything but frame payloads
+        # pass 1: everything but frame payloads; its decompressed chunks are kept (up to
+        # _KEEP_BYTES) for the frames' pass, which then need not decompress them again
+        scanner.keep_chunks(_KEEP_BYTES)
         for channel, log_time, _, data in scanner.messages():
             counts[channel.id] += 1
             if channel.msgtype in IMAGE_TYPES:
@@ -174,6 +179,7 @@ class Replay:
                 stamps, poses = small.setdefault(channel.id, ([], []))
                 stamps.append(log_time)
                 poses.append(pose)
+        scanner.keep_chunks(0)
         self.damage = scanner.damage
         self.report.damage = self.damage
         channels = list(scanner.channels.values())
@@ -224,11 +230,10 @@ class Replay:
         """The pixels of one frame message; a compressed frame is sized from its header first,
         and not decoded when that size is not the camera model's."""
         msgtype = self.image_channel.msgtype
-        msg = ros.decode(msgtype, data)
         if msgtype == ros.IMAGE:
-            image = decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.is_bigendian,
-                               msg.data)
+            image = decode_raw(*ros.decode_image(data))
         else:
+            msg = ros.decode(msgtype, data)
             _check_size(*image_size(msg.data), expected)
             image = decode_compressed(msg.format, msg.data)
         _check_size(image.shape[1], image.shape[0], expected)
