@@ -142,12 +142,14 @@ def likelihood(distances: np.ndarray) -> np.ndarray:
 def rough_headings(verifier: SpectralVerifier, query: np.ndarray, records: np.ndarray,
                    nodes: np.ndarray) -> np.ndarray:
     """The query's heading relative to each of ``nodes`` (radians in (-pi, pi]), as
-    :meth:`SpectralVerifier.headings_rad` measures it (the maximiser of the correlation over
-    the verifier's heading harmonics) but on a grid of :data:`ROUGH_GRID` rotations, unrefined.
+    the coarse stage of :meth:`SpectralVerifier.headings_rad` measures it (the maximiser of the
+    whole panorama's correlation over the verifier's heading harmonics) but on a grid of
+    :data:`ROUGH_GRID` rotations, without the Newton steps or the verifier's refinement over
+    azimuth sectors (which corrects parallax and changed lighting by a degree or two).
 
     What the motion model needs: it rotates the odometry's step by the heading, and an error
     of half a grid step (0.35 degrees) moves a 10 cm step's prediction by 0.6 mm, far below the
-    map's node spacing. Only the first harmonics of each record are read.
+    map's node spacing. Only the heading harmonics of each record are read.
     """
     h = verifier.heading_harmonics - 1
     refs = records[nodes, :h]                                   # (m, h, rows)

@@ -147,18 +147,25 @@ def test_turned_frames_give_the_heading() -> None:
     assert abs(math.degrees(est.pose.yaw_rad) - 25.0) < 0.1
 
 
-def test_rough_headings_are_the_verifiers_within_half_a_grid_step() -> None:
+def test_rough_headings_are_the_correlations_maximiser_within_half_a_grid_step() -> None:
+    """The rough heading is the whole-panorama correlation's maximiser over the verifier's
+    heading harmonics (the verifier's coarse stage, before its sector refinement), found
+    here on a grid 128 times finer."""
     _, _, _, looks = corridor(8, period=None, seed=11)
     verifier = SpectralVerifier()
+    h = verifier.heading_harmonics - 1
     k = np.arange(1, H + 1)[:, None]
+    grid = np.linspace(-math.pi, math.pi, 128 * ROUGH_GRID, endpoint=False)
+    phase = np.exp(-1j * np.arange(1, h + 1)[:, None] * grid[None, :])     # (h, grid)
     rng = np.random.default_rng(4)
     for theta in rng.uniform(-math.pi, math.pi, size=6):
         rec = (looks[2] * np.exp(1j * k * theta)).astype(np.complex64)
         nodes = np.arange(8)
         rough = rough_headings(verifier, rec, looks, nodes)
-        exact = verifier.headings_rad(rec, looks)
+        cross = np.sum(rec[None, :h].astype(np.complex128) * np.conj(looks[:, :h]), axis=2)
+        exact = grid[np.argmax((cross @ phase).real, axis=1)]
         assert np.all(np.abs(np.remainder(rough - exact + math.pi, 2 * math.pi) - math.pi)
-                      <= math.pi / ROUGH_GRID + 1e-9)
+                      <= math.pi / ROUGH_GRID + 2 * math.pi / len(grid))
         assert np.all((rough > -math.pi) & (rough <= math.pi))
 
 
