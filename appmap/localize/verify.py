@@ -42,7 +42,9 @@ azimuths. Why (docs/generalization.md, "Heading"):
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -215,26 +217,23 @@ class SpectralVerifier:
            which the fit absorbs instead of reading it as heading.
         """
         h = self.heading_harmonics - 1
-        q = np.asarray(queries)[:, None, :h]
+        q = np.asarray(queries)[:, :h]
         r = np.asarray(references)[:, :, :h]
-        qr, qi = _parts(q)
+        qr, qi = _parts(q[:, None])
         rr, ri = _parts(r)
         # sum_rows q conj(r), in real arithmetic (see _parts)
         re = np.sum(qr * rr + qi * ri, axis=3)            # (b, m, h)
         im = np.sum(qi * rr - qr * ri, axis=3)
-        cross = np.empty(re.shape, dtype=np.complex128)
-        cross.real, cross.imag = re, im
-        b, m = cross.shape[:2]
-        cross = cross.reshape(b * m, h)
+        b, m = re.shape[:2]
+        re, im = re.reshape(b * m, h), im.reshape(b * m, h)
         spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
-        spectrum[:, 1:h + 1] = np.conj(cross)
+        spectrum.real[:, 1:h + 1], spectrum.imag[:, 1:h + 1] = re, -im      # conj(cross)
         values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
         step = 2.0 * math.pi / _HEADING_GRID
         theta0 = step * np.argmax(values, axis=1)
         f = np.arange(1, h + 1, dtype=np.float64)
         theta = theta0.copy()
         active = np.ones(b * m, dtype=bool)
-        re, im = re.reshape(b * m, h), im.reshape(b * m, h)
         for _ in range(4):
             first, second = _slopes(re, im, theta, f)
             safe = np.where(second < 0.0, second, -1.0)
@@ -243,20 +242,18 @@ class SpectralVerifier:
             move = active & (second < 0.0) & (np.abs(new - theta0) <= step)
             theta = np.where(move, new, theta)
             active = move & (np.abs(delta) >= 1e-12)
-        shape = (b * m, h, qr.shape[-1])
-        theta = theta + _sector_refine(np.broadcast_to(qr, (b, m) + qr.shape[2:]).reshape(shape),
-                                       np.broadcast_to(qi, (b, m) + qi.shape[2:]).reshape(shape),
-                                       rr.reshape(shape), ri.reshape(shape), theta)
+        theta = theta + _sector_refine(q, r, theta.reshape(b, m)).reshape(b * m)
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
-        theta[~np.any(cross, axis=1)] = 0.0
+        theta[~(np.any(re, axis=1) | np.any(im, axis=1))] = 0.0
         return theta.reshape(b, m)
 
 
-def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarray,
-                   theta0: np.ndarray) -> np.ndarray:
-    """The correction to add to the coarse headings ``theta0`` (n,) of n pairs of records
-    (real and imaginary parts, (n, h, rows) each), from the rotations of azimuth sectors.
+def _sector_refine(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray
+                   ) -> np.ndarray:
+    """The corrections (b, m) to add to the coarse headings ``theta0`` (b, m) of b query
+    records (b, h, rows) against m references each (b, m, h, rows), from the rotations of
+    azimuth sectors.
 
     Sector ``s`` is the query's panorama times ``w_s(phi) = exp(-(phi - phi_s)^2 / 2 sigma^2)``
     (``phi_s = 2 pi s / SECTORS``, ``sigma`` the spacing ``/ _SECTOR_WIDTH``, wrapped); in the
@@ -276,61 +273,112 @@ def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarra
     out. The correction is the constant term of the least-absolute-deviations
     fit (iteratively reweighted least squares) of the sectors' rotations less ``theta0`` by
     ``[1, sin phi_s, cos phi_s]``; with fewer than ``_MIN_SECTORS`` sectors, none.
+
+    Every product is one per pair (stacked, never one over rows of several pairs: OpenBLAS
+    rounds a product's tile edges by its size), so that a pair's value is the same alone or in
+    a block; the pairs are taken a few queries at a time, so that their products stay in the
+    cache.
     """
-    n, h, rows = qr.shape
-    if n == 0:
-        return np.zeros(0)
+    b, m, h, rows = references.shape
+    out = np.zeros((b, m))
+    if b == 0 or m == 0:
+        return out
+    tables = _sector_tables(h)
+    chunk = max(1, _SECTOR_CHUNK // m)
+    for start in range(0, b, chunk):
+        stop = min(b, start + chunk)
+        out[start:stop] = _sector_chunk(queries[start:stop], references[start:stop],
+                                        theta0[start:stop], tables)
+    return out
+
+
+#: Pairs of records whose sectors are refined together (their products stay in the cache).
+_SECTOR_CHUNK = 24
+
+
+class _SectorTables(NamedTuple):
+    """What :func:`_sector_refine` computes once per number of harmonics ``h``."""
+
+    neg: int                 # the query's negative harmonics -1 .. -neg enter (conj(q))
+    band: np.ndarray         # (2 lags, h) where P_l[k] lies in a pair's flattened gram
+    mix: np.ndarray          # (2 S, 2 lags): [[Re E, -Im E], [-Im E, -Re E]] of g_l e^-j l phi_s
+    k: np.ndarray            # (h,) harmonics 1 .. h
+    trig: np.ndarray         # (2 h, grid): [cos(k t); sin(k t)] on the rotations searched
+    t_grid: np.ndarray       # (grid,) the rotations searched, less theta0
+    limit: float             # their spacing
+    centres: np.ndarray      # (S,) the sectors' azimuths
+
+
+@functools.cache
+def _sector_tables(h: int) -> _SectorTables:
     spacing = 2.0 * math.pi / SECTORS
     sigma = spacing / _SECTOR_WIDTH
     reach = int(math.ceil(3.5 / sigma))               # g_l < 0.3 % beyond
     lags = np.arange(-reach, reach + 1)
     g = np.exp(-0.5 * (lags * sigma) ** 2)
-    # the query's harmonics 1 - reach .. h + reach (index a + reach - 1 for harmonic a), the
-    # real parts beside the imaginary ones, so that one real product gives sum_rows q conj(r)
-    span = h + 2 * reach
-    ext = np.zeros((n, span, 2 * rows), dtype=np.float32)
-    ext[:, reach:reach + h, :rows], ext[:, reach:reach + h, rows:] = qr, qi
-    neg = min(reach - 1, h)                             # harmonics -1 .. -neg: conj(q)
-    if neg:
-        ext[:, reach - 1 - neg:reach - 1, :rows] = qr[:, neg - 1::-1]
-        ext[:, reach - 1 - neg:reach - 1, rows:] = -qi[:, neg - 1::-1]
-    ref = np.empty((n, 2 * rows, 2 * h), dtype=np.float32)   # [[rr, ri], [ri, -rr]]^T
-    ref[:, :rows, :h], ref[:, rows:, :h] = rr.transpose(0, 2, 1), ri.transpose(0, 2, 1)
-    ref[:, :rows, h:], ref[:, rows:, h:] = ri.transpose(0, 2, 1), -rr.transpose(0, 2, 1)
-    # (n, span, 2h): Re and Im of sum_rows q[a] conj(r[k]) (Im = sum qi rr - qr ri)
-    gram = np.matmul(ext, ref).astype(np.float64)
-    # P_l[k] = gram[k - l + reach - 1, k], real and imaginary parts
-    index = (np.arange(1, h + 1)[None, :] - lags[:, None] + reach - 1)        # (lags, h)
-    column = np.broadcast_to(np.arange(h), index.shape)
-    p_re, p_im = gram[:, index, column], -gram[:, index, column + h]          # (n, lags, h)
     centres = spacing * np.arange(SECTORS)
     e_re = g * np.cos(np.outer(centres, lags))          # (S, lags): g_l exp(-j l phi_s)
     e_im = -g * np.sin(np.outer(centres, lags))
-    x_re = np.matmul(e_re, p_re) - np.matmul(e_im, p_im)   # (n, S, h)
-    x_im = np.matmul(e_re, p_im) + np.matmul(e_im, p_re)
-    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
-    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
-    k = np.arange(1, h + 1, dtype=np.float64)
-    c0, s0 = np.cos(np.outer(theta0, k))[:, None], np.sin(np.outer(theta0, k))[:, None]
-    y_re, y_im = x_re * c0 + x_im * s0, x_im * c0 - x_re * s0
+    # the gram's columns are Re sum_rows q[a] conj(r[k]) (0 .. h - 1) and its negated
+    # imaginary part (h .. 2h - 1): X_re = e_re P_re - e_im P_im, X_im = e_re P_im + e_im P_re
+    mix = np.block([[e_re, e_im], [e_im, -e_re]])
+    neg = min(reach - 1, h)
+    harmonic = np.arange(1, h + 1)[None, :] - lags[:, None]      # a = k - l, (lags, h)
+    inside = (harmonic >= -neg) & (harmonic <= h)
+    row = np.where(inside, harmonic + neg, neg)                  # harmonic 0: a row of zeros
+    column = np.broadcast_to(np.arange(h), row.shape)
+    band = np.concatenate([row * 2 * h + column, row * 2 * h + column + h])
     limit = 2.0 * math.pi / _SECTOR_GRID
     steps = int(spacing / limit)
     t_grid = limit * np.arange(-steps, steps + 1)
+    k = np.arange(1, h + 1, dtype=np.float64)
     angle = np.outer(k, t_grid)
-    values = np.matmul(y_re, np.cos(angle)) + np.matmul(y_im, np.sin(angle))  # (n, S, grid)
-    best = np.clip(np.argmax(np.abs(values), axis=2), 1, len(t_grid) - 2)
-    sign = np.sign(np.take_along_axis(values, best[..., None], axis=2))
-    peak = sign[..., 0] * np.take_along_axis(values, best[..., None], axis=2)[..., 0]
-    before = sign[..., 0] * np.take_along_axis(values, best[..., None] - 1, axis=2)[..., 0]
-    after = sign[..., 0] * np.take_along_axis(values, best[..., None] + 1, axis=2)[..., 0]
+    trig = np.concatenate([np.cos(angle), np.sin(angle)])
+    return _SectorTables(neg, band, mix, k, trig, t_grid, limit, centres)
+
+
+def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray,
+                  tables: _SectorTables) -> np.ndarray:
+    """:func:`_sector_refine` of (b, h, rows) queries, (b, m, h, rows) references."""
+    b, m, h, rows = references.shape
+    neg = tables.neg
+    # the query's harmonics -neg .. h (row a + neg for harmonic a), the real parts beside the
+    # imaginary ones, so that one real product gives sum_rows q conj(r)
+    ext = np.zeros((b, 1, neg + h + 1, 2 * rows), dtype=np.float32)
+    ext[:, 0, neg + 1:, :rows], ext[:, 0, neg + 1:, rows:] = queries.real, queries.imag
+    if neg:
+        ext[:, 0, :neg, :rows] = queries.real[:, neg - 1::-1]
+        ext[:, 0, :neg, rows:] = -queries.imag[:, neg - 1::-1]
+    ref = np.empty((b, m, 2 * h, 2 * rows), dtype=np.float32)  # [[rr, ri], [ri, -rr]]
+    ref[:, :, :h, :rows], ref[:, :, :h, rows:] = references.real, references.imag
+    ref[:, :, h:, :rows], ref[:, :, h:, rows:] = references.imag, -references.real
+    # (b, m, neg + h + 1, 2h): Re and -Im of sum_rows q[a] conj(r[k])
+    gram = np.matmul(ext, ref.transpose(0, 1, 3, 2))
+    n = b * m
+    band = np.take(gram.reshape(n, -1), tables.band, axis=1).astype(np.float64)
+    x = np.matmul(tables.mix, band)                          # (n, 2S, h): X_re over X_im
+    x_re, x_im = x[:, :SECTORS], x[:, SECTORS:]
+    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
+    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
+    angle = np.outer(theta0.reshape(n), tables.k)
+    c0, s0 = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    y = np.empty((n, SECTORS, 2 * h))
+    y[..., :h] = x_re * c0 + x_im * s0
+    y[..., h:] = x_im * c0 - x_re * s0
+    values = np.matmul(y, tables.trig)                       # (n, S, grid)
+    grid = len(tables.t_grid)
+    best = np.clip(np.argmax(np.abs(values), axis=2), 1, grid - 2)
+    near = np.take_along_axis(values, best[..., None] + np.arange(-1, 2), axis=2)
+    near *= np.sign(near[..., 1:2])
+    before, peak, after = near[..., 0], near[..., 1], near[..., 2]
     # an extremum on the edge of the range is none of the sector's own; inside, the vertex of
     # the parabola through the best grid point and its neighbours
     use = (peak > before) & (peak >= after) & (peak > 0.0)
     curve = before - 2.0 * peak + after
     vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
                       0.0)
-    t = t_grid[best] + limit * np.clip(vertex, -0.5, 0.5)
-    return _lad_constant(centres, t, use)
+    t = tables.t_grid[best] + tables.limit * np.clip(vertex, -0.5, 0.5)
+    return _lad_constant(tables.centres, t, use).reshape(b, m)
 
 
 def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
