@@ -280,16 +280,18 @@ def _sector_refine(queries: np.ndarray, references: np.ndarray, theta0: np.ndarr
     cache.
     """
     b, m, h, rows = references.shape
-    out = np.zeros((b, m))
     if b == 0 or m == 0:
-        return out
+        return np.zeros((b, m))
     tables = _sector_tables(h)
     chunk = max(1, _SECTOR_CHUNK // m)
+    t = np.empty((b, m, SECTORS))
+    use = np.empty((b, m, SECTORS), dtype=bool)
     for start in range(0, b, chunk):
         stop = min(b, start + chunk)
-        out[start:stop] = _sector_chunk(queries[start:stop], references[start:stop],
-                                        theta0[start:stop], tables)
-    return out
+        t[start:stop], use[start:stop] = _sector_chunk(
+            queries[start:stop], references[start:stop], theta0[start:stop], tables)
+    return _lad_constant(tables.centres, t.reshape(b * m, SECTORS),
+                         use.reshape(b * m, SECTORS)).reshape(b, m)
 
 
 #: Pairs of records whose sectors are refined together (their products stay in the cache).
@@ -338,8 +340,9 @@ def _sector_tables(h: int) -> _SectorTables:
 
 
 def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray,
-                  tables: _SectorTables) -> np.ndarray:
-    """:func:`_sector_refine` of (b, h, rows) queries, (b, m, h, rows) references."""
+                  tables: _SectorTables) -> tuple[np.ndarray, np.ndarray]:
+    """The sectors' rotations less ``theta0`` and whether each has one of its own, (b, m, S)
+    each, of (b, h, rows) queries against (b, m, h, rows) references."""
     b, m, h, rows = references.shape
     neg = tables.neg
     # the query's harmonics -neg .. h (row a + neg for harmonic a), the real parts beside the
@@ -378,34 +381,62 @@ def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarra
     vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
                       0.0)
     t = tables.t_grid[best] + tables.limit * np.clip(vertex, -0.5, 0.5)
-    return _lad_constant(tables.centres, t, use).reshape(b, m)
+    return t.reshape(b, m, SECTORS), use.reshape(b, m, SECTORS)
 
 
 def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
     """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
     ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
     reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
-    basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
-    outer = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1).T         # (S, 9)
-    weight = use.astype(np.float64)
+    products, pick, basis = _lad_tables(tuple(phi))
+    n, sectors = t.shape
+    # every product is one per row (stacked), so that a row's fit does not depend on the
+    # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
+    # pairs their overhead is the cost
+    weights = np.empty((n, 2, sectors))          # the weights, the weights times t
+    weights[:, 0] = use
     t = np.where(use, t, 0.0)
-    fit = np.zeros((len(t), 3))
-    # every product is one per row ((1, S) by (S, .)), so that a row's fit does not depend on
-    # the other rows: the same alone or in a block. The 3 x 3 systems are solved by their
-    # cofactors, all nine of a flattened (row-major) matrix N at once: N[a] N[b] - N[c] N[d]
-    # for the columns (a, b, c, d) of ``i``
-    i = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
-                  [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
+    fitted = np.empty((n, 4, sectors))           # t over the basis: [1, -fit] @ it = residual
+    fitted[:, 0], fitted[:, 1:] = t, basis
+    coef = np.zeros((n, 1, 4))                   # [1, -fit]
+    coef[:, 0, 0] = 1.0
     for _ in range(_LAD_STEPS):
-        normal = np.matmul(weight[:, None], outer)[:, 0]                      # (n, 9)
-        rhs = np.matmul((weight * t)[:, None], basis.T)                       # (n, 1, 3)
-        cof = normal[:, i[0]] * normal[:, i[1]] - normal[:, i[2]] * normal[:, i[3]]
-        det = np.sum(normal[:, :3] * cof[:, :3], axis=1)
-        det[det <= 1e-12] = np.inf          # too few sectors: no fit (see below)
-        fit = np.matmul(rhs, cof.reshape(-1, 3, 3))[:, 0] / det[:, None]     # (n, 3)
-        residual = np.abs(t - np.matmul(fit[:, None], basis)[:, 0])
-        weight = use / np.maximum(residual, _LAD_FLOOR)
-    return np.where(use.sum(axis=1) >= _MIN_SECTORS, fit[:, 0], 0.0)
+        np.multiply(weights[:, 0], t, out=weights[:, 1])
+        # (n, 24): the normal matrix N (row-major) and sum w t basis, and beside them
+        sums = np.matmul(weights, products).reshape(n, 24)
+        # the 3 x 3 systems are solved by their cofactors, all nine at once: N[a] N[b] -
+        # N[c] N[d]; the right sides beside the first row of N, so that one product gives
+        # cof @ rhs = det fit and cof @ N[0] = (det, 0, 0) (cof and N are symmetric)
+        picked = sums[:, pick]                                               # (n, 42)
+        quad = picked[:, :18] * picked[:, 18:36]
+        cof = quad[:, :9] - quad[:, 9:]
+        solved = np.matmul(cof.reshape(n, 3, 3), picked[:, 36:].reshape(n, 3, 2))
+        det = solved[:, 0, 1]
+        det = np.where(det <= 1e-12, np.inf, det)   # too few sectors: no fit (see below)
+        np.divide(solved[:, :, 0], -det[:, None], out=coef[:, 0, 1:])
+        residual = np.abs(np.matmul(coef, fitted)[:, 0])
+        np.maximum(residual, _LAD_FLOOR, out=residual)
+        np.divide(use, residual, out=weights[:, 0])
+    return np.where(use.sum(axis=1) >= _MIN_SECTORS, -coef[:, 0, 1], 0.0)
+
+
+@functools.cache
+def _lad_tables(phi: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For :func:`_lad_constant` at the azimuths ``phi``: the products of the basis' rows
+    (row-major) beside the basis, (S, 12); where the cofactors' factors and the right sides
+    lie in the sums of its weights with them, (42,); the basis (3, S)."""
+    phi = np.asarray(phi)
+    basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
+    terms = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1)          # (9, S)
+    products = np.ascontiguousarray(np.concatenate([terms, basis]).T)       # (S, 12)
+    # cofactor j = N[a] N[b] - N[c] N[d] for the columns (a, b, c, d) of ``factors``
+    factors = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
+                        [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
+    # (a, c), (b, d), then (rhs_i, N[0, i]) for each row i (rhs: sums 21 .. 23 of the row of
+    # the weights times t)
+    pick = np.concatenate([factors[0], factors[2], factors[1], factors[3],
+                           [21, 0, 22, 1, 23, 2]])
+    return products, pick, basis
 
 
 def _parts(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
