@@ -219,13 +219,17 @@ class SpectralVerifier:
         h = self.heading_harmonics - 1
         q = np.asarray(queries)[:, :h]
         r = np.asarray(references)[:, :, :h]
-        qr, qi = _parts(q[:, None])
-        rr, ri = _parts(r)
-        # sum_rows q conj(r), in real arithmetic (see _parts)
-        re = np.sum(qr * rr + qi * ri, axis=3)            # (b, m, h)
-        im = np.sum(qi * rr - qr * ri, axis=3)
-        b, m = re.shape[:2]
-        re, im = re.reshape(b * m, h), im.reshape(b * m, h)
+        b, m, _, rows = r.shape
+        # sum_rows q conj(r), in real arithmetic (see _parts): per pair and harmonic, the
+        # product of [[qr, qi], [qi, -qr]] (2, 2 rows) by [rr, ri] (2 rows,), one per pair
+        # and harmonic (stacked), so the same alone or in a block
+        pair = np.empty((b, 1, h, 2, 2 * rows))
+        pair[:, 0, :, 0, :rows], pair[:, 0, :, 0, rows:] = q.real, q.imag
+        pair[:, 0, :, 1, :rows], pair[:, 0, :, 1, rows:] = q.imag, -q.real
+        ref = np.empty((b, m, h, 2 * rows, 1))
+        ref[..., :rows, 0], ref[..., rows:, 0] = r.real, r.imag
+        cross = np.matmul(pair, ref).reshape(b * m, h, 2)
+        re, im = cross[..., 0], cross[..., 1]             # (b m, h)
         spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
         spectrum.real[:, 1:h + 1], spectrum.imag[:, 1:h + 1] = re, -im      # conj(cross)
         values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
