@@ -238,8 +238,20 @@ class SpectralVerifier:
         f = np.arange(1, h + 1, dtype=np.float64)
         theta = theta0.copy()
         active = np.ones(b * m, dtype=bool)
+        # c'(theta) and c''(theta) (as _slopes) as one product per pair of [cos, sin](k theta)
+        # by [[k im, -k re], [-k^2 re, -k^2 im]]
+        slopes = np.empty((b * m, 2, 2 * h))
+        np.multiply(im, f, out=slopes[:, 0, :h])
+        np.multiply(re, -f, out=slopes[:, 0, h:])
+        np.multiply(re, -f * f, out=slopes[:, 1, :h])
+        np.multiply(im, -f * f, out=slopes[:, 1, h:])
+        trig = np.empty((b * m, 2 * h, 1))
         for _ in range(4):
-            first, second = _slopes(re, im, theta, f)
+            angle = np.multiply(theta[:, None], f)
+            np.cos(angle, out=trig[:, :h, 0])
+            np.sin(angle, out=trig[:, h:, 0])
+            both = np.matmul(slopes, trig)
+            first, second = both[:, 0, 0], both[:, 1, 0]
             safe = np.where(second < 0.0, second, -1.0)
             delta = -first / safe
             new = theta + delta
