@@ -42,7 +42,9 @@ azimuths. Why (docs/generalization.md, "Heading"):
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -215,48 +217,59 @@ class SpectralVerifier:
            which the fit absorbs instead of reading it as heading.
         """
         h = self.heading_harmonics - 1
-        q = np.asarray(queries)[:, None, :h]
+        q = np.asarray(queries)[:, :h]
         r = np.asarray(references)[:, :, :h]
-        qr, qi = _parts(q)
-        rr, ri = _parts(r)
-        # sum_rows q conj(r), in real arithmetic (see _parts)
-        re = np.sum(qr * rr + qi * ri, axis=3)            # (b, m, h)
-        im = np.sum(qi * rr - qr * ri, axis=3)
-        cross = np.empty(re.shape, dtype=np.complex128)
-        cross.real, cross.imag = re, im
-        b, m = cross.shape[:2]
-        cross = cross.reshape(b * m, h)
+        b, m, _, rows = r.shape
+        # sum_rows q conj(r), in real arithmetic (see _parts): per pair and harmonic, the
+        # product of [[qr, qi], [qi, -qr]] (2, 2 rows) by [rr, ri] (2 rows,), one per pair
+        # and harmonic (stacked), so the same alone or in a block
+        pair = np.empty((b, 1, h, 2, 2 * rows))
+        pair[:, 0, :, 0, :rows], pair[:, 0, :, 0, rows:] = q.real, q.imag
+        pair[:, 0, :, 1, :rows], pair[:, 0, :, 1, rows:] = q.imag, -q.real
+        ref = np.empty((b, m, h, 2 * rows, 1))
+        ref[..., :rows, 0], ref[..., rows:, 0] = r.real, r.imag
+        cross = np.matmul(pair, ref).reshape(b * m, h, 2)
+        re, im = cross[..., 0], cross[..., 1]             # (b m, h)
         spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
-        spectrum[:, 1:h + 1] = np.conj(cross)
+        spectrum.real[:, 1:h + 1], spectrum.imag[:, 1:h + 1] = re, -im      # conj(cross)
         values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
         step = 2.0 * math.pi / _HEADING_GRID
         theta0 = step * np.argmax(values, axis=1)
         f = np.arange(1, h + 1, dtype=np.float64)
         theta = theta0.copy()
         active = np.ones(b * m, dtype=bool)
-        re, im = re.reshape(b * m, h), im.reshape(b * m, h)
+        # c'(theta) and c''(theta) (as _slopes) as one product per pair of [cos, sin](k theta)
+        # by [[k im, -k re], [-k^2 re, -k^2 im]]
+        slopes = np.empty((b * m, 2, 2 * h))
+        np.multiply(im, f, out=slopes[:, 0, :h])
+        np.multiply(re, -f, out=slopes[:, 0, h:])
+        np.multiply(re, -f * f, out=slopes[:, 1, :h])
+        np.multiply(im, -f * f, out=slopes[:, 1, h:])
+        trig = np.empty((b * m, 2 * h, 1))
         for _ in range(4):
-            first, second = _slopes(re, im, theta, f)
+            angle = np.multiply(theta[:, None], f)
+            np.cos(angle, out=trig[:, :h, 0])
+            np.sin(angle, out=trig[:, h:, 0])
+            both = np.matmul(slopes, trig)
+            first, second = both[:, 0, 0], both[:, 1, 0]
             safe = np.where(second < 0.0, second, -1.0)
             delta = -first / safe
             new = theta + delta
             move = active & (second < 0.0) & (np.abs(new - theta0) <= step)
             theta = np.where(move, new, theta)
             active = move & (np.abs(delta) >= 1e-12)
-        shape = (b * m, h, qr.shape[-1])
-        theta = theta + _sector_refine(np.broadcast_to(qr, (b, m) + qr.shape[2:]).reshape(shape),
-                                       np.broadcast_to(qi, (b, m) + qi.shape[2:]).reshape(shape),
-                                       rr.reshape(shape), ri.reshape(shape), theta)
+        theta = theta + _sector_refine(q, r, theta.reshape(b, m)).reshape(b * m)
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
-        theta[~np.any(cross, axis=1)] = 0.0
+        theta[~(np.any(re, axis=1) | np.any(im, axis=1))] = 0.0
         return theta.reshape(b, m)
 
 
-def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarray,
-                   theta0: np.ndarray) -> np.ndarray:
-    """The correction to add to the coarse headings ``theta0`` (n,) of n pairs of records
-    (real and imaginary parts, (n, h, rows) each), from the rotations of azimuth sectors.
+def _sector_refine(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray
+                   ) -> np.ndarray:
+    """The corrections (b, m) to add to the coarse headings ``theta0`` (b, m) of b query
+    records (b, h, rows) against m references each (b, m, h, rows), from the rotations of
+    azimuth sectors.
 
     Sector ``s`` is the query's panorama times ``w_s(phi) = exp(-(phi - phi_s)^2 / 2 sigma^2)``
     (``phi_s = 2 pi s / SECTORS``, ``sigma`` the spacing ``/ _SECTOR_WIDTH``, wrapped); in the
@@ -276,88 +289,170 @@ def _sector_refine(qr: np.ndarray, qi: np.ndarray, rr: np.ndarray, ri: np.ndarra
     out. The correction is the constant term of the least-absolute-deviations
     fit (iteratively reweighted least squares) of the sectors' rotations less ``theta0`` by
     ``[1, sin phi_s, cos phi_s]``; with fewer than ``_MIN_SECTORS`` sectors, none.
+
+    Every product is one per pair (stacked, never one over rows of several pairs: OpenBLAS
+    rounds a product's tile edges by its size), so that a pair's value is the same alone or in
+    a block; the pairs are taken a few queries at a time, so that their products stay in the
+    cache.
     """
-    n, h, rows = qr.shape
-    if n == 0:
-        return np.zeros(0)
+    b, m, h, rows = references.shape
+    if b == 0 or m == 0:
+        return np.zeros((b, m))
+    tables = _sector_tables(h)
+    chunk = max(1, _SECTOR_CHUNK // m)
+    t = np.empty((b, m, SECTORS))
+    use = np.empty((b, m, SECTORS), dtype=bool)
+    for start in range(0, b, chunk):
+        stop = min(b, start + chunk)
+        t[start:stop], use[start:stop] = _sector_chunk(
+            queries[start:stop], references[start:stop], theta0[start:stop], tables)
+    return _lad_constant(tables.centres, t.reshape(b * m, SECTORS),
+                         use.reshape(b * m, SECTORS)).reshape(b, m)
+
+
+#: Pairs of records whose sectors are refined together (their products stay in the cache).
+_SECTOR_CHUNK = 24
+
+
+class _SectorTables(NamedTuple):
+    """What :func:`_sector_refine` computes once per number of harmonics ``h``."""
+
+    neg: int                 # the query's negative harmonics -1 .. -neg enter (conj(q))
+    band: np.ndarray         # (2 lags, h) where P_l[k] lies in a pair's flattened gram
+    mix: np.ndarray          # (2 S, 2 lags): [[Re E, -Im E], [-Im E, -Re E]] of g_l e^-j l phi_s
+    k: np.ndarray            # (h,) harmonics 1 .. h
+    trig: np.ndarray         # (2 h, grid): [cos(k t); sin(k t)] on the rotations searched
+    t_grid: np.ndarray       # (grid,) the rotations searched, less theta0
+    limit: float             # their spacing
+    centres: np.ndarray      # (S,) the sectors' azimuths
+
+
+@functools.cache
+def _sector_tables(h: int) -> _SectorTables:
     spacing = 2.0 * math.pi / SECTORS
     sigma = spacing / _SECTOR_WIDTH
     reach = int(math.ceil(3.5 / sigma))               # g_l < 0.3 % beyond
     lags = np.arange(-reach, reach + 1)
     g = np.exp(-0.5 * (lags * sigma) ** 2)
-    # the query's harmonics 1 - reach .. h + reach (index a + reach - 1 for harmonic a), the
-    # real parts beside the imaginary ones, so that one real product gives sum_rows q conj(r)
-    span = h + 2 * reach
-    ext = np.zeros((n, span, 2 * rows), dtype=np.float32)
-    ext[:, reach:reach + h, :rows], ext[:, reach:reach + h, rows:] = qr, qi
-    neg = min(reach - 1, h)                             # harmonics -1 .. -neg: conj(q)
-    if neg:
-        ext[:, reach - 1 - neg:reach - 1, :rows] = qr[:, neg - 1::-1]
-        ext[:, reach - 1 - neg:reach - 1, rows:] = -qi[:, neg - 1::-1]
-    ref = np.empty((n, 2 * rows, 2 * h), dtype=np.float32)   # [[rr, ri], [ri, -rr]]^T
-    ref[:, :rows, :h], ref[:, rows:, :h] = rr.transpose(0, 2, 1), ri.transpose(0, 2, 1)
-    ref[:, :rows, h:], ref[:, rows:, h:] = ri.transpose(0, 2, 1), -rr.transpose(0, 2, 1)
-    # (n, span, 2h): Re and Im of sum_rows q[a] conj(r[k]) (Im = sum qi rr - qr ri)
-    gram = np.matmul(ext, ref).astype(np.float64)
-    # P_l[k] = gram[k - l + reach - 1, k], real and imaginary parts
-    index = (np.arange(1, h + 1)[None, :] - lags[:, None] + reach - 1)        # (lags, h)
-    column = np.broadcast_to(np.arange(h), index.shape)
-    p_re, p_im = gram[:, index, column], -gram[:, index, column + h]          # (n, lags, h)
     centres = spacing * np.arange(SECTORS)
     e_re = g * np.cos(np.outer(centres, lags))          # (S, lags): g_l exp(-j l phi_s)
     e_im = -g * np.sin(np.outer(centres, lags))
-    x_re = np.matmul(e_re, p_re) - np.matmul(e_im, p_im)   # (n, S, h)
-    x_im = np.matmul(e_re, p_im) + np.matmul(e_im, p_re)
-    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
-    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
-    k = np.arange(1, h + 1, dtype=np.float64)
-    c0, s0 = np.cos(np.outer(theta0, k))[:, None], np.sin(np.outer(theta0, k))[:, None]
-    y_re, y_im = x_re * c0 + x_im * s0, x_im * c0 - x_re * s0
+    # the gram's columns are Re sum_rows q[a] conj(r[k]) (0 .. h - 1) and its negated
+    # imaginary part (h .. 2h - 1): X_re = e_re P_re - e_im P_im, X_im = e_re P_im + e_im P_re
+    mix = np.block([[e_re, e_im], [e_im, -e_re]])
+    neg = min(reach - 1, h)
+    harmonic = np.arange(1, h + 1)[None, :] - lags[:, None]      # a = k - l, (lags, h)
+    inside = (harmonic >= -neg) & (harmonic <= h)
+    row = np.where(inside, harmonic + neg, neg)                  # harmonic 0: a row of zeros
+    column = np.broadcast_to(np.arange(h), row.shape)
+    band = np.concatenate([row * 2 * h + column, row * 2 * h + column + h])
     limit = 2.0 * math.pi / _SECTOR_GRID
     steps = int(spacing / limit)
     t_grid = limit * np.arange(-steps, steps + 1)
+    k = np.arange(1, h + 1, dtype=np.float64)
     angle = np.outer(k, t_grid)
-    values = np.matmul(y_re, np.cos(angle)) + np.matmul(y_im, np.sin(angle))  # (n, S, grid)
-    best = np.clip(np.argmax(np.abs(values), axis=2), 1, len(t_grid) - 2)
-    sign = np.sign(np.take_along_axis(values, best[..., None], axis=2))
-    peak = sign[..., 0] * np.take_along_axis(values, best[..., None], axis=2)[..., 0]
-    before = sign[..., 0] * np.take_along_axis(values, best[..., None] - 1, axis=2)[..., 0]
-    after = sign[..., 0] * np.take_along_axis(values, best[..., None] + 1, axis=2)[..., 0]
+    trig = np.concatenate([np.cos(angle), np.sin(angle)])
+    return _SectorTables(neg, band, mix, k, trig, t_grid, limit, centres)
+
+
+def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray,
+                  tables: _SectorTables) -> tuple[np.ndarray, np.ndarray]:
+    """The sectors' rotations less ``theta0`` and whether each has one of its own, (b, m, S)
+    each, of (b, h, rows) queries against (b, m, h, rows) references."""
+    b, m, h, rows = references.shape
+    neg = tables.neg
+    # the query's harmonics -neg .. h (row a + neg for harmonic a), the real parts beside the
+    # imaginary ones, so that one real product gives sum_rows q conj(r)
+    ext = np.zeros((b, 1, neg + h + 1, 2 * rows), dtype=np.float32)
+    ext[:, 0, neg + 1:, :rows], ext[:, 0, neg + 1:, rows:] = queries.real, queries.imag
+    if neg:
+        ext[:, 0, :neg, :rows] = queries.real[:, neg - 1::-1]
+        ext[:, 0, :neg, rows:] = -queries.imag[:, neg - 1::-1]
+    ref = np.empty((b, m, 2 * h, 2 * rows), dtype=np.float32)  # [[rr, ri], [ri, -rr]]
+    ref[:, :, :h, :rows], ref[:, :, :h, rows:] = references.real, references.imag
+    ref[:, :, h:, :rows], ref[:, :, h:, rows:] = references.imag, -references.real
+    # (b, m, neg + h + 1, 2h): Re and -Im of sum_rows q[a] conj(r[k])
+    gram = np.matmul(ext, ref.transpose(0, 1, 3, 2))
+    n = b * m
+    band = np.take(gram.reshape(n, -1), tables.band, axis=1).astype(np.float64)
+    x = np.matmul(tables.mix, band)                          # (n, 2S, h): X_re over X_im
+    x_re, x_im = x[:, :SECTORS], x[:, SECTORS:]
+    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
+    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
+    angle = np.outer(theta0.reshape(n), tables.k)
+    c0, s0 = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    y = np.empty((n, SECTORS, 2 * h))
+    y[..., :h] = x_re * c0 + x_im * s0
+    y[..., h:] = x_im * c0 - x_re * s0
+    values = np.matmul(y, tables.trig)                       # (n, S, grid)
+    grid = len(tables.t_grid)
+    best = np.clip(np.argmax(np.abs(values), axis=2), 1, grid - 2)
+    near = np.take_along_axis(values, best[..., None] + np.arange(-1, 2), axis=2)
+    near *= np.sign(near[..., 1:2])
+    before, peak, after = near[..., 0], near[..., 1], near[..., 2]
     # an extremum on the edge of the range is none of the sector's own; inside, the vertex of
     # the parabola through the best grid point and its neighbours
     use = (peak > before) & (peak >= after) & (peak > 0.0)
     curve = before - 2.0 * peak + after
     vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
                       0.0)
-    t = t_grid[best] + limit * np.clip(vertex, -0.5, 0.5)
-    return _lad_constant(centres, t, use)
+    t = tables.t_grid[best] + tables.limit * np.clip(vertex, -0.5, 0.5)
+    return t.reshape(b, m, SECTORS), use.reshape(b, m, SECTORS)
 
 
 def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
     """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
     ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
     reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
-    basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
-    outer = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1).T         # (S, 9)
-    weight = use.astype(np.float64)
+    products, pick, basis = _lad_tables(tuple(phi))
+    n, sectors = t.shape
+    # every product is one per row (stacked), so that a row's fit does not depend on the
+    # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
+    # pairs their overhead is the cost
+    weights = np.empty((n, 2, sectors))          # the weights, the weights times t
+    weights[:, 0] = use
     t = np.where(use, t, 0.0)
-    fit = np.zeros((len(t), 3))
-    # every product is one per row ((1, S) by (S, .)), so that a row's fit does not depend on
-    # the other rows: the same alone or in a block. The 3 x 3 systems are solved by their
-    # cofactors, all nine of a flattened (row-major) matrix N at once: N[a] N[b] - N[c] N[d]
-    # for the columns (a, b, c, d) of ``i``
-    i = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
-                  [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
+    fitted = np.empty((n, 4, sectors))           # t over the basis: [1, -fit] @ it = residual
+    fitted[:, 0], fitted[:, 1:] = t, basis
+    coef = np.zeros((n, 1, 4))                   # [1, -fit]
+    coef[:, 0, 0] = 1.0
     for _ in range(_LAD_STEPS):
-        normal = np.matmul(weight[:, None], outer)[:, 0]                      # (n, 9)
-        rhs = np.matmul((weight * t)[:, None], basis.T)                       # (n, 1, 3)
-        cof = normal[:, i[0]] * normal[:, i[1]] - normal[:, i[2]] * normal[:, i[3]]
-        det = np.sum(normal[:, :3] * cof[:, :3], axis=1)
-        det[det <= 1e-12] = np.inf          # too few sectors: no fit (see below)
-        fit = np.matmul(rhs, cof.reshape(-1, 3, 3))[:, 0] / det[:, None]     # (n, 3)
-        residual = np.abs(t - np.matmul(fit[:, None], basis)[:, 0])
-        weight = use / np.maximum(residual, _LAD_FLOOR)
-    return np.where(use.sum(axis=1) >= _MIN_SECTORS, fit[:, 0], 0.0)
+        np.multiply(weights[:, 0], t, out=weights[:, 1])
+        # (n, 24): the normal matrix N (row-major) and sum w t basis, and beside them
+        sums = np.matmul(weights, products).reshape(n, 24)
+        # the 3 x 3 systems are solved by their cofactors, all nine at once: N[a] N[b] -
+        # N[c] N[d]; the right sides beside the first row of N, so that one product gives
+        # cof @ rhs = det fit and cof @ N[0] = (det, 0, 0) (cof and N are symmetric)
+        picked = sums[:, pick]                                               # (n, 42)
+        quad = picked[:, :18] * picked[:, 18:36]
+        cof = quad[:, :9] - quad[:, 9:]
+        solved = np.matmul(cof.reshape(n, 3, 3), picked[:, 36:].reshape(n, 3, 2))
+        det = solved[:, 0, 1]
+        det = np.where(det <= 1e-12, np.inf, det)   # too few sectors: no fit (see below)
+        np.divide(solved[:, :, 0], -det[:, None], out=coef[:, 0, 1:])
+        residual = np.abs(np.matmul(coef, fitted)[:, 0])
+        np.maximum(residual, _LAD_FLOOR, out=residual)
+        np.divide(use, residual, out=weights[:, 0])
+    return np.where(use.sum(axis=1) >= _MIN_SECTORS, -coef[:, 0, 1], 0.0)
+
+
+@functools.cache
+def _lad_tables(phi: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For :func:`_lad_constant` at the azimuths ``phi``: the products of the basis' rows
+    (row-major) beside the basis, (S, 12); where the cofactors' factors and the right sides
+    lie in the sums of its weights with them, (42,); the basis (3, S)."""
+    phi = np.asarray(phi)
+    basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
+    terms = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1)          # (9, S)
+    products = np.ascontiguousarray(np.concatenate([terms, basis]).T)       # (S, 12)
+    # cofactor j = N[a] N[b] - N[c] N[d] for the columns (a, b, c, d) of ``factors``
+    factors = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
+                        [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
+    # (a, c), (b, d), then (rhs_i, N[0, i]) for each row i (rhs: sums 21 .. 23 of the row of
+    # the weights times t)
+    pick = np.concatenate([factors[0], factors[2], factors[1], factors[3],
+                           [21, 0, 22, 1, 23, 2]])
+    return products, pick, basis
 
 
 def _parts(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
