@@ -21,6 +21,18 @@ _SCORE_ELEMENTS = 1 << 21
 _EXACT_ELEMENTS = 1 << 19
 
 
+def _grow_tables(owner: object, names: tuple[str, ...], size: int, cap: int) -> None:
+    """Replace the tables ``names`` of ``owner`` (arrays, or None: left as they are) by zeroed
+    ones of ``cap`` rows holding their first ``size`` rows."""
+    for name in names:
+        old = getattr(owner, name)
+        if old is None:
+            continue
+        new = np.zeros((cap, *old.shape[1:]), dtype=old.dtype)
+        new[:size] = old[:size]
+        setattr(owner, name, new)
+
+
 class _Projection:
     """A PCA projection of the stored descriptors, for a coarse first pass over large maps."""
 
@@ -53,12 +65,7 @@ class _Projection:
         """Project rows added to the store since (the basis as it is) and append them."""
         n = self.size + len(rows)
         if n > len(self._rows):
-            cap = max(n, 2 * len(self._rows))
-            for name in ("_rows", "_sq"):
-                old = getattr(self, name)
-                new = np.zeros((cap, *old.shape[1:]), dtype=old.dtype)
-                new[: self.size] = old[: self.size]
-                setattr(self, name, new)
+            _grow_tables(self, ("_rows", "_sq"), self.size, max(n, 2 * len(self._rows)))
         projected = (rows - self.mean) @ self.basis
         self._rows[self.size: n] = projected
         self._sq[self.size: n] = np.einsum("ij,ij->i", projected, projected)
@@ -120,13 +127,7 @@ class DescriptorStore:
         self._grow_to(2 * len(self._pos))
 
     def _grow_to(self, cap: int) -> None:
-        for name in ("_pos", "_sq", "_orient", "_stamps", "_verify"):
-            old = getattr(self, name)
-            if old is None:
-                continue
-            new = np.zeros((cap, *old.shape[1:]), dtype=old.dtype)
-            new[: self.size] = old[: self.size]
-            setattr(self, name, new)
+        _grow_tables(self, ("_pos", "_sq", "_orient", "_stamps", "_verify"), self.size, cap)
 
     def add(self, position: np.ndarray, orientation: np.ndarray, stamp_ns: int,
             verify: np.ndarray | None = None) -> int:
@@ -248,35 +249,33 @@ class DescriptorStore:
         sq = np.take_along_axis(both, order, axis=1)
         return np.take_along_axis(cand, order, axis=1), np.sqrt(np.maximum(sq, 0.0))
 
-    def _nearest_exact(self, q: np.ndarray, k: int, start: int = 0
-                       ) -> tuple[np.ndarray, np.ndarray]:
-        """The exact ``k`` nearest among rows ``start ..`` (``k`` at most their number)."""
+    def _nearest_exact(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The exact ``k`` nearest rows (``k`` at most their number)."""
         n, b = self.size, len(q)
-        rows = n - start
-        m = min(rows, k + _MARGIN)
-        if m == rows:
-            return self._best(q, np.broadcast_to(np.arange(start, n), (b, rows)), k)[:2]
+        m = min(n, k + _MARGIN)
+        if m == n:
+            return self._best(q, np.broadcast_to(np.arange(n), (b, n)), k)[:2]
         qq = np.einsum("ij,ij->i", q, q)
         idx = np.empty((b, k), dtype=np.int64)
         sq = np.empty((b, k), dtype=np.float32)
-        step = max(1, _SCORE_ELEMENTS // rows)
+        step = max(1, _SCORE_ELEMENTS // n)
         # rounding bound of |p|^2 - 2 p.q + |q|^2 in float32 over d terms (both ways of
         # computing it), against the largest row norm
         d = q.shape[1]
         gamma = 2.0 * d * np.finfo(np.float32).eps
-        top = float(np.sqrt(self._sq[start:n].max()))
+        top = float(np.sqrt(self._sq[:n].max()))
         for s in range(0, b, step):
             block = q[s:s + step]
-            scores = self._sq[None, start:n] - 2.0 * (block @ self._pos[start:n].T)
+            scores = self._sq[None, :n] - 2.0 * (block @ self._pos[:n].T)
             scores += qq[s:s + step, None]
             cand = np.argpartition(scores, m - 1, axis=1)[:, :m]
             last = np.take_along_axis(scores, cand[:, m - 1:m], axis=1)[:, 0]
-            best, best_sq, _ = self._best(block, cand + start, k)
+            best, best_sq, _ = self._best(block, cand, k)
             bound = gamma * (top + np.sqrt(qq[s:s + step])) ** 2
             unsure = np.flatnonzero(last - bound <= best_sq[:, -1])
             for i in unsure:   # a near tie at the edge of the candidates: every row
                 best[i], best_sq[i], _ = self._best(block[i:i + 1],
-                                                    np.arange(start, n)[None], k)
+                                                    np.arange(n)[None], k)
             idx[s:s + step], sq[s:s + step] = best, best_sq
         return idx, sq
 
