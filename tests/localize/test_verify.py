@@ -150,3 +150,60 @@ def test_a_sector_of_reversed_contrast_is_aligned_not_shifted() -> None:
     rq, rr = verifier.records(np.stack([query, ref]))
     heading = math.degrees(verifier.heading_rad(rq, rr))
     assert abs(math.remainder(heading - theta_deg, 360.0)) < 0.1
+
+
+@pytest.mark.parametrize("theta_deg, towards_deg", [(10.0, 40.0), (-120.0, 200.0)])
+def test_the_parallax_distance_takes_out_a_small_translation(theta_deg: float,
+                                                            towards_deg: float) -> None:
+    """A query moved from its node (5 degrees of parallax): its fine detail no longer lines up
+    (verified distance near 1), but once the parallax the heading fits is taken out it does;
+    an unrelated place stays far."""
+    verifier = SpectralVerifier()
+    ref, other = textured(2, seed=21)
+    query = warped(ref, math.radians(theta_deg), math.radians(5.0), math.radians(towards_deg))
+    rq, rr, ro = verifier.records(np.stack([query, ref, other]))
+    refs = np.stack([rr, ro])
+    rigid = verifier.distances(rq, refs)
+    headings = verifier.headings_rad(rq, refs)
+    parallax = verifier.parallax_distances_many(rq[None], refs[None], headings[None])[0]
+    assert rigid[0] > 0.8 and parallax[0] < 0.1
+    assert parallax[1] > 1.5
+    # a turned copy: no parallax to take out, the distance at the heading (about 0)
+    turned_copy = verifier.records(turned(ref, math.radians(theta_deg))[None])[0]
+    h = verifier.headings_rad(turned_copy, rr[None])
+    assert verifier.parallax_distances_many(turned_copy[None], rr[None, None], h[None])[0, 0] \
+        < 1e-3
+    # each pair's value is the same alone or in a block
+    alone = [verifier.parallax_distances_many(rq[None], refs[None, i:i + 1],
+                                              headings[None, i:i + 1])[0, 0] for i in range(2)]
+    assert alone == parallax.tolist()
+
+
+def test_the_localizer_ranks_first_the_node_the_query_moved_from() -> None:
+    """The query moved from node A (5 degrees of parallax); node B shares A's view with 3 of
+    those degrees, but a third of it is something else. By the verified distance B is nearer
+    (the query's fine detail has drifted off A's); once the parallax is taken out A is nearly
+    the query and B still differs by a third: the candidates are ranked by the mean of the
+    two distances, A first."""
+    fourier, verifier = FourierSignature(), SpectralVerifier()
+    a, other = textured(2, seed=21)
+    query = warped(a, math.radians(10.0), math.radians(5.0), math.radians(40.0))
+    b = warped(a, 0.0, math.radians(3.0), math.radians(40.0))
+    b[:, 100:176] = other[:, 100:176]
+    map_images = np.concatenate([b[None], textured(10, seed=23), a[None]])
+    batch, records = fourier.describe(map_images), verifier.records(map_images)
+    store = DescriptorStore.from_arrays(batch.position, batch.orientation,
+                                        np.arange(len(map_images), dtype=np.int64), records)
+    q, rq = fourier.describe(query[None]), verifier.records(query[None])[0]
+    verified = verifier.distances(rq, records[[0, len(map_images) - 1]])
+    assert verified[0] < verified[1]                     # B nearer by the verified distance
+    found = Localizer(fourier, store, k=3, verifier=verifier).localize(
+        0, q.position[0], q.orientation[0], rq)
+    assert [c.node for c in found.candidates[:2]] == [len(map_images) - 1, 0]
+    assert abs(math.degrees(found.best.heading_rad) - 10.0) < 0.2
+    distances = [c.distance for c in found.candidates]
+    assert distances == sorted(distances) and distances[0] < verified[1]
+    assert 0.0 < found.confidence < 1.0
+    # the shortlist the sequence filter weighs a frame at keeps the verified distances
+    nodes, dist = found.shortlist
+    assert nodes[0] == 0 and dist[0] == pytest.approx(verified[0], abs=1e-6)
