@@ -146,14 +146,14 @@ class Localizer:
                 cands[old] = records[idx[old]]
                 cands[~old] = verify[idx[~old] - n0]
                 query = verify[s:s + _GROW_BLOCK]
-                dist = self.verifier.distances_many(query, cands, keep=self.top)
+                dist = self.verifier.distances_many(query, cands, keep=max(self.k, 2))
                 order = np.argsort(dist, axis=1, kind="stable")
                 idx = np.take_along_axis(idx, order, axis=1)
                 dist = np.take_along_axis(dist, order, axis=1)
-                top = np.take_along_axis(cands, order[:, :self.top, None, None], axis=1)
-                nodes, mixed, headings = self._reranked(query, top, idx, dist)
-                out += [self._localization(int(stamps_ns[s + i]), nodes[i], mixed[i],
-                                           headings[i], stamps) for i in range(len(idx))]
+                top = np.take_along_axis(cands, order[:, :self.k, None, None], axis=1)
+                headings = self.verifier.headings_many(query, top)
+                out += [self._localization(int(stamps_ns[s + i]), idx[i], dist[i], headings[i],
+                                           stamps) for i in range(len(idx))]
             return out
         idx, dist = self.store.nearest_growing(positions, max(self.k, 2))
         store_orient = self.store.orientation
@@ -169,47 +169,14 @@ class Localizer:
                   records: np.ndarray) -> list[Localization]:
         # only the best k (and the second, for the confidence) need exact distances
         cross = self.verifier.cross_gathered(verify, records, idx)
-        dist = self.verifier.distances_of_cross(cross, keep=self.top)
+        dist = self.verifier.distances_of_cross(cross, keep=max(self.k, 2))
         order = np.argsort(dist, axis=1, kind="stable")
         idx = np.take_along_axis(idx, order, axis=1)
         dist = np.take_along_axis(dist, order, axis=1)
-        nodes, mixed, headings = self._reranked(verify, records[idx[:, :self.top]], idx, dist)
-        return [self._localization(int(stamps_ns[i]), nodes[i], mixed[i], headings[i],
+        headings = self.verifier.headings_many(verify, records[idx[:, :self.k]])
+        return [self._localization(int(stamps_ns[i]), idx[i], dist[i], headings[i],
                                    shortlist=(idx[i], dist[i]))
                 for i in range(len(stamps_ns))]
-
-    @property
-    def top(self) -> int:
-        """The verified nodes that get a heading and are re-ranked: the ``k`` candidates, and
-        at least two (the confidence compares the best two)."""
-        return max(self.k, 2)
-
-    def _reranked(self, queries: np.ndarray, top: np.ndarray, idx: np.ndarray,
-                  dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The ``top`` nodes by verified distance re-ranked by the mean of that distance and
-        the distance once a small translation's parallax is taken out
-        (:meth:`~appmap.localize.verify.SpectralVerifier.parallax_distances_many`), with
-        their headings: (b, top) nodes, distances (the means) and headings, best first.
-
-        A query away from every node (a coarse grid, 15-30 cm) sees near things turned by
-        parallax; its fine detail no longer lines up with any node's, and the verified
-        distances of its nearest node and a neighbour 30 cm further differ by less than that
-        noise. Once the first-order parallax the heading fits is taken out, the fine detail
-        lines up again; but every neighbour can be warped onto the query, so the warped
-        distance alone no longer says which node needed the smaller move (on 10 cm grids it
-        loses near ties the verified distance resolves). The mean keeps both: a node ranks
-        first when it is near the query as it stands and after the parallax is taken out.
-        ``idx`` and ``dist`` (b, >= top): the shortlist by verified distance; ``top``: the
-        records of its first ``top`` nodes.
-        """
-        n = self.top
-        headings = self.verifier.headings_many(queries, top)
-        mixed = 0.5 * (dist[:, :n] + self.verifier.parallax_distances_many(queries, top,
-                                                                            headings))
-        order = np.argsort(mixed, axis=1, kind="stable")
-        return (np.take_along_axis(idx[:, :n], order, axis=1),
-                np.take_along_axis(mixed, order, axis=1),
-                np.take_along_axis(headings, order, axis=1))
 
     def _localization(self, stamp_ns: int, idx: np.ndarray, dist: np.ndarray,
                       headings, stamps: np.ndarray | None = None,

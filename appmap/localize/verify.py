@@ -264,37 +264,6 @@ class SpectralVerifier:
         theta[~(np.any(re, axis=1) | np.any(im, axis=1))] = 0.0
         return theta.reshape(b, m)
 
-    def parallax_distances_many(self, queries: np.ndarray, references: np.ndarray,
-                                headings: np.ndarray) -> np.ndarray:
-        """The distances of (b, harmonics - 1, rows) queries to (b, m, harmonics - 1, rows)
-        references once a small translation's parallax is taken out: (b, m) ``2 - 2 c_p`` in
-        [0, 4], given each pair's heading (b, m) as :meth:`headings_many` finds it.
-
-        The query's ``SECTORS`` sectors (those of :meth:`headings_many`) are aligned by its
-        heading's own fit around ``headings``, the least-absolute-deviations fit
-        ``t(phi) = t0 + a sin(phi) + b cos(phi)`` of the sectors' rotations; ``c_p`` is the
-        correlation of the query so warped with the reference: the sectors' correlations at
-        ``t(phi_s)``, summed, over ``SECTORS`` (the sectors' windows sum to ``SECTORS`` round
-        the circle). A pair of fewer than ``_MIN_SECTORS`` sectors with a rotation of their own
-        gets ``t = 0``: the correlation at the heading. Each pair's value is the same alone or
-        in a block.
-        """
-        h = self.heading_harmonics - 1
-        q = np.asarray(queries)[:, :h]
-        r = np.asarray(references)[:, :, :h]
-        b, m = r.shape[:2]
-        if b == 0 or m == 0:
-            return np.zeros((b, m))
-        tables = _sector_tables(h)
-        theta = np.asarray(headings, dtype=np.float64)
-        chunk = max(1, _SECTOR_CHUNK // m)
-        out = np.empty((b, m))
-        for start in range(0, b, chunk):
-            stop = min(b, start + chunk)
-            out[start:stop] = _parallax_correlation(
-                q[start:stop], r[start:stop], theta[start:stop], tables).reshape(-1, m)
-        return np.clip(2.0 - 2.0 * out, 0.0, 4.0)
-
 
 def _sector_refine(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray
                    ) -> np.ndarray:
@@ -390,32 +359,6 @@ def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarra
                   tables: _SectorTables) -> tuple[np.ndarray, np.ndarray]:
     """The sectors' rotations less ``theta0`` and whether each has one of its own, (b, m, S)
     each, of (b, h, rows) queries against (b, m, h, rows) references."""
-    b, m = references.shape[:2]
-    t, use = _sector_extrema(_sector_spectra(queries, references, theta0, tables), tables)
-    return t.reshape(b, m, SECTORS), use.reshape(b, m, SECTORS)
-
-
-def _parallax_correlation(queries: np.ndarray, references: np.ndarray, theta: np.ndarray,
-                          tables: _SectorTables) -> np.ndarray:
-    """(b m,): :meth:`SpectralVerifier.parallax_distances_many`'s ``c_p`` of (b, h, rows)
-    queries against (b, m, h, rows) references at the headings ``theta`` (b, m)."""
-    y = _sector_spectra(queries, references, theta, tables)
-    t, use = _sector_extrema(y, tables)
-    fit = _lad_fit(tables.centres, t, use)                          # (n, 3)
-    _, _, basis = _lad_tables(tuple(tables.centres))
-    warp = np.matmul(fit[:, None, :], basis)[:, 0]                  # (n, S): t(phi_s)
-    h = len(tables.k)
-    angle = warp[..., None] * tables.k                              # (n, S, h)
-    c = y[..., :h] * np.cos(angle) + y[..., h:] * np.sin(angle)
-    return c.sum(axis=2).sum(axis=1) / SECTORS
-
-
-def _sector_spectra(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray,
-                    tables: _SectorTables) -> np.ndarray:
-    """(b m, S, 2h): each pair's sectors' cross-spectra turned by ``theta0`` (b, m), the real
-    parts beside the imaginary ones: sector ``s``'s correlation at ``theta0 + t`` is
-    ``Re sum_k Y_s[k] exp(-j k t)``, ``Y_s[k] = X_s[k] exp(-j k theta0)`` (see
-    :func:`_sector_refine`), of (b, h, rows) queries against (b, m, h, rows) references."""
     b, m, h, rows = references.shape
     neg = tables.neg
     # the query's harmonics -neg .. h (row a + neg for harmonic a), the real parts beside the
@@ -434,19 +377,13 @@ def _sector_spectra(queries: np.ndarray, references: np.ndarray, theta0: np.ndar
     band = np.take(gram.reshape(n, -1), tables.band, axis=1).astype(np.float64)
     x = np.matmul(tables.mix, band)                          # (n, 2S, h): X_re over X_im
     x_re, x_im = x[:, :SECTORS], x[:, SECTORS:]
+    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
+    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
     angle = np.outer(theta0.reshape(n), tables.k)
     c0, s0 = np.cos(angle)[:, None], np.sin(angle)[:, None]
     y = np.empty((n, SECTORS, 2 * h))
     y[..., :h] = x_re * c0 + x_im * s0
     y[..., h:] = x_im * c0 - x_re * s0
-    return y
-
-
-def _sector_extrema(y: np.ndarray, tables: _SectorTables) -> tuple[np.ndarray, np.ndarray]:
-    """(n, S) each: the rotations (less the ``theta0`` of :func:`_sector_spectra`) where the
-    sectors' correlations have their largest magnitude within one spacing, and whether that
-    extremum is the sector's own (not on the edge of the range)."""
-    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0
     values = np.matmul(y, tables.trig)                       # (n, S, grid)
     grid = len(tables.t_grid)
     best = np.clip(np.argmax(np.abs(values), axis=2), 1, grid - 2)
@@ -460,19 +397,13 @@ def _sector_extrema(y: np.ndarray, tables: _SectorTables) -> tuple[np.ndarray, n
     vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
                       0.0)
     t = tables.t_grid[best] + tables.limit * np.clip(vertex, -0.5, 0.5)
-    return t, use
+    return t.reshape(b, m, SECTORS), use.reshape(b, m, SECTORS)
 
 
 def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
     """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
     ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
     reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
-    return _lad_fit(phi, t, use)[:, 0]
-
-
-def _lad_fit(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
-    """(n, 3): the coefficients of the fit of :func:`_lad_constant` on ``[1, sin phi, cos
-    phi]``; zeros for a row of fewer than ``_MIN_SECTORS`` entries."""
     products, pick, basis = _lad_tables(tuple(phi))
     n, sectors = t.shape
     # every product is one per row (stacked), so that a row's fit does not depend on the
@@ -502,7 +433,7 @@ def _lad_fit(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
         residual = np.abs(np.matmul(coef, fitted)[:, 0])
         np.maximum(residual, _LAD_FLOOR, out=residual)
         np.divide(use, residual, out=weights[:, 0])
-    return np.where((use.sum(axis=1) >= _MIN_SECTORS)[:, None], -coef[:, 0, 1:], 0.0)
+    return np.where(use.sum(axis=1) >= _MIN_SECTORS, -coef[:, 0, 1], 0.0)
 
 
 @functools.cache
