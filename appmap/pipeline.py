@@ -369,10 +369,16 @@ class Pipeline:
         head_err = angle_diff_deg(best.heading_rad, truth.yaw_rad - best_truth.yaw_rad)
         return best_truth, pos_err, head_err
 
-    def _heading_to(self, orientation: np.ndarray, node: int) -> float:
-        """The frame's yaw less map node ``node``'s, as the descriptor measures it (for the
-        map's loop closures)."""
-        return float(self.descriptor.heading_rad(orientation, self.store.orientation[node]))
+    def _heading_to(self, orientation: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """The frame's yaw less that of each map node of ``nodes``, as the descriptor
+        measures it (for the map's loop closures): in one batch where the descriptor has one
+        (``headings_rad``, the Fourier signature's)."""
+        references = self.store.orientation[np.asarray(nodes, dtype=np.int64)]
+        many = getattr(self.descriptor, "headings_rad", None)
+        if many is not None:
+            return many(orientation, references)
+        return np.array([self.descriptor.heading_rad(orientation, r) for r in references],
+                        dtype=np.float64)
 
     def finish(self) -> None:
         """End of the log: let the map run its last global pass (``TopologicalMap.finish``)."""

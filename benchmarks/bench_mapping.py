@@ -69,8 +69,8 @@ def bench_insert(n_nodes: int, use_odometry: bool, trajectory: str, bias_deg_per
                                    heading_bias_deg_per_m=bias_deg_per_m)
     rng = np.random.default_rng(7)
     # loop closures measure the true relative heading with 0.5 deg of noise
-    tmap = TopologicalMap(MapParams(use_odometry=use_odometry), heading=lambda q, j: float(
-        true_yaw[int(q)] - true_yaw[j] + math.radians(0.5) * rng.normal()))
+    tmap = TopologicalMap(MapParams(use_odometry=use_odometry), heading=lambda q, nodes: np.array(
+        [true_yaw[int(q)] - true_yaw[j] + math.radians(0.5) * rng.normal() for j in nodes]))
     times = np.zeros(n_nodes)
     cpu = np.zeros(n_nodes)  # process CPU time: less sensitive to other load on the machine
     global_at = np.zeros(n_nodes, bool)
@@ -132,8 +132,8 @@ def bench_solver(n_nodes: int) -> None:
     desc = position_features(xy)
     odom, yaw, true_yaw = odometry(xy)
     rng = np.random.default_rng(7)
-    tmap = TopologicalMap(MapParams(), heading=lambda q, j: float(
-        true_yaw[int(q)] - true_yaw[j] + math.radians(0.5) * rng.normal()))
+    tmap = TopologicalMap(MapParams(), heading=lambda q, nodes: np.array(
+        [true_yaw[int(q)] - true_yaw[j] + math.radians(0.5) * rng.normal() for j in nodes]))
     for t in range(n_nodes):
         tmap.update(desc[t], odom[t], t * 100_000_000, yaw[t], np.array(t))
     tmap.finish()

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-__all__ = ["check_panoramas", "wrap_angle_rad", "maximise_trig_poly"]
+__all__ = ["check_panoramas", "wrap_angle_rad", "maximise_trig_poly", "maximise_trig_polys"]
 
 
 def check_panoramas(panoramas: np.ndarray) -> np.ndarray:
@@ -105,3 +105,53 @@ def maximise_trig_poly(
         if abs(delta) < 1e-12:
             break
     return wrap_angle_rad(theta)
+
+
+def maximise_trig_polys(cross: np.ndarray, frequencies: np.ndarray, grid: int,
+                        newton_steps: int = 4) -> np.ndarray:
+    """:func:`maximise_trig_poly` of every row of ``cross`` at once, with the same arithmetic
+    (the same angles to the last bit; tested).
+
+    Parameters
+    ----------
+    cross : (n, m) complex ndarray
+        One polynomial's cross-spectrum terms per row.
+    frequencies : (m,) int ndarray
+        Non-negative integer frequency of each term, shared by the rows.
+    grid, newton_steps : int
+        As :func:`maximise_trig_poly`.
+
+    Returns
+    -------
+    (n,) float64 ndarray
+        The maximising angles in radians, in (-pi, pi].
+    """
+    cross = np.asarray(cross, dtype=np.complex128)
+    freqs = np.asarray(frequencies, dtype=np.int64)
+    n = cross.shape[0]
+    top = int(freqs.max(initial=0))
+    size = max(int(grid), 2 * top + 2)
+    spectrum = np.zeros((n, size), dtype=np.complex128)
+    np.add.at(spectrum, (slice(None), freqs % size), cross)
+    import scipy.fft  # here: the descriptors' module imports stay free of scipy
+    best = np.argmax(scipy.fft.fft(spectrum, axis=1).real, axis=1)
+    theta0 = 2.0 * math.pi * best / size
+    limit = 2.0 * math.pi / size
+    f = freqs.astype(np.float64)
+    theta = theta0.copy()
+    active = np.ones(n, dtype=bool)
+    for _ in range(newton_steps):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            break
+        phasor = cross[rows] * np.exp(-1j * f * theta[rows, None])
+        first = np.sum((phasor * (-1j * f)).real, axis=1)
+        second = np.sum((phasor * (-(f**2))).real, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = -first / second
+        theta_new = theta[rows] + delta
+        move = ~(second >= 0.0) & ~(np.abs(theta_new - theta0[rows]) > limit)
+        theta[rows[move]] = theta_new[move]
+        active[rows[~move]] = False
+        active[rows[move & (np.abs(delta) < 1e-12)]] = False
+    return np.array([wrap_angle_rad(x) for x in theta.tolist()], dtype=np.float64)

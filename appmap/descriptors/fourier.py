@@ -29,7 +29,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from appmap.descriptors._shared import check_panoramas, maximise_trig_poly
+from appmap.descriptors._shared import check_panoramas, maximise_trig_poly, maximise_trig_polys
 from appmap.descriptors.base import DescriptorBatch
 from appmap.errors import ConfigError
 
@@ -179,6 +179,35 @@ class FourierSignature:
         return maximise_trig_poly(
             cross, freqs, self.params.heading_grid, newton_steps=self.params.newton_steps
         )
+
+    def headings_rad(self, query: np.ndarray, references: np.ndarray) -> np.ndarray:
+        """:meth:`heading_rad` of one query against several references at once (the same
+        angles to the last bit).
+
+        Parameters
+        ----------
+        query : (rows, K) complex
+        references : (n, rows, K) complex
+
+        Returns
+        -------
+        (n,) float64 ndarray
+        """
+        q = np.asarray(query)
+        r = np.asarray(references)
+        if r.ndim != 3 or r.shape[1:] != q.shape or q.ndim != 2:
+            raise ValueError(f"orientation shapes {q.shape} and {r.shape} must be (rows, K) and "
+                             "(n, rows, K)")
+        out = np.zeros(r.shape[0])
+        freqs = np.arange(1, q.shape[1])
+        if freqs.size == 0 or r.shape[0] == 0:
+            return out
+        cross = np.sum(q[None, :, 1:].astype(np.complex128) * np.conj(r[:, :, 1:]), axis=1)
+        some = np.any(cross, axis=1)
+        if some.any():
+            out[some] = maximise_trig_polys(cross[some], freqs, self.params.heading_grid,
+                                            newton_steps=self.params.newton_steps)
+        return out
 
     def state(self) -> dict[str, np.ndarray]:
         """Empty: nothing is learned."""

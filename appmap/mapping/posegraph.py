@@ -158,9 +158,9 @@ class PoseGraph:
             Heading measured from the descriptors, this frame's yaw less the previous one's.
         near, near_d : (c,) int, (c,) float
             Nearest earlier nodes in descriptor space and their distances, nearest first.
-        heading_to : callable(int) -> float or None
-            This frame's yaw less node ``j``'s as the descriptor measures it (None: no heading
-            measurement).
+        heading_to : callable((k,) int) -> (k,) float, or None
+            This frame's yaw less that of each of the nodes given, as the descriptor measures
+            it (NaN: no measurement; None: no heading measurements at all).
 
         Returns
         -------
@@ -198,17 +198,17 @@ class PoseGraph:
             return edges
         if self.noise is None:
             self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
-        taken, added = 0, []
+        taken = []
         for j, dj in zip(np.asarray(near).tolist(), np.asarray(near_d).tolist()):
-            if taken >= self.params.closures:
+            if len(taken) >= self.params.closures:
                 break
             if j == t - 1 or dj > LINEAR_RANGE * d1:
                 continue
-            taken += 1
-            phi = heading_to(j)
-            if phi is None or not math.isfinite(phi):
-                continue
-            added.append(self._add_pair(int(j), t, float(phi), float(dj)))
+            taken.append((int(j), float(dj)))
+        phis = (np.asarray(heading_to(np.array([j for j, _ in taken], dtype=np.int64)),
+                           dtype=np.float64).tolist() if taken else [])
+        added = [self._add_pair(j, t, phi, dj) for (j, dj), phi in zip(taken, phis)
+                 if math.isfinite(phi)]
         if added:
             idx = np.asarray(added)
             heading, ranged = self._decide(idx)

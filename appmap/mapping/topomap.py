@@ -44,9 +44,10 @@ __all__ = ["GLOBAL_PERIOD", "TopologicalMap"]
 
 GLOBAL_PERIOD = 16  #: a global pass every max(GLOBAL_PERIOD, n / 4) insertions
 
-#: ``heading_to(query_orientation, node) -> rad``: the query's yaw less the node's, as the
-#: descriptor measures it (``Descriptor.heading_rad`` against the node's orientation record)
-HeadingFn = Callable[[np.ndarray, int], float]
+#: ``heading_to(query_orientation, nodes) -> rad``: the query's yaw less each node's of the
+#: ``(k,)`` int array ``nodes``, ``(k,)`` float, as the descriptor measures it
+#: (``Descriptor.heading_rad`` against the nodes' orientation records)
+HeadingFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class TopologicalMap:
@@ -251,10 +252,10 @@ class TopologicalMap:
                      near_d: np.ndarray, orientation: np.ndarray | None) -> list[tuple[int, int]]:
         heading_to = heading_prev = None
         if self._heading_fn is not None and orientation is not None:
-            def heading_to(j: int) -> float:
-                return float(self._heading_fn(orientation, j))
+            def heading_to(nodes: np.ndarray) -> np.ndarray:
+                return self._heading_fn(orientation, nodes)
             if t > 0:
-                heading_prev = heading_to(t - 1)
+                heading_prev = float(heading_to(np.array([t - 1]))[0])
         return self._graph.add(odom, prev_d, heading_prev, near, near_d, heading_to)
 
     def _insert_appearance(self, t: int, prev_d: float | None, near: np.ndarray,

@@ -153,3 +153,21 @@ def test_a_panorama_is_described_to_the_bit_whatever_its_block() -> None:
             part = fs.describe(panos[start:start + size])
             np.testing.assert_array_equal(part.position[i - start], every.position[i])
             np.testing.assert_array_equal(part.orientation[i - start], every.orientation[i])
+
+
+def test_headings_in_one_batch_equal_one_at_a_time() -> None:
+    """The batched heading (the map's loop closures) is the per-pair heading to the last bit,
+    for rotated copies, unrelated panoramas, an all-zero record and a batch of one."""
+    rng = np.random.default_rng(3)
+    desc = FourierSignature()
+    ref = smooth_panoramas(6, seed=2)
+    rotated = np.stack([fourier_rotate(p, s) for p, s in zip(ref, rng.uniform(-30, 30, 6))])
+    noisy = rotated + 0.05 * rng.random(rotated.shape).astype(np.float32)
+    orientation = desc.describe(np.concatenate([ref, noisy, np.zeros_like(ref[:1])])).orientation
+    for i in range(len(orientation)):
+        for nodes in (rng.choice(len(orientation), 5), np.array([i]), np.arange(13)):
+            one = [desc.heading_rad(orientation[i], orientation[j]) for j in nodes]
+            many = desc.headings_rad(orientation[i], orientation[nodes])
+            assert many.dtype == np.float64 and many.shape == (len(nodes),)
+            assert many.tolist() == one
+    assert desc.headings_rad(orientation[0], orientation[:0]).shape == (0,)

@@ -69,8 +69,9 @@ def build(desc, odom, yaw_true, params=MapParams(), noise_deg: float = 0.3, seed
           wrong: dict[int, int] | None = None):
     """The map of a drive; the heading of a closure is the true relative yaw plus noise."""
     rng = np.random.default_rng(seed + 100)
-    tmap = TopologicalMap(params, heading=lambda orient, j: float(
-        yaw_true[int(orient)] - yaw_true[j] + math.radians(noise_deg) * rng.normal()))
+    tmap = TopologicalMap(params, heading=lambda orient, nodes: np.array(
+        [yaw_true[int(orient)] - yaw_true[j] + math.radians(noise_deg) * rng.normal()
+         for j in nodes]))
     for t in range(len(desc)):
         o = None if odom is None else odom[t]
         tmap.update(desc[t], None if o is None else o[:2], t * 200_000_000,
@@ -145,7 +146,7 @@ def test_a_wrong_closure_ends_no_worse_than_dead_reckoning():
                 return math.pi / 2
             return float(yaw[t] - yaw[j] + math.radians(0.3) * rng.normal())
         graph.add(tuple(odom[t]), prev, heading_to(t - 1) if t else None, near, near_d,
-                  heading_to)
+                  lambda nodes: np.array([heading_to(j) for j in nodes]))
     graph.solve(final=True)
     assert (2, 45) not in {tuple(p) for p in graph.closure_pairs()}
     dead = quality(odom[:, :2], xy, 0.1)
@@ -160,9 +161,9 @@ def test_closures_that_disagree_with_the_odometry_leave_dead_reckoning():
     yaw = headings_along(xy)
     odom = odometry(xy, yaw, seed=2, walk_deg=1.0)
     rng = np.random.default_rng(5)
-    tmap = TopologicalMap(MapParams(), heading=lambda orient, j: float(
-        yaw[int(orient)] - yaw[j] + math.radians(20.0) * (1 if (int(orient) + j) % 2 else -1)
-        + 0.001 * rng.normal()))
+    tmap = TopologicalMap(MapParams(), heading=lambda orient, nodes: np.array(
+        [yaw[int(orient)] - yaw[j] + math.radians(20.0) * (1 if (int(orient) + j) % 2 else -1)
+         + 0.001 * rng.normal() for j in nodes]))
     for t in range(len(xy)):
         tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                     orientation=np.array(t))
@@ -242,7 +243,8 @@ def test_closures_the_headings_cannot_verify_leave_dead_reckoning():
         if j == t - 1:
             return float(yaw[t] - yaw[j] + math.radians(0.3) * rng.normal())
         return float(rng.uniform(-math.pi, math.pi))
-    tmap = TopologicalMap(MapParams(), heading=heading)
+    tmap = TopologicalMap(MapParams(), heading=lambda orient, nodes: np.array(
+        [heading(orient, int(j)) for j in nodes]))
     for t in range(len(xy)):
         tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                     orientation=np.array(t))
@@ -275,8 +277,8 @@ def test_every_update_reports_the_maps_energy():
     yaw = headings_along(xy)
     odom = odometry(xy, yaw, seed=6)
     for use in (True, False):
-        tmap = TopologicalMap(MapParams(use_odometry=use), heading=lambda o, j: float(
-            yaw[int(o)] - yaw[j]))
+        tmap = TopologicalMap(MapParams(use_odometry=use), heading=lambda o, nodes: np.array(
+            [yaw[int(o)] - yaw[j] for j in nodes]))
         for t in range(len(xy)):
             up = tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                              orientation=np.array(t))
