@@ -88,6 +88,10 @@ BIAS_PRIOR = math.radians(1.0)  #: std of the odometry's heading bias, rad/m
 VERIFY = 3.0  #: a closure is dropped beyond this many standard deviations after a solve
 CAUCHY = 2.3849  #: Cauchy kernel scale (95 % efficiency on normal errors)
 LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descriptor distances
+MAX_ITERATIONS = 50  #: Levenberg-Marquardt iterations per solve, at most
+#: a solve also ends after CRAWL_AFTER iterations when its last CRAWL_WINDOW lowered the cost
+#: by less than CRAWL of it (see ``_optimize``)
+CRAWL_AFTER, CRAWL_WINDOW, CRAWL = 10, 5, 1e-3
 _LOOSE = 1e3  # std of what a factor does not constrain (m)
 _CHAIN_PRIOR = (10.0, 10.0, math.pi)  # a new chain's prior at the last pose (m, m, rad)
 
@@ -124,6 +128,11 @@ class PoseGraph:
         self.bias = 0.0  # the odometry's heading bias, rad/m, as the latest solution shows it
         self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
         self.check_failed = False  # the latest final check fell back (see module text)
+        # factors built for the current noise model and estimate (``_graph``); ``_version``
+        # counts the writes of the estimate the factors are made from
+        self._version = 0
+        self._odometry_cache: tuple | None = None
+        self._closure_cache: dict = {}
 
     # -- reading
     @property
@@ -315,8 +324,38 @@ class PoseGraph:
                                              "a": TRANSLATION_NOISE}), sub)
 
     def _graph(self, heading: np.ndarray, ranged: np.ndarray) -> gtsam.NonlinearFactorGraph:
+        """The factor graph with the closures ``heading`` and ``ranged``: the odometry's
+        factors and each closure's built once for the noise model, bias and estimate they
+        were made from (the solves of a pass differ mostly in the closure set alone), added
+        in the same order as ever."""
         nm = self.noise or NoiseModel.nominal(self._m_step.scale() or 1.0,
                                               self._ratio.median() or 1.0)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.push_back(self._odometry_graph(nm))
+        key = (nm, self._version)
+        cache = self._closure_cache
+        if cache.get("key") != key:
+            cache.clear()
+            cache.update(key=key, h={}, r={})
+        hf, rf = cache["h"], cache["r"]
+        live = np.flatnonzero(heading | ranged)
+        new = np.array([(heading[k] and k not in hf) or (ranged[k] and k not in rf)
+                        for k in live.tolist()], dtype=bool)
+        if new.any():
+            self._closure_factors(nm, live[new], heading, ranged, hf, rf)
+        for k, h, r in zip(live.tolist(), heading[live].tolist(), ranged[live].tolist()):
+            if h:
+                graph.add(hf[k])
+            if r:
+                graph.add(rf[k])
+        return graph
+
+    def _odometry_graph(self, nm: NoiseModel) -> gtsam.NonlinearFactorGraph:
+        """The prior on the first pose, each chain's loose prior and the odometry's
+        between-factors, kept while the noise model, the bias and the estimate stay."""
+        key = (nm, self.bias, self.n, self._version)
+        if self._odometry_cache is not None and self._odometry_cache[0] == key:
+            return self._odometry_cache[1]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self._pose[0]),
                                          gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e-3, 1e-4])))
@@ -335,24 +374,29 @@ class PoseGraph:
             sx, sth = nm.step_sigmas(length)
             graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(dx, dy, dth + bias * length),
                                                robust(cauchy, diagonal([sx, sx, sth]))))
-        range_model = gtsam.noiseModel.Robust.Create(
-            cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
-        live = np.flatnonzero(heading | ranged)
-        pj, pt = self._pj[live], self._pt[live]
+        self._odometry_cache = (key, graph)
+        return graph
+
+    def _closure_factors(self, nm: NoiseModel, idx: np.ndarray, heading: np.ndarray,
+                         ranged: np.ndarray, hf: dict, rf: dict) -> None:
+        """Build the heading and range factors of the closures ``idx`` into ``hf``, ``rf``."""
+        cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
+        diagonal, robust = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Robust.Create
+        range_model = robust(cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
+        pj, pt = self._pj[idx], self._pt[idx]
         d = self._pose[pt, :2] - self._pose[pj, :2]
         sep = np.array([math.hypot(x, y) for x, y in d.tolist()])
         sigma = np.sqrt(nm.heading_var(sep))
-        turn = self._phi[live] - (d[:, 0] * nm.w[0] + d[:, 1] * nm.w[1])
-        metres = nm.range_m(self._dist[live])
-        for i, t, h, r, sig, phi, m in zip(pj.tolist(), pt.tolist(), heading[live].tolist(),
-                                           ranged[live].tolist(), sigma.tolist(), turn.tolist(),
-                                           metres.tolist()):
-            if h:
+        turn = self._phi[idx] - (d[:, 0] * nm.w[0] + d[:, 1] * nm.w[1])
+        metres = nm.range_m(self._dist[idx])
+        for k, i, t, h, r, sig, phi, m in zip(idx.tolist(), pj.tolist(), pt.tolist(),
+                                              heading[idx].tolist(), ranged[idx].tolist(),
+                                              sigma.tolist(), turn.tolist(), metres.tolist()):
+            if h and k not in hf:
                 model = robust(cauchy, diagonal([_LOOSE, _LOOSE, sig]))
-                graph.add(gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model))
-            if r:
-                graph.add(gtsam.RangeFactorPose2(i, t, m, range_model))
-        return graph
+                hf[k] = gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model)
+            if r and k not in rf:
+                rf[k] = gtsam.RangeFactorPose2(i, t, m, range_model)
 
     def _values(self, poses: np.ndarray) -> gtsam.Values:
         values = gtsam.Values()
@@ -363,10 +407,11 @@ class PoseGraph:
     def _solve(self, heading: np.ndarray, ranged: np.ndarray, start: np.ndarray
                ) -> tuple[np.ndarray, int, float]:
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(50)
+        params.setMaxIterations(MAX_ITERATIONS)
         graph = self._graph(heading, ranged)
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, self._values(start), params)
-        result = optimizer.optimize()
+        _optimize(optimizer, params)
+        result = optimizer.values()
         out = np.array(gtsam.utilities.extractPose2(result), dtype=np.float64).reshape(-1, 3)
         return out, int(optimizer.iterations()), float(graph.error(result))
 
@@ -476,6 +521,7 @@ class PoseGraph:
             poses, more, cost, heading, ranged = self._final_check(poses, heading, ranged, cost)
             iterations += more
         self._pose[: self.n] = poses
+        self._version += 1
         self._heading_on[: m], self._range_on[: m] = heading, ranged
         self.cost = cost
         return iterations
@@ -569,6 +615,36 @@ class PoseGraph:
             if self._chain[t] != t:
                 out[t] = _compose(out[t - 1], _between(self._odom[t - 1], self._odom[t]))
         return out
+
+
+def _optimize(optimizer: gtsam.LevenbergMarquardtOptimizer,
+              params: gtsam.LevenbergMarquardtParams) -> None:
+    """GTSAM's own loop (``NonlinearOptimizer::defaultOptimize``: iterate until an
+    iteration lowers the cost by at most ``relativeErrorTol`` of it or ``absoluteErrorTol``,
+    or ``maxIterations``), and one more stop: after ``CRAWL_AFTER`` iterations, when the last
+    ``CRAWL_WINDOW`` together lowered the cost by less than ``CRAWL`` of it. Range closures
+    between nodes closer than their own noise make the cost a flat, non-smooth valley
+    (``|p_t - p_j|`` is a cone at 0, and the Gauss-Newton model leaves out its curvature,
+    which dominates there), in which Levenberg-Marquardt, its damping gone, crawls: on the
+    6,539-node graph of the 10,000-frame log, 0.02 % per iteration from the 10th to the 50th
+    (docs/mapping.md, "Cost")."""
+    current = optimizer.error()
+    if current <= params.getErrorTol():
+        return
+    new, trace = current, [current]
+    rel, absolute = params.getRelativeErrorTol(), params.getAbsoluteErrorTol()
+    while True:
+        current = new
+        optimizer.iterate()
+        new = optimizer.error()
+        trace.append(new)
+        k = optimizer.iterations()
+        decrease = current - new
+        converged = (new <= params.getErrorTol() or (rel and decrease / current <= rel)
+                     or decrease <= absolute)
+        crawling = k >= CRAWL_AFTER and trace[-1 - CRAWL_WINDOW] - new < CRAWL * new
+        if k >= params.getMaxIterations() or converged or crawling or not math.isfinite(current):
+            return
 
 
 def _fields(model: NoiseModel) -> dict:
