@@ -91,7 +91,7 @@ LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descripto
 MAX_ITERATIONS = 50  #: Levenberg-Marquardt iterations per solve, at most
 #: a solve also ends after CRAWL_AFTER iterations when its last CRAWL_WINDOW lowered the cost
 #: by less than CRAWL of it (see ``_optimize``)
-CRAWL_AFTER, CRAWL_WINDOW, CRAWL = 10, 5, 1e-3
+CRAWL_AFTER, CRAWL_WINDOW, CRAWL = 10**9, 5, 1e-3
 _LOOSE = 1e3  # std of what a factor does not constrain (m)
 _CHAIN_PRIOR = (10.0, 10.0, math.pi)  # a new chain's prior at the last pose (m, m, rad)
 
