@@ -65,7 +65,7 @@ import math
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from appmap.mapping.noise import (
     REVISIT,
@@ -79,7 +79,14 @@ from appmap.mapping.seed import RunningMedian, grow
 
 __all__ = ["GATE", "PoseGraph"]
 
-GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+
+def _chi2_quantile(p: float, dof: int) -> float:
+    """``scipy.stats.chi2.ppf(p, dof)`` by its own formula, without importing scipy.stats
+    (about a second of every process that maps)."""
+    return float(2.0 * gammaincinv(0.5 * dof, p))
+
+
+GATE = _chi2_quantile(0.99, 1)  #: a closure agrees with the odometry within this chi-square
 INFLATE_ROUNDS = 2  #: re-solves with the closure noise grown to the residuals, per pass
 _MIN_GROUP = 8
 WRONG = 0.01  #: at most this share of wrong matches among the closures that pass the tests
@@ -591,7 +598,7 @@ class PoseGraph:
         iterations = 0
         while heading.any() or ranged.any():
             total, dof = self._odometry_chi2(poses)
-            if dof == 0 or total <= chi2.ppf(0.999, dof):
+            if dof == 0 or total <= _chi2_quantile(0.999, dof):
                 return poses, iterations, cost, heading, ranged
             self.check_failed = True
             live = np.flatnonzero(heading | ranged)
