@@ -339,11 +339,11 @@ class PoseGraph:
                                               self._ratio.median() or 1.0)
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self._odometry_graph(nm))
-        key = (nm, self._version)
+        key = (self._version,)
         cache = self._closure_cache
-        if cache.get("key") != key:
+        if cache.get("noise") is not nm or cache.get("key") != key:
             cache.clear()
-            cache.update(key=key, h={}, r={})
+            cache.update(noise=nm, key=key, h={}, r={})
         hf, rf = cache["h"], cache["r"]
         live = np.flatnonzero(heading | ranged)
         new = np.array([(heading[k] and k not in hf) or (ranged[k] and k not in rf)
@@ -360,9 +360,10 @@ class PoseGraph:
     def _odometry_graph(self, nm: NoiseModel) -> gtsam.NonlinearFactorGraph:
         """The prior on the first pose, each chain's loose prior and the odometry's
         between-factors, kept while the noise model, the bias and the estimate stay."""
-        key = (nm, self.bias, self.n, self._version)
-        if self._odometry_cache is not None and self._odometry_cache[0] == key:
-            return self._odometry_cache[1]
+        key = (self.bias, self.n, self._version)
+        cached = self._odometry_cache
+        if cached is not None and cached[0] is nm and cached[1] == key:
+            return cached[2]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self._pose[0]),
                                          gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e-3, 1e-4])))
@@ -381,7 +382,7 @@ class PoseGraph:
             sx, sth = nm.step_sigmas(length)
             graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(dx, dy, dth + bias * length),
                                                robust(cauchy, diagonal([sx, sx, sth]))))
-        self._odometry_cache = (key, graph)
+        self._odometry_cache = (nm, key, graph)
         return graph
 
     def _closure_factors(self, nm: NoiseModel, idx: np.ndarray, heading: np.ndarray,
