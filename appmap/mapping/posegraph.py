@@ -95,10 +95,6 @@ BIAS_PRIOR = math.radians(1.0)  #: std of the odometry's heading bias, rad/m
 VERIFY = 3.0  #: a closure is dropped beyond this many standard deviations after a solve
 CAUCHY = 2.3849  #: Cauchy kernel scale (95 % efficiency on normal errors)
 LINEAR_RANGE = 1.5  #: a pair is a candidate within this many one-step descriptor distances
-MAX_ITERATIONS = 50  #: Levenberg-Marquardt iterations per solve, at most
-#: a solve also ends after CRAWL_AFTER iterations when its last CRAWL_WINDOW lowered the cost
-#: by less than CRAWL of it (see ``_optimize``)
-CRAWL_AFTER, CRAWL_WINDOW, CRAWL = 10**9, 5, 1e-3
 _LOOSE = 1e3  # std of what a factor does not constrain (m)
 _CHAIN_PRIOR = (10.0, 10.0, math.pi)  # a new chain's prior at the last pose (m, m, rad)
 
@@ -415,11 +411,10 @@ class PoseGraph:
     def _solve(self, heading: np.ndarray, ranged: np.ndarray, start: np.ndarray
                ) -> tuple[np.ndarray, int, float]:
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(MAX_ITERATIONS)
+        params.setMaxIterations(50)
         graph = self._graph(heading, ranged)
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, self._values(start), params)
-        _optimize(optimizer, params)
-        result = optimizer.values()
+        result = optimizer.optimize()
         out = np.array(gtsam.utilities.extractPose2(result), dtype=np.float64).reshape(-1, 3)
         return out, int(optimizer.iterations()), float(graph.error(result))
 
@@ -623,36 +618,6 @@ class PoseGraph:
             if self._chain[t] != t:
                 out[t] = _compose(out[t - 1], _between(self._odom[t - 1], self._odom[t]))
         return out
-
-
-def _optimize(optimizer: gtsam.LevenbergMarquardtOptimizer,
-              params: gtsam.LevenbergMarquardtParams) -> None:
-    """GTSAM's own loop (``NonlinearOptimizer::defaultOptimize``: iterate until an
-    iteration lowers the cost by at most ``relativeErrorTol`` of it or ``absoluteErrorTol``,
-    or ``maxIterations``), and one more stop: after ``CRAWL_AFTER`` iterations, when the last
-    ``CRAWL_WINDOW`` together lowered the cost by less than ``CRAWL`` of it. Range closures
-    between nodes closer than their own noise make the cost a flat, non-smooth valley
-    (``|p_t - p_j|`` is a cone at 0, and the Gauss-Newton model leaves out its curvature,
-    which dominates there), in which Levenberg-Marquardt, its damping gone, crawls: on the
-    6,539-node graph of the 10,000-frame log, 0.02 % per iteration from the 10th to the 50th
-    (docs/mapping.md, "Cost")."""
-    current = optimizer.error()
-    if current <= params.getErrorTol():
-        return
-    new, trace = current, [current]
-    rel, absolute = params.getRelativeErrorTol(), params.getAbsoluteErrorTol()
-    while True:
-        current = new
-        optimizer.iterate()
-        new = optimizer.error()
-        trace.append(new)
-        k = optimizer.iterations()
-        decrease = current - new
-        converged = (new <= params.getErrorTol() or (rel and decrease / current <= rel)
-                     or decrease <= absolute)
-        crawling = k >= CRAWL_AFTER and trace[-1 - CRAWL_WINDOW] - new < CRAWL * new
-        if k >= params.getMaxIterations() or converged or crawling or not math.isfinite(current):
-            return
 
 
 def _fields(model: NoiseModel) -> dict:
