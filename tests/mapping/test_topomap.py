@@ -154,6 +154,43 @@ def test_a_wrong_closure_ends_no_worse_than_dead_reckoning():
     assert mapped.disparity <= dead.disparity
 
 
+def test_the_factor_graph_from_its_caches_equals_one_built_afresh():
+    """The solves of a pass reuse the odometry's factors and the closures' (built once per
+    noise model, bias and estimate); a graph so assembled has the error, at any poses, of
+    one built from nothing, for other closure sets, after a new node and after a solve."""
+    xy = serpentine(8, 5, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=3, walk_deg=1.0)
+    desc = fourier_features(xy)
+    rng = np.random.default_rng(4)
+    graph, index = PoseGraph(OdometryParams()), NeighbourIndex(4)
+
+    def heading_to(t):
+        return lambda nodes: np.array([yaw[t] - yaw[j] + 0.005 * rng.normal() for j in nodes])
+
+    def check():
+        m = graph._m
+        for _ in range(3):
+            heading, ranged = rng.random(m) < 0.7, rng.random(m) < 0.5
+            cached = graph._graph(heading, ranged)
+            fresh = PoseGraph.__new__(PoseGraph)
+            fresh.__dict__.update(graph.__dict__, _odometry_cache=None, _closure_cache={})
+            afresh = fresh._graph(heading, ranged)
+            assert cached.size() == afresh.size() > graph.n
+            poses = graph._values(graph.poses + 0.01 * rng.normal(size=graph.poses.shape))
+            assert cached.error(poses) == afresh.error(poses)
+    for t in range(len(xy)):
+        near, near_d = index.add(desc[t])
+        prev = float(np.linalg.norm(desc[t] - desc[t - 1])) if t else None
+        graph.add(tuple(odom[t]), prev, float(heading_to(t)([t - 1])[0]) if t else None,
+                  near, near_d, heading_to(t))
+        if t in (20, 21, 39):
+            check()
+        if t in (20, 39):
+            graph.solve(final=t == 39)
+            check()
+
+
 def test_closures_that_disagree_with_the_odometry_leave_dead_reckoning():
     """Every closure lies (a constant 20 degree heading error): the map does not bend the
     odometry beyond its noise model; it ends no worse than dead reckoning."""
