@@ -65,7 +65,7 @@ import math
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from appmap.mapping.noise import (
     REVISIT,
@@ -79,7 +79,14 @@ from appmap.mapping.seed import RunningMedian, grow
 
 __all__ = ["GATE", "PoseGraph"]
 
-GATE = chi2.ppf(0.99, 1)  #: a closure agrees with the odometry within this chi-square
+
+def _chi2_quantile(p: float, dof: int) -> float:
+    """``scipy.stats.chi2.ppf(p, dof)`` by its own formula, without importing scipy.stats
+    (about a second of every process that maps)."""
+    return float(2.0 * gammaincinv(0.5 * dof, p))
+
+
+GATE = _chi2_quantile(0.99, 1)  #: a closure agrees with the odometry within this chi-square
 INFLATE_ROUNDS = 2  #: re-solves with the closure noise grown to the residuals, per pass
 _MIN_GROUP = 8
 WRONG = 0.01  #: at most this share of wrong matches among the closures that pass the tests
@@ -124,6 +131,11 @@ class PoseGraph:
         self.bias = 0.0  # the odometry's heading bias, rad/m, as the latest solution shows it
         self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
         self.check_failed = False  # the latest final check fell back (see module text)
+        # factors built for the current noise model and estimate (``_graph``); ``_version``
+        # counts the writes of the estimate the factors are made from
+        self._version = 0
+        self._odometry_cache: tuple | None = None
+        self._closure_cache: dict = {}
 
     # -- reading
     @property
@@ -158,9 +170,9 @@ class PoseGraph:
             Heading measured from the descriptors, this frame's yaw less the previous one's.
         near, near_d : (c,) int, (c,) float
             Nearest earlier nodes in descriptor space and their distances, nearest first.
-        heading_to : callable(int) -> float or None
-            This frame's yaw less node ``j``'s as the descriptor measures it (None: no heading
-            measurement).
+        heading_to : callable((k,) int) -> (k,) float, or None
+            This frame's yaw less that of each of the nodes given, as the descriptor measures
+            it (NaN: no measurement; None: no heading measurements at all).
 
         Returns
         -------
@@ -198,17 +210,17 @@ class PoseGraph:
             return edges
         if self.noise is None:
             self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
-        taken, added = 0, []
+        taken = []
         for j, dj in zip(np.asarray(near).tolist(), np.asarray(near_d).tolist()):
-            if taken >= self.params.closures:
+            if len(taken) >= self.params.closures:
                 break
             if j == t - 1 or dj > LINEAR_RANGE * d1:
                 continue
-            taken += 1
-            phi = heading_to(j)
-            if phi is None or not math.isfinite(phi):
-                continue
-            added.append(self._add_pair(int(j), t, float(phi), float(dj)))
+            taken.append((int(j), float(dj)))
+        phis = (np.asarray(heading_to(np.array([j for j, _ in taken], dtype=np.int64)),
+                           dtype=np.float64).tolist() if taken else [])
+        added = [self._add_pair(j, t, phi, dj) for (j, dj), phi in zip(taken, phis)
+                 if math.isfinite(phi)]
         if added:
             idx = np.asarray(added)
             heading, ranged = self._decide(idx)
@@ -315,8 +327,39 @@ class PoseGraph:
                                              "a": TRANSLATION_NOISE}), sub)
 
     def _graph(self, heading: np.ndarray, ranged: np.ndarray) -> gtsam.NonlinearFactorGraph:
+        """The factor graph with the closures ``heading`` and ``ranged``: the odometry's
+        factors and each closure's built once for the noise model, bias and estimate they
+        were made from (the solves of a pass differ mostly in the closure set alone), added
+        in the same order as ever."""
         nm = self.noise or NoiseModel.nominal(self._m_step.scale() or 1.0,
                                               self._ratio.median() or 1.0)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.push_back(self._odometry_graph(nm))
+        key = (self._version,)
+        cache = self._closure_cache
+        if cache.get("noise") is not nm or cache.get("key") != key:
+            cache.clear()
+            cache.update(noise=nm, key=key, h={}, r={})
+        hf, rf = cache["h"], cache["r"]
+        live = np.flatnonzero(heading | ranged)
+        new = np.array([(heading[k] and k not in hf) or (ranged[k] and k not in rf)
+                        for k in live.tolist()], dtype=bool)
+        if new.any():
+            self._closure_factors(nm, live[new], heading, ranged, hf, rf)
+        for k, h, r in zip(live.tolist(), heading[live].tolist(), ranged[live].tolist()):
+            if h:
+                graph.add(hf[k])
+            if r:
+                graph.add(rf[k])
+        return graph
+
+    def _odometry_graph(self, nm: NoiseModel) -> gtsam.NonlinearFactorGraph:
+        """The prior on the first pose, each chain's loose prior and the odometry's
+        between-factors, kept while the noise model, the bias and the estimate stay."""
+        key = (self.bias, self.n, self._version)
+        cached = self._odometry_cache
+        if cached is not None and cached[0] is nm and cached[1] == key:
+            return cached[2]
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self._pose[0]),
                                          gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e-3, 1e-4])))
@@ -335,24 +378,29 @@ class PoseGraph:
             sx, sth = nm.step_sigmas(length)
             graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(dx, dy, dth + bias * length),
                                                robust(cauchy, diagonal([sx, sx, sth]))))
-        range_model = gtsam.noiseModel.Robust.Create(
-            cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
-        live = np.flatnonzero(heading | ranged)
-        pj, pt = self._pj[live], self._pt[live]
+        self._odometry_cache = (nm, key, graph)
+        return graph
+
+    def _closure_factors(self, nm: NoiseModel, idx: np.ndarray, heading: np.ndarray,
+                         ranged: np.ndarray, hf: dict, rf: dict) -> None:
+        """Build the heading and range factors of the closures ``idx`` into ``hf``, ``rf``."""
+        cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
+        diagonal, robust = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Robust.Create
+        range_model = robust(cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
+        pj, pt = self._pj[idx], self._pt[idx]
         d = self._pose[pt, :2] - self._pose[pj, :2]
         sep = np.array([math.hypot(x, y) for x, y in d.tolist()])
         sigma = np.sqrt(nm.heading_var(sep))
-        turn = self._phi[live] - (d[:, 0] * nm.w[0] + d[:, 1] * nm.w[1])
-        metres = nm.range_m(self._dist[live])
-        for i, t, h, r, sig, phi, m in zip(pj.tolist(), pt.tolist(), heading[live].tolist(),
-                                           ranged[live].tolist(), sigma.tolist(), turn.tolist(),
-                                           metres.tolist()):
-            if h:
+        turn = self._phi[idx] - (d[:, 0] * nm.w[0] + d[:, 1] * nm.w[1])
+        metres = nm.range_m(self._dist[idx])
+        for k, i, t, h, r, sig, phi, m in zip(idx.tolist(), pj.tolist(), pt.tolist(),
+                                              heading[idx].tolist(), ranged[idx].tolist(),
+                                              sigma.tolist(), turn.tolist(), metres.tolist()):
+            if h and k not in hf:
                 model = robust(cauchy, diagonal([_LOOSE, _LOOSE, sig]))
-                graph.add(gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model))
-            if r:
-                graph.add(gtsam.RangeFactorPose2(i, t, m, range_model))
-        return graph
+                hf[k] = gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model)
+            if r and k not in rf:
+                rf[k] = gtsam.RangeFactorPose2(i, t, m, range_model)
 
     def _values(self, poses: np.ndarray) -> gtsam.Values:
         values = gtsam.Values()
@@ -476,6 +524,7 @@ class PoseGraph:
             poses, more, cost, heading, ranged = self._final_check(poses, heading, ranged, cost)
             iterations += more
         self._pose[: self.n] = poses
+        self._version += 1
         self._heading_on[: m], self._range_on[: m] = heading, ranged
         self.cost = cost
         return iterations
@@ -545,7 +594,7 @@ class PoseGraph:
         iterations = 0
         while heading.any() or ranged.any():
             total, dof = self._odometry_chi2(poses)
-            if dof == 0 or total <= chi2.ppf(0.999, dof):
+            if dof == 0 or total <= _chi2_quantile(0.999, dof):
                 return poses, iterations, cost, heading, ranged
             self.check_failed = True
             live = np.flatnonzero(heading | ranged)

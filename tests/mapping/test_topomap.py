@@ -69,8 +69,9 @@ def build(desc, odom, yaw_true, params=MapParams(), noise_deg: float = 0.3, seed
           wrong: dict[int, int] | None = None):
     """The map of a drive; the heading of a closure is the true relative yaw plus noise."""
     rng = np.random.default_rng(seed + 100)
-    tmap = TopologicalMap(params, heading=lambda orient, j: float(
-        yaw_true[int(orient)] - yaw_true[j] + math.radians(noise_deg) * rng.normal()))
+    tmap = TopologicalMap(params, heading=lambda orient, nodes: np.array(
+        [yaw_true[int(orient)] - yaw_true[j] + math.radians(noise_deg) * rng.normal()
+         for j in nodes]))
     for t in range(len(desc)):
         o = None if odom is None else odom[t]
         tmap.update(desc[t], None if o is None else o[:2], t * 200_000_000,
@@ -145,12 +146,49 @@ def test_a_wrong_closure_ends_no_worse_than_dead_reckoning():
                 return math.pi / 2
             return float(yaw[t] - yaw[j] + math.radians(0.3) * rng.normal())
         graph.add(tuple(odom[t]), prev, heading_to(t - 1) if t else None, near, near_d,
-                  heading_to)
+                  lambda nodes: np.array([heading_to(j) for j in nodes]))
     graph.solve(final=True)
     assert (2, 45) not in {tuple(p) for p in graph.closure_pairs()}
     dead = quality(odom[:, :2], xy, 0.1)
     mapped = quality(graph.poses[:, :2], xy, 0.1)
     assert mapped.disparity <= dead.disparity
+
+
+def test_the_factor_graph_from_its_caches_equals_one_built_afresh():
+    """The solves of a pass reuse the odometry's factors and the closures' (built once per
+    noise model, bias and estimate); a graph so assembled has the error, at any poses, of
+    one built from nothing, for other closure sets, after a new node and after a solve."""
+    xy = serpentine(8, 5, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=3, walk_deg=1.0)
+    desc = fourier_features(xy)
+    rng = np.random.default_rng(4)
+    graph, index = PoseGraph(OdometryParams()), NeighbourIndex(4)
+
+    def heading_to(t):
+        return lambda nodes: np.array([yaw[t] - yaw[j] + 0.005 * rng.normal() for j in nodes])
+
+    def check():
+        m = graph._m
+        for _ in range(3):
+            heading, ranged = rng.random(m) < 0.7, rng.random(m) < 0.5
+            cached = graph._graph(heading, ranged)
+            fresh = PoseGraph.__new__(PoseGraph)
+            fresh.__dict__.update(graph.__dict__, _odometry_cache=None, _closure_cache={})
+            afresh = fresh._graph(heading, ranged)
+            assert cached.size() == afresh.size() > graph.n
+            poses = graph._values(graph.poses + 0.01 * rng.normal(size=graph.poses.shape))
+            assert cached.error(poses) == afresh.error(poses)
+    for t in range(len(xy)):
+        near, near_d = index.add(desc[t])
+        prev = float(np.linalg.norm(desc[t] - desc[t - 1])) if t else None
+        graph.add(tuple(odom[t]), prev, float(heading_to(t)([t - 1])[0]) if t else None,
+                  near, near_d, heading_to(t))
+        if t in (20, 21, 39):
+            check()
+        if t in (20, 39):
+            graph.solve(final=t == 39)
+            check()
 
 
 def test_closures_that_disagree_with_the_odometry_leave_dead_reckoning():
@@ -160,9 +198,9 @@ def test_closures_that_disagree_with_the_odometry_leave_dead_reckoning():
     yaw = headings_along(xy)
     odom = odometry(xy, yaw, seed=2, walk_deg=1.0)
     rng = np.random.default_rng(5)
-    tmap = TopologicalMap(MapParams(), heading=lambda orient, j: float(
-        yaw[int(orient)] - yaw[j] + math.radians(20.0) * (1 if (int(orient) + j) % 2 else -1)
-        + 0.001 * rng.normal()))
+    tmap = TopologicalMap(MapParams(), heading=lambda orient, nodes: np.array(
+        [yaw[int(orient)] - yaw[j] + math.radians(20.0) * (1 if (int(orient) + j) % 2 else -1)
+         + 0.001 * rng.normal() for j in nodes]))
     for t in range(len(xy)):
         tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                     orientation=np.array(t))
@@ -242,7 +280,8 @@ def test_closures_the_headings_cannot_verify_leave_dead_reckoning():
         if j == t - 1:
             return float(yaw[t] - yaw[j] + math.radians(0.3) * rng.normal())
         return float(rng.uniform(-math.pi, math.pi))
-    tmap = TopologicalMap(MapParams(), heading=heading)
+    tmap = TopologicalMap(MapParams(), heading=lambda orient, nodes: np.array(
+        [heading(orient, int(j)) for j in nodes]))
     for t in range(len(xy)):
         tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                     orientation=np.array(t))
@@ -275,8 +314,8 @@ def test_every_update_reports_the_maps_energy():
     yaw = headings_along(xy)
     odom = odometry(xy, yaw, seed=6)
     for use in (True, False):
-        tmap = TopologicalMap(MapParams(use_odometry=use), heading=lambda o, j: float(
-            yaw[int(o)] - yaw[j]))
+        tmap = TopologicalMap(MapParams(use_odometry=use), heading=lambda o, nodes: np.array(
+            [yaw[int(o)] - yaw[j] for j in nodes]))
         for t in range(len(xy)):
             up = tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                              orientation=np.array(t))
