@@ -21,7 +21,7 @@ from types import ModuleType
 
 import numpy as np
 
-__all__ = ["rfft", "irfft", "pocketfft"]
+__all__ = ["fft", "rfft", "irfft", "pocketfft"]
 
 _NAME = "scipy.fft._pocketfft.pypocketfft"
 #: scipy.fft's ``norm`` -> pocketfft's normalisation of a forward transform (an inverse one
@@ -79,14 +79,37 @@ def rfft(x: np.ndarray, axis: int = -1) -> np.ndarray:
     return module.r2c(tmp, (axis,), True, 0, None, 1)
 
 
-def irfft(x: np.ndarray, n: int | None = None, axis: int = -1,
-          norm: str | None = None) -> np.ndarray:
-    """``scipy.fft.irfft(x, n=n, axis=axis, norm=norm)`` (one worker, as scipy.fft by
-    default)."""
+def fft(x: np.ndarray, axis: int = -1, overwrite_x: bool = False) -> np.ndarray:
+    """``scipy.fft.fft(x, axis=axis, overwrite_x=overwrite_x)`` (one worker, as scipy.fft by
+    default): with ``overwrite_x``, a complex ``x`` may be transformed in place."""
     module = pocketfft()
     if module is None:
         import scipy.fft
-        return scipy.fft.irfft(x, n=n, axis=axis, norm=norm)
+        return scipy.fft.fft(x, axis=axis, overwrite_x=overwrite_x)
+    tmp = _float_array(x)
+    if tmp.shape[axis] < 1:
+        raise ValueError(f"invalid number of data points ({tmp.shape[axis]}) specified")
+    # a copy made here may be overwritten (scipy.fft._pocketfft.helper._datacopied)
+    copied = tmp is not x and (isinstance(x, np.ndarray) or not hasattr(x, "__array__")) \
+        and tmp.base is None
+    overwrite_x = overwrite_x or copied
+    return module.c2c(tmp, (axis,), True, 0, tmp if overwrite_x and tmp.dtype.kind == "c"
+                      else None, 1)
+
+
+def irfft(x: np.ndarray, n: int | None = None, axis: int = -1,
+          norm: str | None = None, out: np.ndarray | None = None) -> np.ndarray:
+    """``scipy.fft.irfft(x, n=n, axis=axis, norm=norm)`` (one worker, as scipy.fft by
+    default); ``out`` (not one of scipy.fft's parameters): the real array of the result's
+    shape and type to write it into, returned."""
+    module = pocketfft()
+    if module is None:
+        import scipy.fft
+        result = scipy.fft.irfft(x, n=n, axis=axis, norm=norm)
+        if out is None:
+            return result
+        np.copyto(out, result)
+        return out
     if norm not in _NORM:
         raise ValueError(f"Invalid norm value {norm!r}, should be \"backward\", \"ortho\" or "
                          "\"forward\"")
@@ -111,4 +134,4 @@ def irfft(x: np.ndarray, n: int | None = None, axis: int = -1,
             padded = np.zeros(shape, tmp.dtype)
             padded[tuple(index)] = tmp[tuple(index)]
             tmp = padded
-    return module.c2r(tmp, (axis,), n, False, 2 - _NORM[norm], None, 1)
+    return module.c2r(tmp, (axis,), n, False, 2 - _NORM[norm], out, 1)

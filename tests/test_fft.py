@@ -52,3 +52,19 @@ def test_irfft_refuses_what_scipy_fft_refuses():
         fft.irfft(np.ones(5, np.complex64), n=0)
     with pytest.raises(TypeError):
         fft.rfft(np.ones(5, np.complex64))
+
+
+@pytest.mark.parametrize("dtype", [np.complex64, np.complex128, np.float32, np.float64])
+@pytest.mark.parametrize("shape, axis", [((3, 32, 63), 1), ((40, 257), 1), ((7,), -1)])
+def test_fft_is_scipy_fft_fft(dtype, shape, axis):
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(shape) + (0 if dtype in (np.float32, np.float64) else 1j) * \
+        rng.standard_normal(shape)
+    x = x.astype(dtype)
+    want = scipy.fft.fft(x, axis=axis)
+    got = fft.fft(x, axis=axis)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    kept = x.copy()
+    assert np.array_equal(fft.fft(x, axis=axis, overwrite_x=True), want)
+    if dtype == np.float64:      # a real input is not overwritten (the transform is a copy)
+        assert np.array_equal(x, kept)

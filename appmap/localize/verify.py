@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -206,7 +207,7 @@ class SpectralVerifier:
         1. *coarse*: the maximiser of ``c(theta)`` over the first ``heading_harmonics - 1``
            harmonics (the best of a 2048-point grid, then up to four Newton steps that stay
            within one grid step, as :func:`appmap.descriptors.maximise_trig_poly` finds it);
-        2. *sectors* (:func:`_sector_refine`): the query's panorama is cut into ``SECTORS``
+        2. *sectors* (:func:`_chunk_headings`): the query's panorama is cut into ``SECTORS``
            azimuth sectors by Gaussian windows; each sector's own best rotation near the coarse
            one is found, and the heading is the constant term of a least-absolute-deviations fit
            ``t(phi) = theta + a sin(phi) + b cos(phi)`` of the sectors' rotations ``t`` against
@@ -215,113 +216,49 @@ class SpectralVerifier:
            correlation is pulled towards it; and a small translation of the query from the
            node turns near things by ``a sin(phi) + b cos(phi)`` to first order (parallax),
            which the fit absorbs instead of reading it as heading.
+
+        Records are complex64 (:meth:`records`); others are rounded to it first.
         """
         h = self.heading_harmonics - 1
-        q = np.asarray(queries)[:, :h]
-        r = np.asarray(references)[:, :, :h]
-        b, m, _, rows = r.shape
-        # sum_rows q conj(r), in real arithmetic (see _parts): per pair and harmonic, the
-        # product of [[qr, qi], [qi, -qr]] (2, 2 rows) by [rr, ri] (2 rows,), one per pair
-        # and harmonic (stacked), so the same alone or in a block
-        pair = np.empty((b, 1, h, 2, 2 * rows))
-        pair[:, 0, :, 0, :rows], pair[:, 0, :, 0, rows:] = q.real, q.imag
-        pair[:, 0, :, 1, :rows], pair[:, 0, :, 1, rows:] = q.imag, -q.real
-        ref = np.empty((b, m, h, 2 * rows, 1))
-        ref[..., :rows, 0], ref[..., rows:, 0] = r.real, r.imag
-        cross = np.matmul(pair, ref).reshape(b * m, h, 2)
-        re, im = cross[..., 0], cross[..., 1]             # (b m, h)
-        spectrum = np.zeros((b * m, _HEADING_GRID // 2 + 1), dtype=np.complex128)
-        spectrum.real[:, 1:h + 1], spectrum.imag[:, 1:h + 1] = re, -im      # conj(cross)
-        values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward")  # 2 c
-        step = 2.0 * math.pi / _HEADING_GRID
-        theta0 = step * np.argmax(values, axis=1)
-        f = np.arange(1, h + 1, dtype=np.float64)
-        theta = theta0.copy()
-        active = np.ones(b * m, dtype=bool)
-        # c'(theta) and c''(theta) (as _slopes) as one product per pair of [cos, sin](k theta)
-        # by [[k im, -k re], [-k^2 re, -k^2 im]]
-        slopes = np.empty((b * m, 2, 2 * h))
-        np.multiply(im, f, out=slopes[:, 0, :h])
-        np.multiply(re, -f, out=slopes[:, 0, h:])
-        np.multiply(re, -f * f, out=slopes[:, 1, :h])
-        np.multiply(im, -f * f, out=slopes[:, 1, h:])
-        trig = np.empty((b * m, 2 * h, 1))
-        for _ in range(4):
-            angle = np.multiply(theta[:, None], f)
-            np.cos(angle, out=trig[:, :h, 0])
-            np.sin(angle, out=trig[:, h:, 0])
-            both = np.matmul(slopes, trig)
-            first, second = both[:, 0, 0], both[:, 1, 0]
-            safe = np.where(second < 0.0, second, -1.0)
-            delta = -first / safe
-            new = theta + delta
-            move = active & (second < 0.0) & (np.abs(new - theta0) <= step)
-            theta = np.where(move, new, theta)
-            active = move & (np.abs(delta) >= 1e-12)
-        theta = theta + _sector_refine(q, r, theta.reshape(b, m)).reshape(b * m)
+        q = np.asarray(queries, dtype=np.complex64)[:, :h]
+        r = np.asarray(references, dtype=np.complex64)[:, :, :h]
+        b, m = r.shape[:2]
+        if b == 0 or m == 0:
+            return np.zeros((b, m))
+        tables = _sector_tables(h)
+        theta = np.empty((b, m))
+        blank = np.empty((b, m), dtype=bool)
+        t = np.empty((b, m, SECTORS))
+        use = np.empty((b, m, SECTORS), dtype=bool)
+        # a few queries at a time, so that the pairs' arrays stay in the cache (and are reused)
+        chunk = max(1, _SECTOR_CHUNK // m)
+        for start in range(0, b, chunk):
+            part = slice(start, min(b, start + chunk))
+            theta[part], blank[part], t[part], use[part] = _chunk_headings(q[part], r[part],
+                                                                           tables)
+        n = b * m
+        theta = theta.reshape(n) + _lad_constant(tables.centres, t.reshape(n, SECTORS),
+                                                 use.reshape(n, SECTORS))
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
-        theta[~(np.any(re, axis=1) | np.any(im, axis=1))] = 0.0
+        theta[blank.reshape(n)] = 0.0
         return theta.reshape(b, m)
 
 
-def _sector_refine(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray
-                   ) -> np.ndarray:
-    """The corrections (b, m) to add to the coarse headings ``theta0`` (b, m) of b query
-    records (b, h, rows) against m references each (b, m, h, rows), from the rotations of
-    azimuth sectors.
-
-    Sector ``s`` is the query's panorama times ``w_s(phi) = exp(-(phi - phi_s)^2 / 2 sigma^2)``
-    (``phi_s = 2 pi s / SECTORS``, ``sigma`` the spacing ``/ _SECTOR_WIDTH``, wrapped); in the
-    spectrum that is a convolution with ``g_l exp(-j l phi_s)``, ``g_l = exp(-(l sigma)^2 / 2)``,
-    so its cross-spectrum with the reference is
-
-        X_s[k] = sum_l g_l exp(-j l phi_s) P_l[k],   P_l[k] = sum_rows q[k - l] conj(r[k])
-
-    (``q[-k] = conj(q[k])``, ``q[0] = 0``, no harmonic above the record's). Each sector's
-    correlation ``c_s(theta) = Re sum_k X_s[k] exp(-j k theta)`` is searched within one
-    spacing of ``theta0`` for its largest *magnitude* (a 1024-point grid, then the vertex of
-    the parabola through the best point and its neighbours): a surface lit from the other side
-    reverses its contrast (the simulator's night against a day map: sectors correlated -0.7 at
-    the true heading), and its rotation is then where the correlation is most negative; the
-    most positive one lies where an edge of the other polarity lines up, degrees away. A
-    sector whose extremum lies on the edge of the range has no rotation of its own and is left
-    out. The correction is the constant term of the least-absolute-deviations
-    fit (iteratively reweighted least squares) of the sectors' rotations less ``theta0`` by
-    ``[1, sin phi_s, cos phi_s]``; with fewer than ``_MIN_SECTORS`` sectors, none.
-
-    Every product is one per pair (stacked, never one over rows of several pairs: OpenBLAS
-    rounds a product's tile edges by its size), so that a pair's value is the same alone or in
-    a block; the pairs are taken a few queries at a time, so that their products stay in the
-    cache.
-    """
-    b, m, h, rows = references.shape
-    if b == 0 or m == 0:
-        return np.zeros((b, m))
-    tables = _sector_tables(h)
-    chunk = max(1, _SECTOR_CHUNK // m)
-    t = np.empty((b, m, SECTORS))
-    use = np.empty((b, m, SECTORS), dtype=bool)
-    for start in range(0, b, chunk):
-        stop = min(b, start + chunk)
-        t[start:stop], use[start:stop] = _sector_chunk(
-            queries[start:stop], references[start:stop], theta0[start:stop], tables)
-    return _lad_constant(tables.centres, t.reshape(b * m, SECTORS),
-                         use.reshape(b * m, SECTORS)).reshape(b, m)
-
-
-#: Pairs of records whose sectors are refined together (their products stay in the cache).
+#: Pairs of records whose headings are found together (their arrays stay in the cache).
 _SECTOR_CHUNK = 24
 
 
 class _SectorTables(NamedTuple):
-    """What :func:`_sector_refine` computes once per number of harmonics ``h``."""
+    """What :meth:`SpectralVerifier.headings_many` computes once per number of harmonics
+    ``h``."""
 
     neg: int                 # the query's negative harmonics -1 .. -neg enter (conj(q))
-    band: np.ndarray         # (2 lags, h) where P_l[k] lies in a pair's flattened gram
-    mix: np.ndarray          # (2 S, 2 lags): [[Re E, -Im E], [-Im E, -Re E]] of g_l e^-j l phi_s
+    band: np.ndarray         # (2, lags, h) where P_l[k] lies in a pair's flattened gram
+    band_w: np.ndarray       # (2, lags, 1): g_l, -g_l (for Re, Im of P_l from the gram's)
+    folds: tuple             # (into m, from lags, add) slices: F_m = sum_{l = m mod S}
     k: np.ndarray            # (h,) harmonics 1 .. h
-    trig: np.ndarray         # (2 h, grid): [cos(k t); sin(k t)] on the rotations searched
+    trig: np.ndarray         # (2 h, grid): cos(k t), sin(k t) interleaved on the grid of t
     t_grid: np.ndarray       # (grid,) the rotations searched, less theta0
     limit: float             # their spacing
     centres: np.ndarray      # (S,) the sectors' azimuths
@@ -335,59 +272,163 @@ def _sector_tables(h: int) -> _SectorTables:
     lags = np.arange(-reach, reach + 1)
     g = np.exp(-0.5 * (lags * sigma) ** 2)
     centres = spacing * np.arange(SECTORS)
-    e_re = g * np.cos(np.outer(centres, lags))          # (S, lags): g_l exp(-j l phi_s)
-    e_im = -g * np.sin(np.outer(centres, lags))
-    # the gram's columns are Re sum_rows q[a] conj(r[k]) (0 .. h - 1) and its negated
-    # imaginary part (h .. 2h - 1): X_re = e_re P_re - e_im P_im, X_im = e_re P_im + e_im P_re
-    mix = np.block([[e_re, e_im], [e_im, -e_re]])
     neg = min(reach - 1, h)
+    # X_s[k] = sum_l g_l exp(-j 2 pi l s / S) P_l[k] is the S-point DFT over m of
+    # F_m[k] = sum_{l = m mod S} g_l P_l[k]. P_l[k] is gathered from the gram, whose columns
+    # are Re sum_rows q[a] conj(r[k]) (0 .. h - 1) and its negated imaginary part
+    # (h .. 2h - 1), row a + neg for harmonic a = k - l (harmonic 0: a row of zeros)
     harmonic = np.arange(1, h + 1)[None, :] - lags[:, None]      # a = k - l, (lags, h)
     inside = (harmonic >= -neg) & (harmonic <= h)
-    row = np.where(inside, harmonic + neg, neg)                  # harmonic 0: a row of zeros
+    row = np.where(inside, harmonic + neg, neg)
     column = np.broadcast_to(np.arange(h), row.shape)
-    band = np.concatenate([row * 2 * h + column, row * 2 * h + column + h])
+    band = np.stack([row * 2 * h + column, row * 2 * h + column + h])   # (2, lags, h)
+    band_w = np.stack([g, -g])[:, :, None]                              # Re P, Im P
+    # lag l adds into m = l mod S: the lags 0 .. reach, then -reach .. -1, as slices
+    if not reach < SECTORS <= 2 * reach + 1:
+        raise ValueError(f"{SECTORS} sectors need lags up to {SECTORS - 1} (reach {reach})")
+    wrap = SECTORS - reach                               # m of lag -reach
+    folds = ((slice(0, reach + 1), slice(reach, None), False),
+             (slice(wrap, reach + 1), slice(0, reach + 1 - wrap), True),
+             (slice(reach + 1, None), slice(reach + 1 - wrap, reach), False))
     limit = 2.0 * math.pi / _SECTOR_GRID
     steps = int(spacing / limit)
     t_grid = limit * np.arange(-steps, steps + 1)
     k = np.arange(1, h + 1, dtype=np.float64)
     angle = np.outer(k, t_grid)
-    trig = np.concatenate([np.cos(angle), np.sin(angle)])
-    return _SectorTables(neg, band, mix, k, trig, t_grid, limit, centres)
+    trig = np.empty((2 * h, len(t_grid)))
+    trig[0::2], trig[1::2] = np.cos(angle), np.sin(angle)
+    return _SectorTables(neg, band, band_w, folds, k, trig, t_grid, limit, centres)
 
 
-def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarray,
-                  tables: _SectorTables) -> tuple[np.ndarray, np.ndarray]:
-    """The sectors' rotations less ``theta0`` and whether each has one of its own, (b, m, S)
-    each, of (b, h, rows) queries against (b, m, h, rows) references."""
+def _chunk_headings(queries: np.ndarray, references: np.ndarray, tables: _SectorTables
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Of (b, h, rows) complex64 query records against (b, m, h, rows) references each: the
+    coarse headings ``theta0`` (b, m), whether the pair has no cross-spectrum (b, m), the
+    sectors' rotations less ``theta0`` and whether each has one of its own (b, m, S) each.
+
+    Sector ``s`` is the query's panorama times ``w_s(phi) = exp(-(phi - phi_s)^2 / 2 sigma^2)``
+    (``phi_s = 2 pi s / SECTORS``, ``sigma`` the spacing ``/ _SECTOR_WIDTH``, wrapped); in the
+    spectrum that is a convolution with ``g_l exp(-j l phi_s)``, ``g_l = exp(-(l sigma)^2 / 2)``,
+    so its cross-spectrum with the reference is
+
+        X_s[k] = sum_l g_l exp(-j l phi_s) P_l[k],   P_l[k] = sum_rows q[k - l] conj(r[k])
+
+    (``q[-k] = conj(q[k])``, ``q[0] = 0``, no harmonic above the record's): the ``SECTORS``-point
+    DFT over ``m`` of ``F_m[k] = sum_{l = m mod SECTORS} g_l P_l[k]``. Each sector's
+    correlation ``c_s(theta) = Re sum_k X_s[k] exp(-j k theta)`` is searched within one
+    spacing of ``theta0`` for its largest *magnitude* (a 1024-point grid, then the vertex of
+    the parabola through the best point and its neighbours): a surface lit from the other side
+    reverses its contrast (the simulator's night against a day map: sectors correlated -0.7 at
+    the true heading), and its rotation is then where the correlation is most negative; the
+    most positive one lies where an edge of the other polarity lines up, degrees away. A
+    sector whose extremum lies on the edge of the range has no rotation of its own. The
+    heading is then ``theta0`` plus the constant term of the sectors' fit
+    (:func:`_lad_constant`).
+
+    Every product is one per pair (stacked, never one over rows of several pairs: OpenBLAS
+    rounds a product's tile edges by its size), so that a pair's values are the same alone or
+    in a block. The large arrays are the thread's scratch (:data:`_SCRATCH`).
+    """
     b, m, h, rows = references.shape
-    neg = tables.neg
-    # the query's harmonics -neg .. h (row a + neg for harmonic a), the real parts beside the
-    # imaginary ones, so that one real product gives sum_rows q conj(r)
-    ext = np.zeros((b, 1, neg + h + 1, 2 * rows), dtype=np.float32)
-    ext[:, 0, neg + 1:, :rows], ext[:, 0, neg + 1:, rows:] = queries.real, queries.imag
-    if neg:
-        ext[:, 0, :neg, :rows] = queries.real[:, neg - 1::-1]
-        ext[:, 0, :neg, rows:] = -queries.imag[:, neg - 1::-1]
-    ref = np.empty((b, m, 2 * h, 2 * rows), dtype=np.float32)  # [[rr, ri], [ri, -rr]]
-    ref[:, :, :h, :rows], ref[:, :, :h, rows:] = references.real, references.imag
-    ref[:, :, h:, :rows], ref[:, :, h:, rows:] = references.imag, -references.real
-    # (b, m, neg + h + 1, 2h): Re and -Im of sum_rows q[a] conj(r[k])
-    gram = np.matmul(ext, ref.transpose(0, 1, 3, 2))
     n = b * m
-    band = np.take(gram.reshape(n, -1), tables.band, axis=1).astype(np.float64)
-    x = np.matmul(tables.mix, band)                          # (n, 2S, h): X_re over X_im
-    x_re, x_im = x[:, :SECTORS], x[:, SECTORS:]
-    # each sector's correlation at theta0 + t, t on a grid within one spacing of theta0:
-    # Re sum_k Y_s[k] exp(-j k t), Y_s[k] = X_s[k] exp(-j k theta0)
-    angle = np.outer(theta0.reshape(n), tables.k)
-    c0, s0 = np.cos(angle)[:, None], np.sin(angle)[:, None]
-    y = np.empty((n, SECTORS, 2 * h))
-    y[..., :h] = x_re * c0 + x_im * s0
-    y[..., h:] = x_im * c0 - x_re * s0
-    values = np.matmul(y, tables.trig)                       # (n, S, grid)
+    scratch = _SCRATCH.array
+    qv = _floats(queries)                          # (b, h, 2 rows): qr, qi interleaved
+    rv = _floats(references)                       # (b, m, h, 2 rows): rr, ri interleaved
+    # 1. coarse. sum_rows q conj(r) in float64 (a product of two float32 is exact in it): per
+    # pair and harmonic, the product of [[qr, qi], [qi, -qr]] (interleaved, 2 rows) by
+    # [rr, ri] (interleaved, the records' own layout)
+    pair = scratch("pair", (b, 1, h, 2, 2 * rows), np.float64)
+    pair[:, 0, :, 0] = qv
+    pair[:, 0, :, 1, 0::2] = qv[..., 1::2]
+    np.negative(qv[..., 0::2], out=pair[:, 0, :, 1, 1::2])
+    wide = scratch("wide", (b, m, h, 2 * rows, 1), np.float64)
+    np.copyto(wide[..., 0], rv)
+    cross = np.matmul(pair, wide, out=scratch("cross", (b, m, h, 2, 1), np.float64))
+    cross = cross.reshape(n, h, 2)
+    re, im = cross[..., 0], cross[..., 1]             # (n, h)
+    spectrum = scratch("spectrum", (n, _HEADING_GRID // 2 + 1), np.complex128)
+    spectrum[:, 0] = 0.0
+    spectrum[:, h + 1:] = 0.0
+    spectrum.real[:, 1:h + 1] = re
+    np.negative(im, out=spectrum.imag[:, 1:h + 1])   # conj(cross)
+    values = fft.irfft(spectrum, n=_HEADING_GRID, axis=1, norm="forward",
+                       out=scratch("coarse", (n, _HEADING_GRID), np.float64))   # 2 c
+    step = 2.0 * math.pi / _HEADING_GRID
+    theta0 = step * np.argmax(values, axis=1)
+    f = tables.k
+    theta = theta0.copy()
+    active = np.ones(n, dtype=bool)
+    # c'(theta) and -c''(theta) (as _slopes) as one product per pair of [cos, sin](k theta)
+    # by [[k im, -k re], [k^2 re, k^2 im]]
+    slopes = np.empty((n, 2, 2 * h))
+    np.multiply(im, f, out=slopes[:, 0, :h])
+    np.multiply(re, -f, out=slopes[:, 0, h:])
+    np.multiply(re, f * f, out=slopes[:, 1, :h])
+    np.multiply(im, f * f, out=slopes[:, 1, h:])
+    trig = np.empty((n, 2 * h, 1))
+    for _ in range(4):
+        angle = np.multiply(theta[:, None], f)
+        np.cos(angle, out=trig[:, :h, 0])
+        np.sin(angle, out=trig[:, h:, 0])
+        both = np.matmul(slopes, trig)
+        first, curve = both[:, 0, 0], both[:, 1, 0]       # c', -c''
+        peak = curve > 0.0
+        delta = first / np.where(peak, curve, 1.0)        # the Newton step -c' / c''
+        new = theta + delta
+        move = active & peak & (np.abs(new - theta0) <= step)
+        theta = np.where(move, new, theta)
+        active = move & (np.abs(delta) >= 1e-12)
+        if not active.any():             # no pair moves again
+            break
+    blank = ~(np.any(re, axis=1) | np.any(im, axis=1))
+    # 2. sectors. The query's harmonics -neg .. h (row a + neg for harmonic a), the real parts
+    # beside the imaginary ones, so that one real product per pair gives sum_rows q conj(r)
+    # (in float32, as the first implementation: the same products in the same order)
+    neg = tables.neg
+    ext = np.empty((b, 1, neg + h + 1, 2 * rows), dtype=np.float32)
+    ext[:, 0, neg] = 0.0                                           # harmonic 0
+    ext[:, 0, neg + 1:].reshape(b, h, 2, rows)[...] = qv.reshape(b, h, rows, 2).swapaxes(2, 3)
+    if neg:
+        ext[:, 0, :neg, :rows] = ext[:, 0, 2 * neg:neg:-1, :rows]
+        np.negative(ext[:, 0, 2 * neg:neg:-1, rows:], out=ext[:, 0, :neg, rows:])
+    ref = scratch("ref", (b, m, 2 * h, 2 * rows), np.float32)   # [[rr, ri], [ri, -rr]]
+    ref[:, :, :h].reshape(b, m, h, 2, rows)[...] = rv.reshape(b, m, h, rows, 2).swapaxes(3, 4)
+    ref[:, :, h:, :rows] = rv[..., 1::2]
+    np.negative(rv[..., 0::2], out=ref[:, :, h:, rows:])
+    # (b, m, neg + h + 1, 2h): Re and -Im of sum_rows q[a] conj(r[k])
+    gram = np.matmul(ext, ref.transpose(0, 1, 3, 2),
+                     out=scratch("gram", (b, m, neg + h + 1, 2 * h), np.float32))
+    # F_m[k] (see _sector_tables), turned by exp(-j k theta0), then its DFT over m: the
+    # sectors' cross-spectra Y_s[k] = X_s[k] exp(-j k theta0)
+    lags = tables.band.shape[1]
+    band = np.take(gram.reshape(n, -1), tables.band, axis=1,
+                   out=scratch("band", (n, 2, lags, h), np.float32))
+    weighted = np.multiply(band, tables.band_w, out=scratch("weighted", band.shape, np.float64))
+    folded = scratch("folded", (n, 2, SECTORS, h), np.float64)         # Re F, Im F
+    for into, source, add in tables.folds:
+        if add:
+            folded[:, :, into] += weighted[:, :, source]
+        else:
+            folded[:, :, into] = weighted[:, :, source]
+    angle = np.multiply.outer(theta, f)
+    cos, sin = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    y = scratch("y", (n, SECTORS, h), np.complex128)
+    parts = y.view(np.float64).reshape(n, SECTORS, h, 2)
+    f_re, f_im = folded[:, 0], folded[:, 1]
+    one, two = scratch("one", f_re.shape, np.float64), scratch("two", f_re.shape, np.float64)
+    np.add(np.multiply(f_re, cos, out=one), np.multiply(f_im, sin, out=two), out=parts[..., 0])
+    np.subtract(np.multiply(f_im, cos, out=one), np.multiply(f_re, sin, out=two),
+                out=parts[..., 1])
+    y = fft.fft(y, axis=1, overwrite_x=True)
+    # each sector's correlation at theta + t, t on a grid within one spacing of theta:
+    # Re sum_k Y_s[k] exp(-j k t)
     grid = len(tables.t_grid)
-    best = np.clip(np.argmax(np.abs(values), axis=2), 1, grid - 2)
-    near = np.take_along_axis(values, best[..., None] + np.arange(-1, 2), axis=2)
+    values = np.matmul(y.view(np.float64).reshape(n, SECTORS, 2 * h), tables.trig,
+                       out=scratch("values", (n, SECTORS, grid), np.float64))
+    best = np.argmax(np.abs(values, out=scratch("size", values.shape, np.float64)), axis=2)
+    np.clip(best, 1, grid - 2, out=best)
+    at = best + np.arange(0, n * SECTORS * grid, grid).reshape(n, SECTORS)
+    near = np.take(values, at[..., None] + _NEIGHBOURS)               # (n, S, 3)
     near *= np.sign(near[..., 1:2])
     before, peak, after = near[..., 0], near[..., 1], near[..., 2]
     # an extremum on the edge of the range is none of the sector's own; inside, the vertex of
@@ -397,62 +438,97 @@ def _sector_chunk(queries: np.ndarray, references: np.ndarray, theta0: np.ndarra
     vertex = np.where(curve < 0.0, 0.5 * (before - after) / np.where(curve < 0.0, curve, -1.0),
                       0.0)
     t = tables.t_grid[best] + tables.limit * np.clip(vertex, -0.5, 0.5)
-    return t.reshape(b, m, SECTORS), use.reshape(b, m, SECTORS)
+    return (theta.reshape(b, m), blank.reshape(b, m), t.reshape(b, m, SECTORS),
+            use.reshape(b, m, SECTORS))
+
+
+class _Scratch(threading.local):
+    """Arrays of the heading search reused from one call to the next, per thread: allocated
+    anew, its few MB of temporaries cost more than the arithmetic (the memory's pages are
+    mapped and zeroed again each call). Each buffer grows to the largest block asked of it."""
+
+    def __init__(self) -> None:
+        self.buffers: dict[tuple[str, np.dtype], np.ndarray] = {}
+
+    def array(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """An uninitialised array of ``shape``, the buffer ``name`` of ``dtype``."""
+        dtype = np.dtype(dtype)
+        size = math.prod(shape)
+        buffer = self.buffers.get((name, dtype))
+        if buffer is None or buffer.size < size:
+            buffer = self.buffers[name, dtype] = np.empty(size, dtype)
+        return buffer[:size].reshape(shape)
+
+
+_SCRATCH = _Scratch()
+
+
+def _floats(z: np.ndarray) -> np.ndarray:
+    """A complex64 array's real and imaginary parts interleaved along its last axis (float32,
+    a view where it can be)."""
+    if z.strides[-1] != z.itemsize:
+        z = np.ascontiguousarray(z)
+    return z.view(np.float32)
+
+
+#: The best grid point's neighbours and itself.
+_NEIGHBOURS = np.arange(-1, 2)
 
 
 def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
     """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
     ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
     reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
-    products, pick, basis = _lad_tables(tuple(phi))
+    products, basis = _lad_tables(tuple(phi))
     n, sectors = t.shape
     # every product is one per row (stacked), so that a row's fit does not depend on the
     # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
-    # pairs their overhead is the cost
-    weights = np.empty((n, 2, sectors))          # the weights, the weights times t
-    weights[:, 0] = use
+    # pairs their overhead is the cost. Per row and sector, what the weighted sums are of:
+    # the factors of the normal matrix N's cofactors, and beside each right side N's first row
+    # (see _lad_tables), zero where the sector is not used
     t = np.where(use, t, 0.0)
-    fitted = np.empty((n, 4, sectors))           # t over the basis: [1, -fit] @ it = residual
-    fitted[:, 0], fitted[:, 1:] = t, basis
-    coef = np.zeros((n, 1, 4))                   # [1, -fit]
+    table = np.multiply(use[:, :, None], products)                      # (n, S, 42)
+    np.multiply(t[:, :, None], basis.T, out=table[:, :, 36::2])          # rhs: t basis
+    fitted = np.empty((n, 4, sectors))           # t over minus the basis: [1, fit] @ it
+    fitted[:, 0], fitted[:, 1:] = t, -basis
+    coef = np.zeros((n, 1, 4))                   # [1, fit]
     coef[:, 0, 0] = 1.0
+    weights = np.ones((n, 1, sectors))
     for _ in range(_LAD_STEPS):
-        np.multiply(weights[:, 0], t, out=weights[:, 1])
-        # (n, 24): the normal matrix N (row-major) and sum w t basis, and beside them
-        sums = np.matmul(weights, products).reshape(n, 24)
-        # the 3 x 3 systems are solved by their cofactors, all nine at once: N[a] N[b] -
-        # N[c] N[d]; the right sides beside the first row of N, so that one product gives
+        sums = np.matmul(weights, table)[:, 0]                               # (n, 42)
+        # the 3 x 3 systems solved by their cofactors, all nine at once: N[a] N[b] - N[c]
+        # N[d]; the right sides beside the first row of N, so that one product gives
         # cof @ rhs = det fit and cof @ N[0] = (det, 0, 0) (cof and N are symmetric)
-        picked = sums[:, pick]                                               # (n, 42)
-        quad = picked[:, :18] * picked[:, 18:36]
+        quad = sums[:, :18] * sums[:, 18:36]
         cof = quad[:, :9] - quad[:, 9:]
-        solved = np.matmul(cof.reshape(n, 3, 3), picked[:, 36:].reshape(n, 3, 2))
+        solved = np.matmul(cof.reshape(n, 3, 3), sums[:, 36:].reshape(n, 3, 2))
         det = solved[:, 0, 1]
         det = np.where(det <= 1e-12, np.inf, det)   # too few sectors: no fit (see below)
-        np.divide(solved[:, :, 0], -det[:, None], out=coef[:, 0, 1:])
+        np.divide(solved[:, :, 0], det[:, None], out=coef[:, 0, 1:])
         residual = np.abs(np.matmul(coef, fitted)[:, 0])
         np.maximum(residual, _LAD_FLOOR, out=residual)
-        np.divide(use, residual, out=weights[:, 0])
-    return np.where(use.sum(axis=1) >= _MIN_SECTORS, -coef[:, 0, 1], 0.0)
+        np.divide(1.0, residual, out=weights[:, 0])
+    return np.where(use.sum(axis=1) >= _MIN_SECTORS, coef[:, 0, 1], 0.0)
 
 
 @functools.cache
-def _lad_tables(phi: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For :func:`_lad_constant` at the azimuths ``phi``: the products of the basis' rows
-    (row-major) beside the basis, (S, 12); where the cofactors' factors and the right sides
-    lie in the sums of its weights with them, (42,); the basis (3, S)."""
+def _lad_tables(phi: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """For :func:`_lad_constant` at the azimuths ``phi``: per sector, the factors of the
+    cofactors (a product of two of the basis' rows each) and, at the odd columns from 37 on,
+    the first row of the normal matrix (the even ones, for the right sides, are zero), (S, 42);
+    the basis (3, S)."""
     phi = np.asarray(phi)
     basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
     terms = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1)          # (9, S)
-    products = np.ascontiguousarray(np.concatenate([terms, basis]).T)       # (S, 12)
     # cofactor j = N[a] N[b] - N[c] N[d] for the columns (a, b, c, d) of ``factors``
     factors = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
                         [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
-    # (a, c), (b, d), then (rhs_i, N[0, i]) for each row i (rhs: sums 21 .. 23 of the row of
-    # the weights times t)
-    pick = np.concatenate([factors[0], factors[2], factors[1], factors[3],
-                           [21, 0, 22, 1, 23, 2]])
-    return products, pick, basis
+    # (a, c), (b, d), then (rhs_i, N[0, i]) for each row i
+    pick = np.concatenate([factors[0], factors[2], factors[1], factors[3]])
+    products = np.zeros((len(phi), 42))
+    products[:, :36] = terms[pick].T
+    products[:, 37::2] = terms[:3].T
+    return products, basis
 
 
 def _parts(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
