@@ -173,7 +173,7 @@ class Localizer:
         order = np.argsort(dist, axis=1, kind="stable")
         idx = np.take_along_axis(idx, order, axis=1)
         dist = np.take_along_axis(dist, order, axis=1)
-        headings = self.verifier.headings_many(verify, records[idx[:, :self.k]])
+        headings = self.verifier.headings_gathered(verify, records, idx[:, :self.k])
         return [self._localization(int(stamps_ns[i]), idx[i], dist[i], headings[i],
                                    shortlist=(idx[i], dist[i]))
                 for i in range(len(stamps_ns))]

@@ -228,8 +228,7 @@ class SequenceLocalizer:
             known = {c.node: c.heading_rad for c in single.candidates}
         else:  # as the single-frame localizer verifies its shortlist
             base, _ = self.store.nearest(position, GLOBAL)
-            base_distance = self.verifier.distances_many(record[None], records[base][None],
-                                                         keep=keep)[0]
+            base_distance = self._distances(record, records, base, keep)
             known = {}
         base = np.asarray(base, dtype=np.int64)
         nodes = base
@@ -269,8 +268,7 @@ class SequenceLocalizer:
             # elsewhere, as the shortlist's own distances are (distances_many's keep)
             anchors = base[np.argsort(base_distance, kind="stable")[:keep]]
             both = np.concatenate([anchors, nodes[todo]])
-            distance[todo] = self.verifier.distances_many(
-                record[None], records[both][None], keep=keep)[0, len(anchors):]
+            distance[todo] = self._distances(record, records, both, keep)[len(anchors):]
         like = likelihood(distance)
         jump = 1.0
         if transition is None:
@@ -324,8 +322,15 @@ class SequenceLocalizer:
             else:
                 heading[i] = h
         if missing:
-            heading[missing] = self.verifier.headings_rad(record,
-                                                          self.store.verify[nodes[missing]])
+            heading[missing] = self.verifier.headings_gathered(
+                record[None], self.store.verify, nodes[missing][None])[0]
+
+    def _distances(self, record: np.ndarray, records: np.ndarray, nodes: np.ndarray,
+                   keep: int) -> np.ndarray:
+        """The verified distances of the frame to ``nodes`` (``distances_many`` with
+        ``keep``), the nodes' records read in place."""
+        cross = self.verifier.cross_gathered(record[None], records, np.asarray(nodes)[None])
+        return self.verifier.distances_of_cross(cross, keep=keep)[0]
 
     def _estimate(self, stamp_ns: int, nodes: np.ndarray, post: np.ndarray,
                   distance: np.ndarray, heading: np.ndarray,

@@ -181,7 +181,8 @@ class DescriptorStore:
         out = np.empty(rows.shape, dtype=np.float32)
         step = max(1, _EXACT_ELEMENTS // max(1, rows.shape[1] * queries.shape[1]))
         for s in range(0, len(rows), step):
-            diff = self._pos[rows[s:s + step]] - queries[s:s + step, None, :]
+            diff = self._pos[rows[s:s + step]]
+            np.subtract(diff, queries[s:s + step, None, :], out=diff)
             np.square(diff, out=diff)
             out[s:s + step] = diff.sum(axis=2)
         return out

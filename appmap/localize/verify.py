@@ -132,10 +132,12 @@ class SpectralVerifier:
         (n, harmonics - 1, rows) records, (b, m) indices of each query's candidates -> (b, m,
         harmonics - 1), every value as :meth:`cross_many` gives it. One query's candidates are
         gathered and multiplied at a time: they stay in the cache between the two (50
-        candidates' records are 1.4 MB; a block's, gathered at once, were not)."""
+        candidates' records are 1.4 MB; a block's, gathered at once, were not), into memory
+        reused from one query and one call to the next (:data:`_SCRATCH`)."""
+        picks = np.asarray(picks)
         out = np.empty((*picks.shape, self.harmonics - 1), dtype=np.complex64)
         for i in range(len(picks)):
-            out[i] = self.cross_many(queries[i:i + 1], records[picks[i:i + 1]])[0]
+            out[i] = self.cross_many(queries[i:i + 1], _gather(records, picks[i:i + 1]))[0]
         return out
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
@@ -198,6 +200,15 @@ class SpectralVerifier:
         query's heading relative to each, radians in (-pi, pi] (:meth:`headings_many`)."""
         return self.headings_many(np.asarray(query)[None], np.asarray(candidates)[None])[0]
 
+    def headings_gathered(self, queries: np.ndarray, records: np.ndarray,
+                          picks: np.ndarray) -> np.ndarray:
+        """:meth:`headings_many` of ``records[picks]``: (b, harmonics - 1, rows) queries,
+        (n, harmonics - 1, rows) records, (b, m) indices of each query's references -> (b, m),
+        every value as :meth:`headings_many` gives it; the references gathered a few queries
+        at a time, into memory reused from one call to the next."""
+        picks = np.asarray(picks)
+        return self._headings(queries, picks.shape[:2], lambda part: _gather(records, picks[part]))
+
     def headings_many(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
         harmonics - 1, rows) references -> (b, m) radians in (-pi, pi].
@@ -219,10 +230,15 @@ class SpectralVerifier:
 
         Records are complex64 (:meth:`records`); others are rounded to it first.
         """
+        references = np.asarray(references, dtype=np.complex64)
+        return self._headings(queries, references.shape[:2], lambda part: references[part])
+
+    def _headings(self, queries: np.ndarray, shape: tuple[int, int], references) -> np.ndarray:
+        """:meth:`headings_many` of the queries against the (b, m) = ``shape`` references,
+        ``references(part)`` those of the queries ``part`` (a slice)."""
         h = self.heading_harmonics - 1
         q = np.asarray(queries, dtype=np.complex64)[:, :h]
-        r = np.asarray(references, dtype=np.complex64)[:, :, :h]
-        b, m = r.shape[:2]
+        b, m = shape
         if b == 0 or m == 0:
             return np.zeros((b, m))
         tables = _sector_tables(h)
@@ -234,11 +250,11 @@ class SpectralVerifier:
         chunk = max(1, _SECTOR_CHUNK // m)
         for start in range(0, b, chunk):
             part = slice(start, min(b, start + chunk))
-            theta[part], blank[part], t[part], use[part] = _chunk_headings(q[part], r[part],
-                                                                           tables)
+            r = np.asarray(references(part), dtype=np.complex64)[:, :, :h]
+            theta[part], blank[part], t[part], use[part] = _chunk_headings(q[part], r, tables)
         n = b * m
-        theta = theta.reshape(n) + _lad_constant(tables.centres, t.reshape(n, SECTORS),
-                                                 use.reshape(n, SECTORS))
+        theta = theta.reshape(n) + _lad_constant(t.reshape(n, SECTORS), use.reshape(n, SECTORS),
+                                                 *tables.lad)
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
         theta[blank.reshape(n)] = 0.0
@@ -262,6 +278,7 @@ class _SectorTables(NamedTuple):
     t_grid: np.ndarray       # (grid,) the rotations searched, less theta0
     limit: float             # their spacing
     centres: np.ndarray      # (S,) the sectors' azimuths
+    lad: tuple               # _lad_tables(centres)
 
 
 @functools.cache
@@ -297,7 +314,8 @@ def _sector_tables(h: int) -> _SectorTables:
     angle = np.outer(k, t_grid)
     trig = np.empty((2 * h, len(t_grid)))
     trig[0::2], trig[1::2] = np.cos(angle), np.sin(angle)
-    return _SectorTables(neg, band, band_w, folds, k, trig, t_grid, limit, centres)
+    return _SectorTables(neg, band, band_w, folds, k, trig, t_grid, limit, centres,
+                         _lad_tables(centres))
 
 
 def _chunk_headings(queries: np.ndarray, references: np.ndarray, tables: _SectorTables
@@ -380,7 +398,7 @@ def _chunk_headings(queries: np.ndarray, references: np.ndarray, tables: _Sector
         active = move & (np.abs(delta) >= 1e-12)
         if not active.any():             # no pair moves again
             break
-    blank = ~(np.any(re, axis=1) | np.any(im, axis=1))
+    blank = ~np.any(cross.reshape(n, 2 * h), axis=1)
     # 2. sectors. The query's harmonics -neg .. h (row a + neg for harmonic a), the real parts
     # beside the imaginary ones, so that one real product per pair gives sum_rows q conj(r)
     # (in float32, as the first implementation: the same products in the same order)
@@ -401,7 +419,7 @@ def _chunk_headings(queries: np.ndarray, references: np.ndarray, tables: _Sector
     # F_m[k] (see _sector_tables), turned by exp(-j k theta0), then its DFT over m: the
     # sectors' cross-spectra Y_s[k] = X_s[k] exp(-j k theta0)
     lags = tables.band.shape[1]
-    band = np.take(gram.reshape(n, -1), tables.band, axis=1,
+    band = np.take(gram.reshape(n, -1), tables.band, axis=1, mode="clip",   # valid indices
                    out=scratch("band", (n, 2, lags, h), np.float32))
     weighted = np.multiply(band, tables.band_w, out=scratch("weighted", band.shape, np.float64))
     folded = scratch("folded", (n, 2, SECTORS, h), np.float64)         # Re F, Im F
@@ -463,6 +481,20 @@ class _Scratch(threading.local):
 _SCRATCH = _Scratch()
 
 
+def _gather(records: np.ndarray, picks: np.ndarray) -> np.ndarray:
+    """``records[picks]`` (the same values), complex64 records gathered into the thread's
+    scratch memory (:data:`_SCRATCH`): valid until the next call."""
+    records = np.asarray(records)
+    if records.dtype != np.complex64 or picks.size == 0:
+        return records[picks]
+    if picks.min() < -len(records) or picks.max() >= len(records):
+        raise IndexError(f"indices out of range for {len(records)} records")
+    out = _SCRATCH.array("gathered", picks.shape + records.shape[1:], records.dtype)
+    # mode "wrap" (indices checked above, negative ones count from the end as in records[picks]):
+    # with the default "raise", numpy gathers into a temporary and copies it to ``out``
+    return np.take(records, picks, axis=0, out=out, mode="wrap")
+
+
 def _floats(z: np.ndarray) -> np.ndarray:
     """A complex64 array's real and imaginary parts interleaved along its last axis (float32,
     a view where it can be)."""
@@ -475,11 +507,12 @@ def _floats(z: np.ndarray) -> np.ndarray:
 _NEIGHBOURS = np.arange(-1, 2)
 
 
-def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray:
+def _lad_constant(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: np.ndarray
+                  ) -> np.ndarray:
     """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
     ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
-    reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries."""
-    products, basis = _lad_tables(tuple(phi))
+    reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries.
+    ``products``, ``basis``: :func:`_lad_tables` of the azimuths ``phi``."""
     n, sectors = t.shape
     # every product is one per row (stacked), so that a row's fit does not depend on the
     # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
@@ -487,7 +520,8 @@ def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray
     # the factors of the normal matrix N's cofactors, and beside each right side N's first row
     # (see _lad_tables), zero where the sector is not used
     t = np.where(use, t, 0.0)
-    table = np.multiply(use[:, :, None], products)                      # (n, S, 42)
+    table = np.multiply(use[:, :, None], products,                      # (n, S, 42)
+                        out=_SCRATCH.array("lad", (n, sectors, products.shape[1]), np.float64))
     np.multiply(t[:, :, None], basis.T, out=table[:, :, 36::2])          # rhs: t basis
     fitted = np.empty((n, 4, sectors))           # t over minus the basis: [1, fit] @ it
     fitted[:, 0], fitted[:, 1:] = t, -basis
@@ -511,8 +545,7 @@ def _lad_constant(phi: np.ndarray, t: np.ndarray, use: np.ndarray) -> np.ndarray
     return np.where(use.sum(axis=1) >= _MIN_SECTORS, coef[:, 0, 1], 0.0)
 
 
-@functools.cache
-def _lad_tables(phi: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _lad_tables(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For :func:`_lad_constant` at the azimuths ``phi``: per sector, the factors of the
     cofactors (a product of two of the basis' rows each) and, at the odd columns from 37 on,
     the first row of the normal matrix (the even ones, for the right sides, are zero), (S, 42);

@@ -4,6 +4,7 @@ distances_of_cross) against the records gathered first (cross_many, distances_ma
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from appmap.localize.verify import SpectralVerifier
 from tests.synthetic import smooth_panoramas
@@ -24,3 +25,20 @@ def test_gathered_cross_spectra_and_distances_are_those_of_the_gathered_records(
     # each query's own candidates: a query alone gets what it gets in the block
     assert np.array_equal(verifier.cross_gathered(queries[2:3], records, picks[2:3])[0],
                           cross[2])
+
+
+def test_gathered_headings_are_those_of_the_gathered_records() -> None:
+    verifier = SpectralVerifier()
+    records = verifier.records(smooth_panoramas(40, seed=6))
+    queries = verifier.records(smooth_panoramas(30, seed=7))
+    rng = np.random.default_rng(8)
+    for m in (3, 23):      # one chunk of queries, and several (a chunk is 24 pairs)
+        picks = rng.integers(-len(records), len(records), (30, m))
+        headings = verifier.headings_gathered(queries, records, picks)
+        assert headings.shape == (30, m)
+        assert np.array_equal(headings, verifier.headings_many(queries, records[picks]))
+    # the cross-spectra of the same candidates, gathered again in between, are as before
+    assert np.array_equal(verifier.cross_gathered(queries, records, picks),
+                          verifier.cross_many(queries, records[picks]))
+    with pytest.raises(IndexError):
+        verifier.headings_gathered(queries[:1], records, np.array([[0, len(records)]]))
