@@ -525,53 +525,50 @@ def _lad_constant(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: n
     # every product is one per row (stacked), so that a row's fit does not depend on the
     # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
     # pairs their overhead is the cost. Per row and sector, what the weighted sums are of:
-    # the factors of the normal matrix N's cofactors, and each right side and its negation
-    # beside N's first row (see _lad_tables), zero where the sector is not used
+    # the factors of the normal matrix N's cofactors, and beside each right side N's first row
+    # (see _lad_tables), zero where the sector is not used
     t = np.where(use, t, 0.0)
-    table = np.multiply(use[:, :, None], products,                      # (n, S, 45)
+    table = np.multiply(use[:, :, None], products,                      # (n, S, 42)
                         out=_SCRATCH.array("lad", (n, sectors, products.shape[1]), np.float64))
-    np.multiply(t[:, :, None], basis.T, out=table[:, :, 36::3])          # rhs: t basis
-    np.negative(table[:, :, 36::3], out=table[:, :, 37::3])
-    # [1, fit, 0], [-1, -fit, 0] and [0, 0, 0, 0, floor] by [t; -basis; 1]: the residuals,
-    # their negations and the floor, whose largest is max(|residual|, floor)
-    fitted = np.empty((n, 5, sectors))
-    fitted[:, 0], fitted[:, 1:4], fitted[:, 4] = t, -basis, 1.0
-    coef = np.zeros((n, 3, 5))
-    coef[:, 0, 0], coef[:, 1, 0], coef[:, 2, 4] = 1.0, -1.0, _LAD_FLOOR
-    fits = coef[:, :2, 1:4].transpose(0, 2, 1)      # (n, 3, 2): fit, -fit
+    np.multiply(t[:, :, None], basis.T, out=table[:, :, 36::2])          # rhs: t basis
+    fitted = np.empty((n, 4, sectors))           # t over minus the basis: [1, fit] @ it
+    fitted[:, 0], fitted[:, 1:] = t, -basis
+    coef = np.zeros((n, 1, 4))                   # [1, fit]
+    coef[:, 0, 0] = 1.0
     weights = np.ones((n, 1, sectors))
     for _ in range(_LAD_STEPS):
-        sums = np.matmul(weights, table)[:, 0]                               # (n, 45)
+        sums = np.matmul(weights, table)[:, 0]                               # (n, 42)
         # the 3 x 3 systems solved by their cofactors, all nine at once: N[a] N[b] - N[c]
-        # N[d]; one product of them by [rhs, -rhs, N[0]] gives det fit, -det fit and
-        # (det, 0, 0) (cof and N are symmetric)
+        # N[d]; the right sides beside the first row of N, so that one product gives
+        # cof @ rhs = det fit and cof @ N[0] = (det, 0, 0) (cof and N are symmetric)
         quad = sums[:, :18] * sums[:, 18:36]
         cof = quad[:, :9] - quad[:, 9:]
-        solved = np.matmul(cof.reshape(n, 3, 3), sums[:, 36:].reshape(n, 3, 3))
-        det = solved[:, 0, 2]
+        solved = np.matmul(cof.reshape(n, 3, 3), sums[:, 36:].reshape(n, 3, 2))
+        det = solved[:, 0, 1]
         det = np.where(det <= 1e-12, np.inf, det)   # too few sectors: no fit (see below)
-        np.divide(solved[:, :, :2], det[:, None, None], out=fits)
-        np.max(np.matmul(coef, fitted), axis=1, out=weights[:, 0])
-        np.divide(1.0, weights, out=weights)
+        np.divide(solved[:, :, 0], det[:, None], out=coef[:, 0, 1:])
+        residual = np.abs(np.matmul(coef, fitted)[:, 0])
+        np.maximum(residual, _LAD_FLOOR, out=residual)
+        np.divide(1.0, residual, out=weights[:, 0])
     return np.where(use.sum(axis=1) >= _MIN_SECTORS, coef[:, 0, 1], 0.0)
 
 
 def _lad_tables(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For :func:`_lad_constant` at the azimuths ``phi``: per sector, the factors of the
-    cofactors (a product of two of the basis' rows each) and, at every third column from 38
-    on, the first row of the normal matrix (the two columns before each, for a right side and
-    its negation, are zero), (S, 45); the basis (3, S)."""
+    cofactors (a product of two of the basis' rows each) and, at the odd columns from 37 on,
+    the first row of the normal matrix (the even ones, for the right sides, are zero), (S, 42);
+    the basis (3, S)."""
     phi = np.asarray(phi)
     basis = np.stack([np.ones_like(phi), np.sin(phi), np.cos(phi)])          # (3, S)
     terms = (basis[:, None, :] * basis[None, :, :]).reshape(9, -1)          # (9, S)
     # cofactor j = N[a] N[b] - N[c] N[d] for the columns (a, b, c, d) of ``factors``
     factors = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6], [2, 7, 1, 8], [0, 8, 2, 6],
                         [1, 6, 0, 7], [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).T
-    # (a, c), (b, d), then (rhs_i, -rhs_i, N[0, i]) for each row i
+    # (a, c), (b, d), then (rhs_i, N[0, i]) for each row i
     pick = np.concatenate([factors[0], factors[2], factors[1], factors[3]])
-    products = np.zeros((len(phi), 45))
+    products = np.zeros((len(phi), 42))
     products[:, :36] = terms[pick].T
-    products[:, 38::3] = terms[:3].T
+    products[:, 37::2] = terms[:3].T
     return products, basis
 
 
