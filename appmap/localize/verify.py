@@ -132,12 +132,10 @@ class SpectralVerifier:
         (n, harmonics - 1, rows) records, (b, m) indices of each query's candidates -> (b, m,
         harmonics - 1), every value as :meth:`cross_many` gives it. One query's candidates are
         gathered and multiplied at a time: they stay in the cache between the two (50
-        candidates' records are 1.4 MB; a block's, gathered at once, were not), into memory
-        reused from one query and one call to the next (:data:`_SCRATCH`)."""
-        picks = np.asarray(picks)
+        candidates' records are 1.4 MB; a block's, gathered at once, were not)."""
         out = np.empty((*picks.shape, self.harmonics - 1), dtype=np.complex64)
         for i in range(len(picks)):
-            out[i] = self.cross_many(queries[i:i + 1], _gather(records, picks[i:i + 1]))[0]
+            out[i] = self.cross_many(queries[i:i + 1], records[picks[i:i + 1]])[0]
         return out
 
     def distances(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
@@ -205,9 +203,9 @@ class SpectralVerifier:
         """:meth:`headings_many` of ``records[picks]``: (b, harmonics - 1, rows) queries,
         (n, harmonics - 1, rows) records, (b, m) indices of each query's references -> (b, m),
         every value as :meth:`headings_many` gives it; the references gathered a few queries
-        at a time, into memory reused from one call to the next."""
+        at a time (a chunk's, not the whole block's)."""
         picks = np.asarray(picks)
-        return self._headings(queries, picks.shape[:2], lambda part: _gather(records, picks[part]))
+        return self._headings(queries, picks.shape[:2], lambda part: records[picks[part]])
 
     def headings_many(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
@@ -487,20 +485,6 @@ class _Scratch(threading.local):
 #: Largest array kept as scratch (bytes).
 _SCRATCH_BYTES = 8 << 20
 _SCRATCH = _Scratch()
-
-
-def _gather(records: np.ndarray, picks: np.ndarray) -> np.ndarray:
-    """``records[picks]`` (the same values), complex64 records gathered into the thread's
-    scratch memory (:data:`_SCRATCH`): valid until the next call."""
-    records = np.asarray(records)
-    if records.dtype != np.complex64 or picks.size == 0:
-        return records[picks]
-    if picks.min() < -len(records) or picks.max() >= len(records):
-        raise IndexError(f"indices out of range for {len(records)} records")
-    out = _SCRATCH.array("gathered", picks.shape + records.shape[1:], records.dtype)
-    # mode "wrap" (indices checked above, negative ones count from the end as in records[picks]):
-    # with the default "raise", numpy gathers into a temporary and copies it to ``out``
-    return np.take(records, picks, axis=0, out=out, mode="wrap")
 
 
 def _floats(z: np.ndarray) -> np.ndarray:
