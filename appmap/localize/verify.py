@@ -457,8 +457,8 @@ class _Scratch(threading.local):
     """Arrays of the verification reused from one call to the next, per thread: allocated
     anew, their few MB of temporaries cost more than the arithmetic (the memory's pages are
     mapped and zeroed again each call). Each buffer grows to the largest block asked of it, up
-    to ``_SCRATCH_BYTES`` (an array beyond is allocated as usual): for a chunk of
-    ``_SECTOR_CHUNK`` pairs and 50 candidates, about 13 MB in all."""
+    to ``_SCRATCH_BYTES`` (an array beyond is allocated as usual): for chunks of
+    ``_SECTOR_CHUNK`` pairs, about 10 MB in all."""
 
     def __init__(self) -> None:
         self.buffers: dict[tuple[str, type], np.ndarray] = {}
@@ -482,8 +482,9 @@ class _Scratch(threading.local):
         return view
 
 
-#: Largest array kept as scratch (bytes).
-_SCRATCH_BYTES = 8 << 20
+#: Largest array kept as scratch (bytes): a chunk's largest is 1.4 MB, the fit's of 192 pairs
+#: 2.1 MB (one frame against many references gets its arrays anew).
+_SCRATCH_BYTES = 9 << 18
 _SCRATCH = _Scratch()
 
 
