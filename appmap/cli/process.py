@@ -165,8 +165,11 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
                          serve=serve, bind=bind, embed_log=log_path if embed_log else None)
         if sink.serve_url:
             click.echo(f"serving the recording: open {sink.serve_url}", err=True)
-            # `kill PID` while serving stops the server too, as Ctrl-C does
+            # `kill PID` while serving stops the server too, as Ctrl-C does; and Ctrl-C
+            # (`kill -INT PID`) stops it even when started where SIGINT is ignored (a
+            # shell's background job inherits that, and Python then installs no handler)
             signal.signal(signal.SIGTERM, _interrupt)
+            signal.signal(signal.SIGINT, _interrupt)
     reference = saved
     if map_path is not None and saved is None:
         from appmap.cache import MapCache
