@@ -77,7 +77,7 @@ from appmap.mapping.noise import (
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 
-__all__ = ["GATE", "PoseGraph"]
+__all__ = ["GATE", "PoseGraph", "range_factor"]
 
 
 def _chi2_quantile(p: float, dof: int) -> float:
@@ -387,6 +387,7 @@ class PoseGraph:
         cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
         diagonal, robust = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Robust.Create
         range_model = robust(cauchy, gtsam.noiseModel.Isotropic.Sigma(1, nm.sigma_r))
+        same_model = robust(cauchy, diagonal([nm.sigma_r, nm.sigma_r, _LOOSE]))
         pj, pt = self._pj[idx], self._pt[idx]
         d = self._pose[pt, :2] - self._pose[pj, :2]
         sep = np.array([math.hypot(x, y) for x, y in d.tolist()])
@@ -400,7 +401,7 @@ class PoseGraph:
                 model = robust(cauchy, diagonal([_LOOSE, _LOOSE, sig]))
                 hf[k] = gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model)
             if r and k not in rf:
-                rf[k] = gtsam.RangeFactorPose2(i, t, m, range_model)
+                rf[k] = range_factor(i, t, m, phi, nm.sigma_r, range_model, same_model)
 
     def _values(self, poses: np.ndarray) -> gtsam.Values:
         values = gtsam.Values()
@@ -618,6 +619,26 @@ class PoseGraph:
             if self._chain[t] != t:
                 out[t] = _compose(out[t - 1], _between(self._odom[t - 1], self._odom[t]))
         return out
+
+
+def range_factor(i: int, t: int, metres: float, turn: float, sigma_r: float, range_model,
+                 same_model) -> gtsam.NonlinearFactor:
+    """The factor of a range closure between poses ``i`` and ``t``: their distance is
+    ``metres`` with std ``sigma_r`` (``range_model``), or, when ``metres`` is below its own
+    noise, a zero-mean displacement with std ``sigma_r`` on each axis (``same_model``, its
+    heading free). That is the range's likelihood in its limit: at 0 the two are the same,
+    ``exp(-|Delta|^2 / 2 sigma_r^2)``; but near 0 the distance ``|Delta|`` has a cone, which
+    a Gauss-Newton step cannot model, and with many such closures (a robot that passes the
+    same places again and again) the solves crawl to their iteration limit and stop with the
+    nodes still moving (docs/mapping.md, "Cost": on the 10,000-frame random log the map's
+    4-neighbour preservation 0.43 with range factors alone, 0.97 with these, in 0.56 of the
+    CPU time). The displacement factor is a between-factor whose rotation is the measured
+    relative heading ``turn`` (free, std 1,000 rad): a between-factor's error is in the
+    tangent space of the relative pose, whose translation part a rotation error would scale
+    (by up to pi / 2 at half a turn); about the measured heading it is the displacement."""
+    if metres < sigma_r:
+        return gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, turn), same_model)
+    return gtsam.RangeFactorPose2(i, t, metres, range_model)
 
 
 def _fields(model: NoiseModel) -> dict:

@@ -404,3 +404,38 @@ def test_map_sections_from_a_config_file(tmp_path):
         load_config(cfg)
     with pytest.raises(ConfigError, match="unknown map parameters"):
         MapParams.from_dict({"loop_k": 1})
+
+
+def test_a_range_closure_nearer_than_its_noise_holds_its_nodes_together_smoothly():
+    """A range closure measured below its own noise is the range's likelihood in its limit,
+    a zero-mean displacement: its cost is least with the two poses together and grows
+    smoothly away from there (a range factor of a positive distance has a peak there, a cone
+    Gauss-Newton cannot model); one measured farther is a range factor, least at its
+    distance, whatever the direction."""
+    import gtsam
+    from appmap.mapping.posegraph import range_factor
+    sigma = 0.02
+    range_model = gtsam.noiseModel.Isotropic.Sigma(1, sigma)
+    same_model = gtsam.noiseModel.Diagonal.Sigmas([sigma, sigma, 1e3])
+
+    turn = -2.9   # the second pose faces nearly the other way, as a revisit may
+
+    def cost(factor, dx, dy):
+        values = gtsam.Values()
+        values.insert(0, gtsam.Pose2(1.0, 2.0, 0.3))
+        values.insert(1, gtsam.Pose2(1.0 + dx, 2.0 + dy, 0.3 + turn))
+        return factor.error(values)
+
+    near = range_factor(0, 1, 0.5 * sigma, turn, sigma, range_model, same_model)
+    at = cost(near, 0.0, 0.0)
+    assert at == pytest.approx(0.0, abs=1e-12)
+    for eps in (1e-4, 1e-3):
+        around = np.array([cost(near, eps * math.cos(a), eps * math.sin(a))
+                           for a in np.linspace(0.0, 2 * math.pi, 8, endpoint=False)])
+        # quadratic in the displacement: 0.5 (eps / sigma)^2 more in every direction
+        assert np.allclose(around - at, 0.5 * (eps / sigma) ** 2, rtol=1e-6)
+    far = range_factor(0, 1, 3 * sigma, turn, sigma, range_model, same_model)
+    for a in (0.0, 1.0, 2.5):
+        r = 3 * sigma
+        assert cost(far, r * math.cos(a), r * math.sin(a)) == pytest.approx(0.0, abs=1e-12)
+    assert cost(far, 0.0, 0.0) == pytest.approx(0.5 * 9.0)
