@@ -26,14 +26,21 @@ def test_exact_search_matches_brute_force() -> None:
         np.testing.assert_allclose(dist, np.sort(d)[:5], rtol=1e-4)
 
 
+def _trajectory(rng: np.random.Generator, n: int, length: float) -> np.ndarray:
+    """(n, 256) float32 descriptors along a trajectory of ``length`` (low intrinsic
+    dimension, as in a map): 40 sines of it mixed, with noise."""
+    t = np.linspace(0, length, n)
+    feats = np.stack([np.sin(t * f + p) for f, p in rng.normal(size=(40, 2))], axis=1)
+    x = (feats @ rng.normal(size=(40, 256))).astype(np.float32)
+    x += rng.normal(0, 0.05, x.shape).astype(np.float32)
+    return x
+
+
 def test_indexed_search_agrees_with_exact_on_structured_descriptors() -> None:
     """Descriptors along a trajectory (low intrinsic dimension, as in a map)."""
     rng = np.random.default_rng(1)
     n = 6000
-    t = np.linspace(0, 40, n)
-    feats = np.stack([np.sin(t * f + p) for f, p in rng.normal(size=(40, 2))], axis=1)
-    x = (feats @ rng.normal(size=(40, 256))).astype(np.float32)
-    x += rng.normal(0, 0.05, x.shape).astype(np.float32)
+    x = _trajectory(rng, n, 40.0)
     indexed = _store(x, index_from=1000)
     exact = _store(x, index_from=10**9)
     queries = x[rng.choice(n, 100)] + rng.normal(0, 0.05, (100, 256)).astype(np.float32)
@@ -165,10 +172,7 @@ def test_a_growing_indexed_store_finds_what_an_exact_scan_finds() -> None:
     doubled; each new row's nearest earlier rows are still the exact scan's."""
     rng = np.random.default_rng(3)
     n = 3000
-    t = np.linspace(0, 60, n)
-    feats = np.stack([np.sin(t * f + p) for f, p in rng.normal(size=(40, 2))], axis=1)
-    x = (feats @ rng.normal(size=(40, 256))).astype(np.float32)
-    x += rng.normal(0, 0.05, x.shape).astype(np.float32)
+    x = _trajectory(rng, n, 60.0)
     grown = DescriptorStore(256, (1,), np.complex64, index_from=500)
     same = checked = 0
     fitted = set()
