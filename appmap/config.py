@@ -130,6 +130,18 @@ def _map_params(values: dict[str, Any], base: MapParams) -> MapParams:
         raise ConfigError(f"config [map]: {exc}") from None
 
 
+def filter_given(path: str | Path | None, filter_name: str | None = None) -> bool:
+    """Whether the illumination filter was chosen: by ``--filter`` (``filter_name``) or by the
+    config file's ``[filter] preset``. Where it was not, localizing against a map log chooses
+    it (:mod:`appmap.localize.lighting`)."""
+    if filter_name is not None:
+        return True
+    if path is None:
+        return False
+    section = read_toml(path, "config file").get("filter", {})
+    return isinstance(section, dict) and "preset" in section
+
+
 def load_config(path: str | Path | None = None, **overrides: Any) -> ProcessConfig:
     """Read a TOML file (optional) and apply command-line overrides (None means unset).
 

@@ -25,6 +25,7 @@ from appmap.descriptors.base import Descriptor
 from appmap.descriptors.registry import make_descriptor
 from appmap.errors import AppmapError, MapFileError
 from appmap.image.camera import CameraModel
+from appmap.localize.lighting import CANDIDATES, Choice, choose_filter, distinctiveness
 from appmap.localize.localizer import Localization
 from appmap.localize.sequence import smooth
 from appmap.localize.verify import SpectralVerifier
@@ -43,6 +44,8 @@ __all__ = [
     "Topics",
     "blocks",
     "check_compatible",
+    "choose_lighting",
+    "chosen_reference",
     "describe_log",
     "localization_stats",
     "make_fitted_descriptor",
@@ -217,6 +220,50 @@ def describe_log(log_path: str | Path, config: ProcessConfig, camera: CameraMode
                    edges=np.zeros((0, 2), dtype=np.int64), truth=np.asarray(truth, np.float64),
                    state=descriptor.state(), headings=None,
                    verify=np.concatenate(records) if records else None)
+
+
+def choose_lighting(log_path: str | Path, references: dict[str, MapData],
+                    configs: dict[str, ProcessConfig], camera: CameraModel | None,
+                    topics: Topics) -> Choice:
+    """The illumination filter to localize ``log_path`` with (:mod:`appmap.localize.lighting`):
+    its first block of frames localized against ``references[name]`` under ``configs[name]``
+    for each candidate filter, the one whose matches stand out more chosen."""
+    scores: dict[str, float] = {}
+    frames = 0
+    with one_thread():
+        for name in CANDIDATES:
+            if name not in references:
+                continue
+            config, reference = configs[name], references[name]
+            replay = _open(log_path, config, camera, topics)
+            first = next(blocks(replay, BLOCK), [])
+            if not first:
+                return Choice(CANDIDATES[0], {}, 0)
+            descriptor = make_fitted_descriptor(config, state=reference.state)
+            verifier = SpectralVerifier() if config.verify else None
+            described = FrameDescriber(config, replay.camera, descriptor, verifier)(first)
+            scores[name] = distinctiveness(descriptor, reference, described, config.k)
+            frames = len(first)
+    return Choice(choose_filter(scores), scores, frames)
+
+
+def chosen_reference(log_path: str | Path, map_path: str | Path,
+                     config_for: Callable[[str], ProcessConfig], camera: CameraModel | None,
+                     topics: Topics, *, layout: bool = True, cache: MapCache | None = None
+                     ) -> tuple[ProcessConfig, MapData, Choice]:
+    """The config (``config_for(filter)``) and the map built from the log ``map_path``
+    (:func:`reference_map`) to localize ``log_path`` with, the illumination filter chosen by
+    :func:`choose_lighting` (the map's descriptors made under each candidate, kept in
+    ``cache``)."""
+    configs = {name: config_for(name) for name in CANDIDATES}
+    references = {name: reference_map(map_path, cfg, None, topics, layout=False, cache=cache)
+                  for name, cfg in configs.items()}
+    choice = choose_lighting(log_path, references, configs, camera, topics)
+    config = configs[choice.filter]
+    reference = references[choice.filter]
+    if layout:
+        reference = reference_map(map_path, config, None, topics, layout=True, cache=cache)
+    return config, reference, choice
 
 
 @contextlib.contextmanager

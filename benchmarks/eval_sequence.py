@@ -46,7 +46,7 @@ from appmap.localize.verify import SpectralVerifier
 from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
 from appmap.mapping.mapfile import MapData
-from appmap.process import Topics, reference_map, run
+from appmap.process import Topics, chosen_reference, reference_map, run
 from appmap.records import Pose2D
 from benchmarks.common import DEFAULT_CACHE, sim_log
 
@@ -90,7 +90,11 @@ def grid_step(xy: np.ndarray) -> float:
 
 def evaluate(map_path: Path, drive: Path, config,
              maps: MapCache | None = None) -> dict[str | None, dict[str, float]]:
-    reference = reference_map(map_path, config, None, Topics(), cache=maps)
+    """The drive localized as ``appmap process DRIVE --map MAP [--sequence]`` localizes it:
+    with the illumination filter chosen from the drive (:mod:`appmap.localize.lighting`)."""
+    config, reference, _ = chosen_reference(
+        drive, map_path, lambda name: dataclasses.replace(config, filter=name), None, Topics(),
+        cache=maps)
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(drive))
@@ -145,8 +149,11 @@ def splice(drive: Path, out: Path) -> int:
 def relocalization_frames(map_path: Path, spliced: Path, carry: int, config,
                           maps: MapCache | None = None) -> int | None:
     """Frames after the carry until the filter's rank-1 node is within 0.75 grid steps of the
-    truth and stays so for the next 5 frames (None: never)."""
-    reference = reference_map(map_path, config, None, Topics(), cache=maps)
+    truth and stays so for the next 5 frames (None: never); the filter chosen from the spliced
+    drive, as ``appmap process`` chooses it."""
+    config, reference, _ = chosen_reference(
+        spliced, map_path, lambda name: dataclasses.replace(config, filter=name), None,
+        Topics(), cache=maps)
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(spliced))

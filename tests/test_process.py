@@ -122,13 +122,14 @@ def test_cache_commands(tmp_path: Path) -> None:
     out = appmap("process", str(OFFICE_CATA), "--map", str(OFFICE), "--matches", str(matches),
                  "--no-progress")
     assert out.returncode == 0, out.stderr
-    assert len(list(root.glob("*.npz"))) == 1
+    # the map's descriptors under each filter the query's is chosen between
+    assert len(list(root.glob("*.npz"))) == 2 and "filter: contrast" in out.stderr
     first = matches.read_bytes()
     out = appmap("process", str(OFFICE_CATA), "--map", str(OFFICE), "--matches", str(matches),
                  "--no-progress")
     assert out.returncode == 0 and matches.read_bytes() == first
     out = appmap("cache", "clear")
-    assert out.returncode == 0 and "removed 1" in out.stderr
+    assert out.returncode == 0 and "removed 2" in out.stderr
     assert not list(root.glob("*.npz"))
 
 

@@ -129,10 +129,11 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
 
     LOG is an MCAP file or a ROS 2 bag folder (metadata.yaml and its .mcap files, split
     bags read in order)."""
-    from appmap.config import load_config
+    from appmap.config import filter_given, load_config
     from appmap.log.bag import is_log
     from appmap.mapping.mapfile import is_map_file, load_map, save_map as write_map
-    from appmap.process import MATCHES_HEADER, CsvOut, Topics, reference_map, run, write_nodes
+    from appmap.process import (MATCHES_HEADER, CsvOut, Topics, chosen_reference,
+                                reference_map, run, write_nodes)
 
     for path, what in ((rrd, "recording"), (matches, "matches CSV"), (nodes, "nodes CSV"),
                        (save_map, "map file"), (trajectory, "trajectory")):
@@ -173,14 +174,28 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     reference = saved
     if map_path is not None and saved is None:
         from appmap.cache import MapCache
+        cache = None if no_cache else MapCache()
+        layout = sink is not None or bool(save_map or nodes or sequence or trajectory)
         # the map log is read with its own camera record; the same topic choices apply.
         # Localization needs only the map's descriptors; the laid-out map (node positions and
         # headings) only when something shows it (a viewer), uses it (--sequence,
         # --trajectory) or writes it (--save-map, --nodes)
-        reference = reference_map(map_path, config, None, topics,
-                                  layout=sink is not None or bool(save_map or nodes or sequence
-                                                                  or trajectory),
-                                  cache=None if no_cache else MapCache())
+        if filter_given(config_file, filter_name):
+            reference = reference_map(map_path, config, None, topics, layout=layout,
+                                      cache=cache)
+        else:  # the filter the query's matches stand out in (appmap.localize.lighting)
+            def config_for(name: str) -> Any:
+                return _with_params(load_config(config_file, descriptor=descriptor, filter=name,
+                                                k=k, use_odometry=False if no_odometry else None),
+                                    extra)
+            config, reference, choice = chosen_reference(log_path, map_path, config_for,
+                                                         camera, topics, layout=layout,
+                                                         cache=cache)
+            if choice.frames:
+                scores = ", ".join(f"{name} {v:.3f}" for name, v in choice.scores.items())
+                click.echo(f"filter: {choice.filter} (its matches stand out most over the "
+                           f"first {choice.frames} frames, mean confidence {scores}; --filter "
+                           "NAME to choose)", err=True)
     out = CsvOut(matches, MATCHES_HEADER) if matches else None
     bar = Progress(Path(log_path).name, progress)
     try:

@@ -384,22 +384,33 @@ def _code_digest() -> str:
     return source_digest()
 
 
-def _map_file(map_log: Path, cache: Path, process: Path | None) -> Path:
+def _map_file(map_log: Path, cache: Path, process: Path | None,
+              filter_name: str | None = None) -> Path:
     from appmap.config import load_config
-    config = load_config(process)
+    config = load_config(process, filter=filter_name)
     key = _digest(map_log) + config.to_json() + _code_digest()
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return cache / "maps" / f"{map_log.stem}-{digest}.map"
 
 
-def _build_map(map_log: Path, cache: Path, process: Path | None) -> Path:
+def _filters(process: Path | None) -> tuple[str | None, ...]:
+    """The filters a case's map is built with: the process file's, or, where it chooses none,
+    each candidate the query's filter is chosen between (as ``appmap process`` chooses it)."""
+    from appmap.config import filter_given
+    from appmap.localize.lighting import CANDIDATES
+    return (None,) if filter_given(process) else CANDIDATES
+
+
+def _build_map(map_log: Path, cache: Path, process: Path | None,
+               filter_name: str | None = None) -> Path:
     from appmap.config import load_config
     from appmap.mapping.mapfile import save_map
     from appmap.process import Topics, reference_map
-    target = _map_file(map_log, cache, process)
+    target = _map_file(map_log, cache, process, filter_name)
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
-        save_map(target, reference_map(map_log, load_config(process), None, Topics()))
+        save_map(target, reference_map(map_log, load_config(process, filter=filter_name), None,
+                                       Topics()))
     return target
 
 
@@ -434,10 +445,17 @@ def _run_case(case: Case, cache: Path, process: Path | None) -> CaseResult:
     from appmap.evaluation.reference import plain_localize
     from appmap.mapping.mapfile import load_map
     from appmap.process import run
+    from appmap.process import Topics, choose_lighting
     started = time.perf_counter()
-    reference = load_map(_build_map(case.map, cache, process))
+    filters = _filters(process)
+    configs = {name: load_config(process, filter=name) for name in filters}
+    references = {name: load_map(_build_map(case.map, cache, process, name)) for name in filters}
+    chosen = filters[0]
+    if len(filters) > 1:
+        chosen = choose_lighting(case.query, references, configs, None, Topics()).filter
     sink = _Rank1()
-    run(case.query, load_config(process), reference=reference, sink=sink)
+    reference = references[chosen]
+    run(case.query, configs[chosen], reference=reference, sink=sink)
     labels = _labels(case, len(sink.truth))
     ours = score_rank1(np.asarray(reference.truth), np.array(sink.truth),
                        np.array(sink.rank1), np.array(sink.heading), labels)
@@ -456,6 +474,7 @@ class _MapTask:
     map_log: Path
     cache: Path
     process: Path | None
+    filter_name: str | None = None
 
 
 @dataclass(frozen=True)
@@ -468,7 +487,7 @@ class _CaseTask:
 
 def _task(task: SimLog | PerturbedLog | _MapTask | _CaseTask) -> Any:
     if isinstance(task, _MapTask):
-        return _build_map(task.map_log, task.cache, task.process)
+        return _build_map(task.map_log, task.cache, task.process, task.filter_name)
     if isinstance(task, _CaseTask):
         return _run_case(task.case, task.cache, task.process)
     return _record(task)
@@ -500,7 +519,9 @@ def run_generalization(config_path: str | Path, out_dir: str | Path, workers: in
             skipped.append(f"{case.scene} ({case.condition}): {', '.join(missing)} not found")
         else:
             kept.append(case)
-    total = len(sims) + len(perturbed) + len(kept) * 2
+    maps = sorted({c.map for c in kept})
+    filters = _filters(config.process)
+    total = len(sims) + len(perturbed) + len(maps) * len(filters) + len(kept)
     done = 0
 
     def stage(tasks: list) -> list:
@@ -516,8 +537,8 @@ def run_generalization(config_path: str | Path, out_dir: str | Path, workers: in
 
     stage(sims)
     stage(perturbed)
-    maps = sorted({c.map for c in kept})
-    stage([_MapTask(("map", str(m)), m, config.cache, config.process) for m in maps])
+    stage([_MapTask(("map", str(m), str(f)), m, config.cache, config.process, f)
+           for m in maps for f in filters])
     results = stage([_CaseTask(c.key, c, config.cache, config.process) for c in kept])
     wall = time.perf_counter() - started
     out = Path(out_dir)
