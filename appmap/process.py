@@ -228,23 +228,21 @@ def choose_lighting(log_path: str | Path, references: dict[str, MapData],
     """The illumination filter to localize ``log_path`` with (:mod:`appmap.localize.lighting`):
     its first block of frames localized against ``references[name]`` under ``configs[name]``
     for each candidate filter, the one whose matches stand out more chosen."""
+    names = [name for name in CANDIDATES if name in references]
     scores: dict[str, float] = {}
-    frames = 0
     with one_thread():
-        for name in CANDIDATES:
-            if name not in references:
-                continue
+        # the filters change nothing the replay reads: the frames are read once
+        replay = _open(log_path, configs[names[0]], camera, topics)
+        first = next(blocks(replay, BLOCK), [])
+        if not first:
+            return Choice(CANDIDATES[0], {}, 0)
+        for name in names:
             config, reference = configs[name], references[name]
-            replay = _open(log_path, config, camera, topics)
-            first = next(blocks(replay, BLOCK), [])
-            if not first:
-                return Choice(CANDIDATES[0], {}, 0)
             descriptor = make_fitted_descriptor(config, state=reference.state)
             verifier = SpectralVerifier() if config.verify else None
             described = FrameDescriber(config, replay.camera, descriptor, verifier)(first)
             scores[name] = distinctiveness(descriptor, reference, described, config.k)
-            frames = len(first)
-    return Choice(choose_filter(scores), scores, frames)
+    return Choice(choose_filter(scores), scores, len(first))
 
 
 def chosen_reference(log_path: str | Path, map_path: str | Path,
