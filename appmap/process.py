@@ -50,6 +50,7 @@ __all__ = [
     "localization_stats",
     "make_fitted_descriptor",
     "one_thread",
+    "open_log",
     "reference_map",
     "run",
     "write_nodes",
@@ -102,6 +103,12 @@ class RunResult:
     localizations: list[tuple[int, Localization]] = field(default_factory=list)
 
 
+def open_log(log_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
+             topics: Topics) -> Replay:
+    """The log replayed as :func:`run` replays it (the same camera, topics and tolerances)."""
+    return _open(log_path, config, camera, topics)
+
+
 def _open(log_path: str | Path, config: ProcessConfig, camera: CameraModel | None,
           topics: Topics) -> Replay:
     return Replay(log_path, camera, image_topic=topics.image, odom_topic=topics.odom,
@@ -136,8 +143,7 @@ def make_fitted_descriptor(config: ProcessConfig, replay: Replay | None = None,
     if panoramas is None or len(panoramas) == 0:
         raise AppmapError(f"{replay.path}: no usable frames to fit the {config.descriptor} "
                           "descriptor on")
-    replay.report.frames_used = 0
-    replay.report.skipped.clear()
+    replay.report.restart()
     descriptor.fit(panoramas)
     return descriptor
 
@@ -224,16 +230,19 @@ def describe_log(log_path: str | Path, config: ProcessConfig, camera: CameraMode
 
 def choose_lighting(log_path: str | Path, references: dict[str, MapData],
                     configs: dict[str, ProcessConfig], camera: CameraModel | None,
-                    topics: Topics) -> Choice:
+                    topics: Topics, replay: Replay | None = None) -> Choice:
     """The illumination filter to localize ``log_path`` with (:mod:`appmap.localize.lighting`):
     its first block of frames localized against ``references[name]`` under ``configs[name]``
-    for each candidate filter, the one whose matches stand out more chosen."""
+    for each candidate filter, the one whose matches stand out more chosen. ``replay``: the
+    log already open (read again from the start afterwards, its counts restarted)."""
     names = [name for name in CANDIDATES if name in references]
     scores: dict[str, float] = {}
     with one_thread():
         # the filters change nothing the replay reads: the frames are read once
-        replay = _open(log_path, configs[names[0]], camera, topics)
+        if replay is None:
+            replay = _open(log_path, configs[names[0]], camera, topics)
         first = next(blocks(replay, BLOCK), [])
+        replay.report.restart()
         if not first:
             return Choice(CANDIDATES[0], {}, 0)
         for name in names:
@@ -247,16 +256,16 @@ def choose_lighting(log_path: str | Path, references: dict[str, MapData],
 
 def chosen_reference(log_path: str | Path, map_path: str | Path,
                      config_for: Callable[[str], ProcessConfig], camera: CameraModel | None,
-                     topics: Topics, *, layout: bool = True, cache: MapCache | None = None
-                     ) -> tuple[ProcessConfig, MapData, Choice]:
+                     topics: Topics, *, layout: bool = True, cache: MapCache | None = None,
+                     replay: Replay | None = None) -> tuple[ProcessConfig, MapData, Choice]:
     """The config (``config_for(filter)``) and the map built from the log ``map_path``
     (:func:`reference_map`) to localize ``log_path`` with, the illumination filter chosen by
     :func:`choose_lighting` (the map's descriptors made under each candidate, kept in
-    ``cache``)."""
+    ``cache``; ``replay``, the query log already open, see there)."""
     configs = {name: config_for(name) for name in CANDIDATES}
     references = {name: reference_map(map_path, cfg, None, topics, layout=False, cache=cache)
                   for name, cfg in configs.items()}
-    choice = choose_lighting(log_path, references, configs, camera, topics)
+    choice = choose_lighting(log_path, references, configs, camera, topics, replay)
     config = configs[choice.filter]
     reference = references[choice.filter]
     if layout:
@@ -428,7 +437,7 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
         topics: Topics = Topics(), reference: MapData | None = None, sink: Sink | None = None,
         matches: CsvOut | None = None, progress: Callable[[int, int], None] | None = None,
         descriptor: Descriptor | None = None, sequence: str | None = None,
-        block: int | None = None) -> RunResult:
+        block: int | None = None, replay: Replay | None = None) -> RunResult:
     """Replay ``log_path`` through every stage.
 
     With ``reference`` the frames are localized against that map; without it they build one.
@@ -436,7 +445,8 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     (:mod:`appmap.localize.sequence`), or rank the nodes by the smoother's posterior given the
     whole log (the viewer shows the filter as it runs).
     The frames go through the pipeline in blocks of ``block`` (default :data:`BLOCK`; 1: one
-    at a time); the results are the same to the last digit whatever the block.
+    at a time); the results are the same to the last digit whatever the block. ``replay``:
+    ``log_path`` already open (:func:`open_log`), read from its start.
 
     BLAS and OpenCV run on one thread (:func:`one_thread`): the products here are small, and
     threads that wait for a busy core cost more than they give (a query against a 1,000-node
@@ -447,17 +457,19 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
     with one_thread():
         return _run(log_path, config, camera=camera, topics=topics, reference=reference,
                     sink=sink, matches=matches, progress=progress, descriptor=descriptor,
-                    sequence=sequence, block=BLOCK if block is None else block)
+                    sequence=sequence, block=BLOCK if block is None else block, replay=replay)
 
 
 def _run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None,
          topics: Topics, reference: MapData | None, sink: Sink | None,
          matches: CsvOut | None, progress: Callable[[int, int], None] | None,
-         descriptor: Descriptor | None, sequence: str | None, block: int) -> RunResult:
+         descriptor: Descriptor | None, sequence: str | None, block: int,
+         replay: Replay | None = None) -> RunResult:
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block}")
     sink = sink or NullSink()
-    replay = _open(log_path, config, camera, topics)
+    if replay is None:
+        replay = _open(log_path, config, camera, topics)
     config = without_missing_odometry(config, replay)
     if descriptor is None:
         descriptor = make_fitted_descriptor(

@@ -132,7 +132,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     from appmap.config import filter_given, load_config
     from appmap.log.bag import is_log
     from appmap.mapping.mapfile import is_map_file, load_map, save_map as write_map
-    from appmap.process import (MATCHES_HEADER, CsvOut, Topics, chosen_reference,
+    from appmap.process import (MATCHES_HEADER, CsvOut, Topics, chosen_reference, open_log,
                                 reference_map, run, write_nodes)
 
     for path, what in ((rrd, "recording"), (matches, "matches CSV"), (nodes, "nodes CSV"),
@@ -172,6 +172,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             signal.signal(signal.SIGTERM, _interrupt)
             signal.signal(signal.SIGINT, _interrupt)
     reference = saved
+    replay = None
     if map_path is not None and saved is None:
         from appmap.cache import MapCache
         cache = None if no_cache else MapCache()
@@ -188,9 +189,10 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
                 return _with_params(load_config(config_file, descriptor=descriptor, filter=name,
                                                 k=k, use_odometry=False if no_odometry else None),
                                     extra)
+            replay = open_log(log_path, config, camera, topics)  # read once, for both
             config, reference, choice = chosen_reference(log_path, map_path, config_for,
                                                          camera, topics, layout=layout,
-                                                         cache=cache)
+                                                         cache=cache, replay=replay)
             if choice.frames:
                 scores = ", ".join(f"{name} {v:.3f}" for name, v in choice.scores.items())
                 click.echo(f"filter: {choice.filter} (its matches stand out most over the "
@@ -200,7 +202,7 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
     bar = Progress(Path(log_path).name, progress)
     try:
         result = run(log_path, config, camera=camera, topics=topics, reference=reference,
-                     sink=sink, matches=out, progress=bar, sequence=sequence)
+                     sink=sink, matches=out, progress=bar, sequence=sequence, replay=replay)
     except BaseException:
         if out is not None:
             out.abort()

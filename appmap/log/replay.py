@@ -48,6 +48,13 @@ class ReadReport:
     reordered: int = 0
     damage: Damage | None = None
 
+    def restart(self) -> None:
+        """Forget what a pass over the frames counted (a replay read again from the start:
+        what was read ahead, to fit a descriptor or choose a filter, is not counted twice)."""
+        self.frames_used = 0
+        self.skipped.clear()
+        self.reordered = 0
+
     def skip(self, reason: str) -> None:
         if reason not in self.skipped:
             log.warning("skipping frame: %s", reason)
