@@ -91,7 +91,10 @@ def complete_chunk_images(path: Path) -> int:
                 break
             except Exception:  # noqa: BLE001 - the cut end of a killed log
                 break
-            inner = breakup_chunk(record) if isinstance(record, Chunk) else [record]
+            try:
+                inner = breakup_chunk(record) if isinstance(record, Chunk) else [record]
+            except Exception:  # noqa: BLE001 - a chunk still being written (read while the
+                break          # recorder writes it: its bytes are not all there yet)
             for item in inner:
                 if isinstance(item, Channel) and item.topic == TOPIC:
                     image_channels.add(item.id)
