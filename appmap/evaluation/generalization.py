@@ -248,6 +248,7 @@ class CaseResult:
     appmap: Score
     plain: Score
     wall_s: float
+    filter: str = ""  #: the illumination filter appmap localized the queries with
 
 
 def _sim_log(cache: Path, kind: str, **options: Any) -> SimLog:
@@ -462,7 +463,8 @@ def _run_case(case: Case, cache: Path, process: Path | None) -> CaseResult:
     plain = plain_localize(case.map, case.query)
     plain_score = score_rank1(plain.map_truth, plain.query_truth, plain.rank1, plain.heading_rad,
                               labels)
-    return CaseResult(case, ours, plain_score, time.perf_counter() - started)
+    return CaseResult(case, ours, plain_score, time.perf_counter() - started,
+                      configs[chosen].filter)
 
 
 # --------------------------------------------------------------------------- running
@@ -570,4 +572,5 @@ def _result_json(r: CaseResult) -> dict:
     return {"case": case, "appmap": {**asdict(r.appmap), "recall": r.appmap.recall,
                                      "heading_share": r.appmap.heading_share},
             "plain": {**asdict(r.plain), "recall": r.plain.recall,
-                      "heading_share": r.plain.heading_share}, "wall_s": r.wall_s}
+                      "heading_share": r.plain.heading_share}, "wall_s": r.wall_s,
+            "filter": r.filter}

@@ -6,6 +6,7 @@ from elsewhere, the simulator, query-side perturbations).
 from __future__ import annotations
 
 import math
+from collections import Counter
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -46,7 +47,10 @@ def report_markdown(results: list[CaseResult], skipped: list[str], command: str,
                   f"- mean recall@1: appmap {np.mean([r.appmap.recall for r in results]):.3f}, "
                   f"plain {np.mean([r.plain.recall for r in results]):.3f}",
                   f"- heading within 2 deg of correct matches: lowest share "
-                  f"{min(heading):.2f}" if heading else "- no correct matches", ""]
+                  f"{min(heading):.2f}" if heading else "- no correct matches",
+                  "- illumination filter (chosen from each query log where the settings name "
+                  "none): " + ", ".join(f"{name} in {n}" for name, n in sorted(
+                      Counter(r.filter or "?" for r in results).items())), ""]
         if below:
             lines += ["Below the plain reference minus 0.02:", ""]
             lines += [f"- {r.case.scene} {r.case.condition}: {r.appmap.recall:.2f} vs "
@@ -61,8 +65,8 @@ def report_markdown(results: list[CaseResult], skipped: list[str], command: str,
             continue
         lines += [f"## {titles[group]}", "",
                   "| scene | condition | queries | recall@1 appmap | plain | margin | "
-                  "heading appmap | plain |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "heading appmap | plain | filter |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             labels = _labels_text(r.appmap)
             plain_labels = _labels_text(r.plain)
@@ -70,7 +74,8 @@ def report_markdown(results: list[CaseResult], skipped: list[str], command: str,
             lines.append(f"| {r.case.scene} | {cond} | {r.appmap.queries} | "
                          f"{_pct(r.appmap.recall)} | {_pct(r.plain.recall)} | "
                          f"{r.appmap.recall - r.plain.recall:+.2f} | "
-                         f"{_pct(r.appmap.heading_share)} | {_pct(r.plain.heading_share)} |")
+                         f"{_pct(r.appmap.heading_share)} | {_pct(r.plain.heading_share)} | "
+                         f"{r.filter} |")
         lines.append("")
     if skipped:
         lines += ["## Skipped", ""] + [f"- {s}" for s in skipped] + [""]
