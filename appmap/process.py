@@ -250,19 +250,19 @@ def choose_lighting(log_path: str | Path, references: dict[str, MapData],
             descriptor = make_fitted_descriptor(config, state=reference.state)
             verifier = SpectralVerifier() if config.verify else None
             described = FrameDescriber(config, replay.camera, descriptor, verifier)(first)
-            scores[name] = distinctiveness(descriptor, reference, described, config.k)
+            scores[name] = distinctiveness(descriptor, reference, described)
     return Choice(choose_filter(scores), scores, len(first))
 
 
-def chosen_reference(log_path: str | Path, map_path: str | Path,
-                     config_for: Callable[[str], ProcessConfig], camera: CameraModel | None,
-                     topics: Topics, *, layout: bool = True, cache: MapCache | None = None,
-                     replay: Replay | None = None) -> tuple[ProcessConfig, MapData, Choice]:
-    """The config (``config_for(filter)``) and the map built from the log ``map_path``
-    (:func:`reference_map`) to localize ``log_path`` with, the illumination filter chosen by
-    :func:`choose_lighting` (the map's descriptors made under each candidate, kept in
-    ``cache``; ``replay``, the query log already open, see there)."""
-    configs = {name: config_for(name) for name in CANDIDATES}
+def chosen_reference(log_path: str | Path, map_path: str | Path, config: ProcessConfig,
+                     camera: CameraModel | None, topics: Topics, *, layout: bool = True,
+                     cache: MapCache | None = None, replay: Replay | None = None
+                     ) -> tuple[ProcessConfig, MapData, Choice]:
+    """``config`` with the illumination filter :func:`choose_lighting` chooses for
+    ``log_path``, and the map built from the log ``map_path`` (:func:`reference_map`) under it
+    (the map's descriptors made under each candidate, kept in ``cache``; ``replay``, the query
+    log already open, see there)."""
+    configs = {name: dataclasses.replace(config, filter=name) for name in CANDIDATES}
     references = {name: reference_map(map_path, cfg, None, topics, layout=False, cache=cache)
                   for name, cfg in configs.items()}
     choice = choose_lighting(log_path, references, configs, camera, topics, replay)

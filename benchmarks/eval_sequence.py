@@ -92,9 +92,7 @@ def evaluate(map_path: Path, drive: Path, config,
              maps: MapCache | None = None) -> dict[str | None, dict[str, float]]:
     """The drive localized as ``appmap process DRIVE --map MAP [--sequence]`` localizes it:
     with the illumination filter chosen from the drive (:mod:`appmap.localize.lighting`)."""
-    config, reference, _ = chosen_reference(
-        drive, map_path, lambda name: dataclasses.replace(config, filter=name), None, Topics(),
-        cache=maps)
+    config, reference, _ = chosen_reference(drive, map_path, config, None, Topics(), cache=maps)
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(drive))
@@ -151,9 +149,8 @@ def relocalization_frames(map_path: Path, spliced: Path, carry: int, config,
     """Frames after the carry until the filter's rank-1 node is within 0.75 grid steps of the
     truth and stays so for the next 5 frames (None: never); the filter chosen from the spliced
     drive, as ``appmap process`` chooses it."""
-    config, reference, _ = chosen_reference(
-        spliced, map_path, lambda name: dataclasses.replace(config, filter=name), None,
-        Topics(), cache=maps)
+    config, reference, _ = chosen_reference(spliced, map_path, config, None, Topics(),
+                                            cache=maps)
     node_truth = np.asarray(reference.truth, dtype=np.float64)
     radius = 0.75 * grid_step(node_truth[:, :2])
     frames = list(Replay(spliced))

@@ -185,14 +185,10 @@ def command(log_path: str, map_path: str | None, rrd: str | None, spawn: bool,
             reference = reference_map(map_path, config, None, topics, layout=layout,
                                       cache=cache)
         else:  # the filter the query's matches stand out in (appmap.localize.lighting)
-            def config_for(name: str) -> Any:
-                return _with_params(load_config(config_file, descriptor=descriptor, filter=name,
-                                                k=k, use_odometry=False if no_odometry else None),
-                                    extra)
             replay = open_log(log_path, config, camera, topics)  # read once, for both
-            config, reference, choice = chosen_reference(log_path, map_path, config_for,
-                                                         camera, topics, layout=layout,
-                                                         cache=cache, replay=replay)
+            config, reference, choice = chosen_reference(log_path, map_path, config, camera,
+                                                         topics, layout=layout, cache=cache,
+                                                         replay=replay)
             if choice.frames:
                 scores = ", ".join(f"{name} {v:.3f}" for name, v in choice.scores.items())
                 click.echo(f"filter: {choice.filter} (its matches stand out most over the "

@@ -7,8 +7,9 @@ magnitude: much better where the light is unlike the map's, lamps only against a
 and slightly worse by day). Neither is right for every log, and which one a log needs is in
 the log: under the filter that suits it the best node stands out from the second.
 
-:func:`choose_filter` localizes the query's first block of frames against the map under each
-candidate and keeps the filter whose matches are the more distinctive: the larger mean
+:func:`appmap.process.choose_lighting` localizes the query's first block of frames against the
+map under each candidate (:func:`distinctiveness`) and :func:`choose_filter` keeps the filter
+whose matches are the more distinctive: the larger mean
 confidence ``1 - d1 / d2`` (the ratio test of each frame's two best verified distances, a
 scale-free number that two filters' distances can be compared by). Measured on the 288 cases
 of the generalization study (docs/generalization.md, "Which filter"): chosen per log, the night
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from appmap.descriptors.base import Descriptor
+from appmap.image.filters import DEFAULT_FILTER
 from appmap.localize.localizer import Localizer
 from appmap.localize.store import DescriptorStore
 from appmap.localize.verify import SpectralVerifier
@@ -30,7 +32,7 @@ from appmap.localize.verify import SpectralVerifier
 __all__ = ["CANDIDATES", "Choice", "choose_filter", "distinctiveness"]
 
 #: the filters chosen between, the default first (it wins ties)
-CANDIDATES = ("contrast", "night")
+CANDIDATES = (DEFAULT_FILTER, "night")
 
 
 @dataclass(frozen=True)
@@ -42,14 +44,16 @@ class Choice:
     frames: int
 
 
-def distinctiveness(descriptor: Descriptor, reference, described, k: int = 2) -> float:
+def distinctiveness(descriptor: Descriptor, reference, described) -> float:
     """Mean ratio-test confidence of ``described`` frames (a ``FrameDescriber`` result: batch
-    and verification records) localized against ``reference`` (MapData)."""
+    and verification records) localized against ``reference`` (MapData). The confidence
+    reads the two best exact distances, which the localizer measures whatever its ``k``; the
+    headings it measures are not wanted here, so it is asked for the best node's only."""
     store = DescriptorStore.from_arrays(reference.position, reference.orientation,
                                         reference.stamps_ns, reference.verify)
     verifier = SpectralVerifier() if described.records is not None and \
         reference.verify is not None else None
-    localizer = Localizer(descriptor, store, max(k, 2), verifier=verifier)
+    localizer = Localizer(descriptor, store, 1, verifier=verifier)
     n = len(described.batch.position)
     found = localizer.localize_many(np.arange(n, dtype=np.int64), described.batch.position,
                                     described.batch.orientation, described.records)
