@@ -215,7 +215,8 @@ class Pipeline:
 
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
-            self.map = TopologicalMap(config.map, heading=self._heading_to)
+            self.map = TopologicalMap(config.map, heading=self._heading_to,
+                                      parallax=self._parallax_to if self.verifier else None)
         self._edges = _EdgeSet()
         self.localizer: Localizer | None = None
         self.sequence: SequenceLocalizer | None = None
@@ -303,7 +304,8 @@ class Pipeline:
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
-            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw, orientation)
+            update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw, orientation,
+                                     record)
             self.store.add(position, orientation, frame.stamp_ns, record)
             self.truths.add(frame.truth)
             self._edges.remove(update.removed)
@@ -368,6 +370,11 @@ class Pipeline:
         pos_err = float(np.hypot(truth.x - best_truth.x, truth.y - best_truth.y))
         head_err = angle_diff_deg(best.heading_rad, truth.yaw_rad - best_truth.yaw_rad)
         return best_truth, pos_err, head_err
+
+    def _parallax_to(self, record: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """The frame's rotational parallax against each map node of ``nodes`` (for the
+        bearings of the map's range closures)."""
+        return self.verifier.parallax_gathered(record, self.store.verify, nodes)
 
     def _heading_to(self, orientation: np.ndarray, nodes: np.ndarray) -> np.ndarray:
         """The frame's yaw less that of each map node of ``nodes``, as the descriptor

@@ -207,6 +207,36 @@ class SpectralVerifier:
         picks = np.asarray(picks)
         return self._headings(queries, picks.shape[:2], lambda part: records[picks[part]])
 
+    def parallax_gathered(self, query: np.ndarray, records: np.ndarray,
+                          nodes: np.ndarray) -> np.ndarray:
+        """The query's rotational parallax against each of ``records[nodes]``: (harmonics -
+        1, rows) query record, (n, harmonics - 1, rows) records, (m,) indices -> (m, 2), the
+        sine and cosine terms ``(a, b)`` of the sectors' fit ``t(phi) = theta + a sin(phi) +
+        b cos(phi)`` (:meth:`headings_many`), radians; NaN where the pair has too few sectors
+        with a rotation of their own.
+
+        A translation ``(dx, dy)`` of the query from the reference, in the query's frame,
+        turns a point at azimuth ``phi`` and horizontal distance ``r`` by ``(dx sin(phi) -
+        dy cos(phi)) / r`` to first order: ``(a, b)`` is ``(dx, -dy)`` times the scene's
+        inverse depth (a mean over the sectors) and up to the azimuth's sense, so it gives the
+        direction of the displacement between two frames without their depth
+        (:mod:`appmap.mapping.posegraph`'s bearings).
+        """
+        h = self.heading_harmonics - 1
+        nodes = np.asarray(nodes, dtype=np.int64)
+        out = np.full((len(nodes), 2), np.nan)
+        if len(nodes) == 0:
+            return out
+        tables = _sector_tables(h)
+        q = np.asarray(query, dtype=np.complex64)[None, :h]
+        r = np.asarray(records[nodes], dtype=np.complex64)[None, :, :h]
+        _, blank, t, use = _chunk_headings(q, r, tables)
+        t, use = t[0], use[0] & ~blank[0][:, None]
+        coef = _lad_fit(t, use, *tables.lad)
+        good = use.sum(axis=1) >= _MIN_SECTORS
+        out[good] = coef[good, 1:]
+        return out
+
     def headings_many(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
         harmonics - 1, rows) references -> (b, m) radians in (-pi, pi].
@@ -506,6 +536,13 @@ def _lad_constant(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: n
     ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
     reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries.
     ``products``, ``basis``: :func:`_lad_tables` of the azimuths ``phi``."""
+    return _lad_fit(t, use, products, basis)[:, 0]
+
+
+def _lad_fit(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: np.ndarray
+             ) -> np.ndarray:
+    """(n, 3) the coefficients of :func:`_lad_constant`'s fit (constant, sine, cosine), zero
+    for a row of fewer than ``_MIN_SECTORS`` entries."""
     n, sectors = t.shape
     # every product is one per row (stacked), so that a row's fit does not depend on the
     # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
@@ -535,7 +572,7 @@ def _lad_constant(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: n
         residual = np.abs(np.matmul(coef, fitted)[:, 0])
         np.maximum(residual, _LAD_FLOOR, out=residual)
         np.divide(1.0, residual, out=weights[:, 0])
-    return np.where(use.sum(axis=1) >= _MIN_SECTORS, coef[:, 0, 1], 0.0)
+    return np.where((use.sum(axis=1) >= _MIN_SECTORS)[:, None], coef[:, 0, 1:], 0.0)
 
 
 def _lad_tables(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

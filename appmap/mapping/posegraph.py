@@ -12,7 +12,11 @@ Nodes are the frames' poses; factors:
   descriptor distances): the relative heading the Fourier phase measures, the learnt parallax
   ``w . Delta`` taken off (a between-factor on the heading alone, std
   ``sqrt(s0^2 + (c d)^2)`` at the separation ``d``), and, within one step's descriptor
-  distance, the descriptor distance in metres (a range factor), behind Cauchy kernels.
+  distance, the descriptor distance in metres (a range factor) with, where the verifier's
+  records give it, the bearing of the earlier node from the later one that their rotational
+  parallax measures (:func:`bearings`; a bearing-range factor), behind Cauchy kernels. A range
+  to the next row of a grid barely sees the rows shifted along themselves (a second-order
+  change of the distance); the bearing sees it to first order.
 
 Which pairs are closures is decided by what they can add, not by a frame count. A pair is a
 closure for its heading when it is a revisit (the travel between the two nodes is at least
@@ -120,10 +124,14 @@ class PoseGraph:
         self._pt = np.zeros(0, np.int64)
         self._phi = np.zeros(0)
         self._dist = np.zeros(0)
+        self._ab = np.zeros((0, 2))  # rotational parallax of t against j (NaN: none)
         self._rejected = np.zeros(0, bool)  # dropped by verification, for good
         self._m = 0
         self._heading_on = np.zeros(0, bool)  # in the graph after the latest solve
         self._range_on = np.zeros(0, bool)
+        # each pair's bearing of j from t in t's frame and its std (NaN: none), as the
+        # latest noise fit calibrates the parallax (_learn)
+        self._bearing = np.zeros((0, 2))
         self._d_step = RunningMedian()
         self._m_step = RunningMedian()
         self._ratio = RunningMedian()
@@ -157,7 +165,7 @@ class PoseGraph:
     # -- insertion
     def add(self, odom: tuple[float, float, float] | None, distance_prev: float | None,
             heading_prev: float | None, near: np.ndarray, near_d: np.ndarray,
-            heading_to) -> list[tuple[int, int]]:
+            heading_to, parallax_to=None) -> list[tuple[int, int]]:
         """Insert the next pose.
 
         Parameters
@@ -173,6 +181,9 @@ class PoseGraph:
         heading_to : callable((k,) int) -> (k,) float, or None
             This frame's yaw less that of each of the nodes given, as the descriptor measures
             it (NaN: no measurement; None: no heading measurements at all).
+        parallax_to : callable((k,) int) -> (k, 2) float, or None
+            This frame's rotational parallax against each of the nodes given
+            (``SpectralVerifier.parallax_gathered``; None: no bearings).
 
         Returns
         -------
@@ -187,6 +198,7 @@ class PoseGraph:
         self._odom[t] = o
         linked = t > 0 and odom is not None and not math.isnan(self._odom[t - 1, 0])
         edges: list[tuple[int, int]] = []
+        parallax: list[int] = []  # pairs whose parallax is measured (in one call, below)
         if linked:
             rel = _between(self._odom[t - 1], self._odom[t])
             self._step[t] = rel
@@ -200,13 +212,14 @@ class PoseGraph:
                 self._m_step.push(step)
                 self._ratio.push(step / distance_prev)
                 if heading_prev is not None and math.isfinite(heading_prev):
-                    self._add_pair(t - 1, t, heading_prev, distance_prev)
+                    parallax.append(self._add_pair(t - 1, t, heading_prev, distance_prev))
         else:
             self._chain[t] = t
             self._travel[t] = 0.0
             self._pose[t] = self._pose[t - 1] if t > 0 else (o if odom is not None else 0.0)
         d1 = self._d_step.scale()
         if d1 is None or self.params.closures == 0 or heading_to is None:
+            self._measure_parallax(parallax, parallax_to)
             return edges
         if self.noise is None:
             self.noise = NoiseModel.nominal(self._m_step.scale(), self._ratio.median())
@@ -221,6 +234,7 @@ class PoseGraph:
                            dtype=np.float64).tolist() if taken else [])
         added = [self._add_pair(j, t, phi, dj) for (j, dj), phi in zip(taken, phis)
                  if math.isfinite(phi)]
+        self._measure_parallax(parallax + added, parallax_to)
         if added:
             idx = np.asarray(added)
             heading, ranged = self._decide(idx)
@@ -231,14 +245,20 @@ class PoseGraph:
                     self.cost += self._pair_cost(k)
         return edges
 
+    def _measure_parallax(self, pairs: list[int], parallax_to) -> None:
+        """The rotational parallax of the pairs ``pairs`` (all of the new node's), measured."""
+        if pairs and parallax_to is not None:
+            self._ab[pairs] = parallax_to(self._pj[pairs])
+
     def _add_pair(self, j: int, t: int, phi: float, dist: float) -> int:
         k = self._m
         if k >= self._pj.shape[0]:
-            for name in ("_pj", "_pt", "_phi", "_dist", "_rejected", "_heading_on",
-                         "_range_on"):
+            for name in ("_pj", "_pt", "_phi", "_dist", "_ab", "_bearing", "_rejected",
+                         "_heading_on", "_range_on"):
                 setattr(self, name, grow(getattr(self, name), k + 1))
         self._pj[k], self._pt[k], self._phi[k], self._dist[k] = j, t, phi, dist
         self._rejected[k] = self._heading_on[k] = self._range_on[k] = False
+        self._ab[k] = self._bearing[k] = math.nan
         self._m = k + 1
         return k
 
@@ -309,6 +329,10 @@ class PoseGraph:
         if self._range_on[k]:
             e = math.hypot(*d) - float(nm.range_m(self._dist[k]))
             cost += _cauchy(e * e / nm.sigma_r ** 2)
+            bearing, sigma = self._bearing[k]
+            if math.isfinite(bearing):
+                e = _bearing_error(self._pose[t], self._pose[i, :2], bearing)
+                cost += _cauchy(e * e / sigma ** 2)
         return float(cost)
 
     # -- solving
@@ -325,6 +349,9 @@ class PoseGraph:
         self.noise = fit_noise(NoiseModel(**{**_fields(self.noise),
                                              "step_m": self._m_step.scale(),
                                              "a": TRANSLATION_NOISE}), sub)
+        self._bearing[: self._m] = bearings(self._ab[: self._m], data["rel"],
+                                            data["consecutive"] & keep,
+                                            self.noise.range_m(self._dist[: self._m]))
 
     def _graph(self, heading: np.ndarray, ranged: np.ndarray) -> gtsam.NonlinearFactorGraph:
         """The factor graph with the closures ``heading`` and ``ranged``: the odometry's
@@ -401,7 +428,13 @@ class PoseGraph:
                 model = robust(cauchy, diagonal([_LOOSE, _LOOSE, sig]))
                 hf[k] = gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, phi), model)
             if r and k not in rf:
-                rf[k] = range_factor(i, t, m, phi, nm.sigma_r, range_model, same_model)
+                bearing, sig_b = self._bearing[k]
+                if math.isfinite(bearing) and m >= nm.sigma_r:
+                    rf[k] = gtsam.BearingRangeFactorPose2(
+                        t, i, gtsam.Rot2(bearing), m,
+                        robust(cauchy, diagonal([sig_b, nm.sigma_r])))
+                else:
+                    rf[k] = range_factor(i, t, m, phi, nm.sigma_r, range_model, same_model)
 
     def _values(self, poses: np.ndarray) -> gtsam.Values:
         values = gtsam.Values()
@@ -430,6 +463,9 @@ class PoseGraph:
         e_h = np.abs(_wrap(poses[t, 2] - poses[j, 2] - self._phi[: self._m] + d @ nm.w))
         e_h = e_h / np.sqrt(nm.heading_var(sep))
         e_r = np.abs(sep - nm.range_m(self._dist[: self._m])) / nm.sigma_r
+        # (not the bearings: a bearing's error has a bias, from the scene's depth anisotropy,
+        # that its noise does not show; its Cauchy kernel discounts it, and dropping the
+        # closure for it would drop its range too: loop living-room walk 0.0001 -> 0.0007)
         return np.maximum(np.where(heading, e_h, 0.0), np.where(ranged, e_r, 0.0))
 
     def _fit_bias(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray,
@@ -639,6 +675,61 @@ def range_factor(i: int, t: int, metres: float, turn: float, sigma_r: float, ran
     if metres < sigma_r:
         return gtsam.BetweenFactorPose2(i, t, gtsam.Pose2(0.0, 0.0, turn), same_model)
     return gtsam.RangeFactorPose2(i, t, metres, range_model)
+
+
+#: Largest standard deviation of a bearing that closures carry (radians, about 30 degrees):
+#: beyond it the error of a direction is no longer near-Gaussian on the circle, and a range
+#: carries the closure as well alone.
+BEARING_LIMIT = 0.5
+#: Fewest consecutive pairs the parallax is calibrated on.
+BEARING_PAIRS = 10
+
+
+def bearings(parallax: np.ndarray, rel: np.ndarray, steps: np.ndarray,
+             metres: np.ndarray) -> np.ndarray:
+    """(m, 2) each pair's bearing of its earlier node j from its later one t, in t's frame,
+    and that bearing's standard deviation (radians; NaN where there is none), from the
+    rotational parallax ``(a, b)`` of t against j (``SpectralVerifier.parallax_gathered``).
+
+    To first order ``(a, b) = g (dx, -dy)`` for t's displacement ``(dx, dy)`` from j in t's
+    frame, ``g`` the scene's mean inverse depth (with the azimuth's sense). ``g`` and the
+    parallax's noise are calibrated on the odometry's own steps (``steps``: pairs of
+    consecutive frames, ``rel`` their odometry displacement in j's frame): ``g`` the median
+    of ``a`` over the step forward, the noise the spread (MAD) of what the displacement does
+    not explain; over a pair ``metres`` apart (its range), the bearing's standard deviation
+    is that noise over ``|g| metres``. Taken where below :data:`BEARING_LIMIT`; nothing
+    without :data:`BEARING_PAIRS` calibration steps.
+    """
+    out = np.full((len(parallax), 2), np.nan)
+    idx = np.flatnonzero(steps & np.isfinite(parallax[:, 0]))
+    if len(idx) < BEARING_PAIRS:
+        return out
+    c, s = np.cos(rel[idx, 2]), np.sin(rel[idx, 2])
+    dx = c * rel[idx, 0] + s * rel[idx, 1]          # the step in t's frame
+    dy = -s * rel[idx, 0] + c * rel[idx, 1]
+    forward = dx > 0.5 * np.median(np.abs(dx))
+    if forward.sum() < BEARING_PAIRS:
+        return out
+    gain = float(np.median(parallax[idx[forward], 0] / dx[forward]))
+    if gain == 0.0:
+        return out
+    residual = np.concatenate([parallax[idx, 0] - gain * dx, parallax[idx, 1] + gain * dy])
+    noise = 1.4826 * float(np.median(np.abs(residual - np.median(residual))))
+    a, b = parallax[:, 0], parallax[:, 1]
+    metres = np.maximum(np.asarray(metres, dtype=np.float64), 1e-9)
+    sigma = noise / (abs(gain) * metres)
+    ok = np.isfinite(a) & (sigma < BEARING_LIMIT)
+    # j seen from t: minus t's displacement from j, (dx, dy) = (a, -b) / g
+    out[ok, 0] = np.arctan2(b[ok] / gain, -a[ok] / gain)
+    out[ok, 1] = sigma[ok]
+    return out
+
+
+def _bearing_error(pose_t: np.ndarray, xy_j: np.ndarray, bearing) -> np.ndarray:
+    """The bearing of ``xy_j`` from ``pose_t`` (x, y, yaw) in its frame, less ``bearing``."""
+    pose_t, xy_j = np.asarray(pose_t, dtype=np.float64), np.asarray(xy_j, dtype=np.float64)
+    d = xy_j - pose_t[..., :2]
+    return _wrap(np.arctan2(d[..., 1], d[..., 0]) - pose_t[..., 2] - bearing)
 
 
 def _fields(model: NoiseModel) -> dict:

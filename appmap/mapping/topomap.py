@@ -48,6 +48,10 @@ GLOBAL_PERIOD = 16  #: a global pass every max(GLOBAL_PERIOD, n / 4) insertions
 #: ``(k,)`` int array ``nodes``, ``(k,)`` float, as the descriptor measures it
 #: (``Descriptor.heading_rad`` against the nodes' orientation records)
 HeadingFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+#: ``parallax_to(query_record, nodes) -> (k, 2)``: the query's rotational parallax against each
+#: node of ``nodes`` (``SpectralVerifier.parallax_gathered`` against the nodes' verification
+#: records), for the bearing of loop closures
+ParallaxFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class TopologicalMap:
@@ -59,11 +63,16 @@ class TopologicalMap:
     heading : HeadingFn or None
         Relative heading of a new frame against an earlier node (loop closures of the pose
         graph carry it); None: closures without a heading measurement are not made.
+    parallax : ParallaxFn or None
+        Rotational parallax of a new frame against earlier nodes (the pose graph's range
+        closures carry the bearing it gives); None: range closures without bearings.
     """
 
-    def __init__(self, params: MapParams = MapParams(), heading: HeadingFn | None = None) -> None:
+    def __init__(self, params: MapParams = MapParams(), heading: HeadingFn | None = None,
+                 parallax: ParallaxFn | None = None) -> None:
         self.params = params
         self._heading_fn = heading
+        self._parallax_fn = parallax
         self._mode: str | None = "seed" if params.method == "seed" else None
         self._seed = SeedMap(params.seed) if self._mode == "seed" else None
         self._index = NeighbourIndex(max(params.appearance.max_k, params.odometry.closures))
@@ -160,7 +169,8 @@ class TopologicalMap:
     # -- the verbs
     def update(self, descriptor: np.ndarray, odom_xy: np.ndarray | None = None,
                stamp_ns: int = 0, odom_yaw: float | None = None,
-               orientation: np.ndarray | None = None) -> MapUpdate:
+               orientation: np.ndarray | None = None,
+               record: np.ndarray | None = None) -> MapUpdate:
         """Insert the node of one frame.
 
         Parameters
@@ -175,6 +185,8 @@ class TopologicalMap:
             Odometry yaw, rad (a missing yaw counts as 0).
         orientation : array or None
             The frame's orientation record, for the heading of loop closures.
+        record : array or None
+            The frame's verification record, for the bearing of loop closures.
 
         Returns
         -------
@@ -207,7 +219,7 @@ class TopologicalMap:
             prev_d = float(np.linalg.norm(self._index.descriptors[t].astype(np.float64)
                                           - self._index.descriptors[t - 1]))
         if self._mode == "posegraph":
-            added = self._insert_pose(t, odom, prev_d, near, near_d, orientation)
+            added = self._insert_pose(t, odom, prev_d, near, near_d, orientation, record)
         else:
             added = self._insert_appearance(t, prev_d, near, near_d)
         self._last_orientation = orientation
@@ -249,14 +261,19 @@ class TopologicalMap:
 
     # -- pieces
     def _insert_pose(self, t: int, odom, prev_d: float | None, near: np.ndarray,
-                     near_d: np.ndarray, orientation: np.ndarray | None) -> list[tuple[int, int]]:
-        heading_to = heading_prev = None
+                     near_d: np.ndarray, orientation: np.ndarray | None,
+                     record: np.ndarray | None) -> list[tuple[int, int]]:
+        heading_to = heading_prev = parallax_to = None
         if self._heading_fn is not None and orientation is not None:
             def heading_to(nodes: np.ndarray) -> np.ndarray:
                 return self._heading_fn(orientation, nodes)
             if t > 0:
                 heading_prev = float(heading_to(np.array([t - 1]))[0])
-        return self._graph.add(odom, prev_d, heading_prev, near, near_d, heading_to)
+        if self._parallax_fn is not None and record is not None:
+            def parallax_to(nodes: np.ndarray) -> np.ndarray:
+                return self._parallax_fn(record, nodes)
+        return self._graph.add(odom, prev_d, heading_prev, near, near_d, heading_to,
+                               parallax_to)
 
     def _insert_appearance(self, t: int, prev_d: float | None, near: np.ndarray,
                            near_d: np.ndarray) -> list[tuple[int, int]]:

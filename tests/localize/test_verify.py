@@ -150,3 +150,20 @@ def test_a_sector_of_reversed_contrast_is_aligned_not_shifted() -> None:
     rq, rr = verifier.records(np.stack([query, ref]))
     heading = math.degrees(verifier.heading_rad(rq, rr))
     assert abs(math.remainder(heading - theta_deg, 360.0)) < 0.1
+
+
+@pytest.mark.parametrize("towards_deg", [0.0, 60.0, 135.0, 250.0])
+def test_the_parallax_gives_the_direction_a_query_moved(towards_deg: float) -> None:
+    """A query moved towards azimuth ``towards`` (its view warped by 4 degrees of parallax
+    ``sin(phi - towards)``) and turned: the sine and cosine terms of the sectors' fit are the
+    parallax's, ``4 (cos towards, -sin towards)`` degrees, whatever the turn."""
+    verifier = SpectralVerifier()
+    ref = textured(1, seed=21)[0]
+    query = warped(ref, math.radians(25.0), math.radians(4.0), math.radians(towards_deg))
+    rq, rr = verifier.records(np.stack([query, ref]))
+    a, b = np.degrees(verifier.parallax_gathered(rq, rr[None], np.array([0]))[0])
+    t = math.radians(towards_deg)
+    assert abs(a - 4.0 * math.cos(t)) < 0.3 and abs(b + 4.0 * math.sin(t)) < 0.3
+    # none where the pair has no sectors of its own
+    blank = np.zeros_like(rr)
+    assert np.isnan(verifier.parallax_gathered(rq, blank[None], np.array([0]))).all()

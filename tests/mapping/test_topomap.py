@@ -439,3 +439,89 @@ def test_a_range_closure_nearer_than_its_noise_holds_its_nodes_together_smoothly
         r = 3 * sigma
         assert cost(far, r * math.cos(a), r * math.sin(a)) == pytest.approx(0.0, abs=1e-12)
     assert cost(far, 0.0, 0.0) == pytest.approx(0.5 * 9.0)
+
+
+# -- bearings of the range closures ----------------------------------------------------------
+
+def _parallax_model(xy: np.ndarray, yaw: np.ndarray, gain: float = -0.4, noise: float = 0.002,
+                    seed: int = 0):
+    """``parallax_to(record, nodes)`` as SpectralVerifier.parallax_gathered measures it to
+    first order: ``gain (dx, -dy)`` of the frame's displacement from each node in its own
+    frame (``record`` is the frame's index), plus noise (radians)."""
+    rng = np.random.default_rng(seed)
+
+    def parallax(record, nodes):
+        t = int(record)
+        c, s = math.cos(yaw[t]), math.sin(yaw[t])
+        d = xy[t] - xy[np.asarray(nodes)]
+        dx, dy = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+        return gain * np.stack([dx, -dy], axis=1) + noise * rng.normal(size=(len(d), 2))
+    return parallax
+
+
+def test_bearings_are_calibrated_on_the_odometrys_steps():
+    """The parallax's gain and noise come from the consecutive pairs; a closure's bearing is
+    the direction of its earlier node from the later one, with the noise over its range."""
+    from appmap.mapping.posegraph import BEARING_LIMIT, bearings
+    rng = np.random.default_rng(1)
+    n, gain, noise = 40, -0.35, 0.003
+    steps = np.zeros(n + 3, bool)
+    steps[:n] = True
+    rel = np.zeros((n + 3, 3))
+    rel[:n, 0] = 0.1 + 0.01 * rng.normal(size=n)              # forward steps
+    rel[:n, 2] = np.radians(2.0) * rng.normal(size=n)
+    c, s = np.cos(rel[:, 2]), np.sin(rel[:, 2])
+    dx, dy = c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]
+    parallax = gain * np.stack([dx, -dy], axis=1) + noise * rng.normal(size=(n + 3, 2))
+    # three closures: j 10 cm to t's left, 10 cm behind, and one too far to matter
+    parallax[n] = gain * np.array([0.0, 0.1])                   # t is 10 cm right of j
+    parallax[n + 1] = gain * np.array([0.1, 0.0])               # t is 10 cm ahead of j
+    metres = np.full(n + 3, 0.1)
+    metres[n + 2] = 1e-4
+    out = bearings(parallax, rel, steps, metres)
+    assert abs(math.degrees(out[n, 0]) - 90.0) < 1.0            # j on t's left
+    assert abs(abs(math.degrees(out[n + 1, 0])) - 180.0) < 1.0  # j behind t
+    assert out[n, 1] == pytest.approx(noise / (abs(gain) * 0.1), rel=0.3)
+    assert np.isnan(out[n + 2]).all() and noise / (abs(gain) * 1e-4) > BEARING_LIMIT
+    # too few steps to calibrate on: no bearings
+    few = steps.copy()
+    few[5:n] = False
+    assert np.isnan(bearings(parallax, rel, few, metres)).all()
+
+
+def test_bearings_fix_what_ranges_cannot_see_along_the_rows():
+    """Odometry with 1 cm of noise in every step's length shifts the serpentine's rows along
+    themselves, which a range to the next row barely sees (second order); the closures'
+    bearings measure it. The map with them is better than with ranges alone, and than dead
+    reckoning."""
+    xy = serpentine(14, 8, 0.1)
+    yaw = headings_along(xy)
+    rng = np.random.default_rng(7)
+    odom = odometry(xy, yaw, seed=7, walk_deg=0.3)
+    # every step's length off by 1 cm (in the odometry frame, along the step)
+    steps = np.diff(odom[:, :2], axis=0)
+    lengths = np.hypot(steps[:, 0], steps[:, 1])
+    steps *= (1.0 + 0.01 * rng.normal(size=len(steps)) / np.maximum(lengths, 1e-9))[:, None]
+    odom[1:, :2] = odom[0, :2] + np.cumsum(steps, axis=0)
+    desc = fourier_features(xy)
+    rng_h = np.random.default_rng(8)
+
+    def heading(orient, nodes):
+        return np.array([yaw[int(orient)] - yaw[j] + math.radians(0.3) * rng_h.normal()
+                         for j in nodes])
+
+    def mapped(parallax):
+        tmap = TopologicalMap(MapParams(), heading=heading, parallax=parallax)
+        for t in range(len(xy)):
+            tmap.update(desc[t], odom[t, :2], t * 200_000_000, odom[t, 2],
+                        orientation=np.array(t), record=np.array(t))
+        tmap.finish()
+        return quality(tmap.positions, xy, 0.1), tmap
+    alone, _ = mapped(None)
+    with_bearings, tmap = mapped(_parallax_model(xy, yaw))
+    graph = tmap._graph
+    m = graph._m
+    assert (graph._range_on[:m] & np.isfinite(graph._bearing[:m, 0])).sum() >= 10
+    dead = quality(odom[:, :2], xy, 0.1)
+    assert with_bearings.disparity < 0.8 * alone.disparity
+    assert with_bearings.disparity < dead.disparity
