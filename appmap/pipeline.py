@@ -12,6 +12,7 @@ Two modes:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -218,6 +219,10 @@ class Pipeline:
             self.map = TopologicalMap(config.map, heading=self._heading_to,
                                       parallax=self._parallax_to if self.verifier else None)
         self._edges = _EdgeSet()
+        # a map without wheel odometry: visual odometry when the frames are a drive (decided
+        # at the first block, appmap.mapping.visual)
+        self.visual = None
+        self._visual_decided = reference is not None
         self.localizer: Localizer | None = None
         self.sequence: SequenceLocalizer | None = None
         if sequence:
@@ -281,6 +286,8 @@ class Pipeline:
                 self.sink.frame(result)
                 results.append(result)
             return results
+        if not self._visual_decided:
+            self._decide_visual(batch.position)
         growing = None
         t2 = time.perf_counter()
         if self.localizer.grows_exactly(n):
@@ -304,6 +311,10 @@ class Pipeline:
             odom_xy = odom_yaw = None
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
+            elif self.visual is not None:
+                pose = self._visual_step(frame.stamp_ns, position, record)
+                if pose is not None:
+                    odom_xy, odom_yaw = pose.xy, pose.yaw_rad
             update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw, orientation,
                                      record)
             self.store.add(position, orientation, frame.stamp_ns, record)
@@ -370,6 +381,38 @@ class Pipeline:
         pos_err = float(np.hypot(truth.x - best_truth.x, truth.y - best_truth.y))
         head_err = angle_diff_deg(best.heading_rad, truth.yaw_rad - best_truth.yaw_rad)
         return best_truth, pos_err, head_err
+
+    def _decide_visual(self, positions: np.ndarray) -> None:
+        """Before the first frame is mapped: visual odometry (:mod:`appmap.mapping.visual`)
+        when the map gets no wheel odometry, has verification records and the frames of this
+        first block are a drive; the map then is the pose graph's, over the visual steps."""
+        from appmap.mapping.topomap import TopologicalMap
+        from appmap.mapping.visual import VisualOdometry, is_drive
+
+        self._visual_decided = True
+        params = self.config.map
+        if (self.config.use_odometry or self.verifier is None or params.method == "seed"
+                or not params.appearance.order_prior
+                or not is_drive(positions, params.appearance.max_k)):
+            return
+        self.visual = VisualOdometry()
+        self.map = TopologicalMap(dataclasses.replace(params, use_odometry=True),
+                                  heading=self._heading_to, parallax=self._parallax_to)
+
+    def _visual_step(self, stamp_ns: int, position: np.ndarray,
+                     record: np.ndarray) -> Pose2D | None:
+        """The frame's visual odometry pose (None: its chain breaks here): a step from the
+        frame before when the two are consecutive in time and the one before is among this
+        one's nearest earlier nodes in appearance (the appearance graph's order rule)."""
+        turn = parallax = None
+        t = self.store.size
+        if t > 0 and self.visual.consecutive(stamp_ns):
+            near, _ = self.store.nearest(position, self.config.map.appearance.max_k)
+            if t - 1 in near.tolist():
+                turn = self.verifier.heading_rad(record, self.store.verify[t - 1])
+                parallax = self.verifier.parallax_gathered(record, self.store.verify,
+                                                           np.array([t - 1]))[0]
+        return self.visual.step(stamp_ns, turn, parallax)
 
     def _parallax_to(self, record: np.ndarray, nodes: np.ndarray) -> np.ndarray:
         """The frame's rotational parallax against each map node of ``nodes`` (for the

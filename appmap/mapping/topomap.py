@@ -8,7 +8,9 @@ Which map a run builds is decided by its data, the same way for every command:
   (:mod:`~appmap.mapping.posegraph`), metres;
 - otherwise (``use_odometry = false``, or a log without odometry): the appearance-only map
   (:mod:`~appmap.mapping.appearance`), descriptor units. A log without odometry therefore
-  maps exactly as ``--no-odometry``.
+  maps exactly as ``--no-odometry``. (The pipeline gives a drive without wheel odometry its
+  visual odometry, :mod:`~appmap.mapping.visual`, as the odometry of a map made with
+  ``use_odometry``: the pose graph, in steps.)
 
 Both maps keep the appearance graph's neighbour index up to date at every insertion (the
 pose graph takes its loop-closure candidates from it) and run a *global pass* every

@@ -111,8 +111,11 @@ def test_map_with_odometry_is_no_worse_where_descriptors_saturate(tmp_path):
 def test_appearance_only_map_is_finite_and_connected(hall_log):
     quality, _, _, summary = _quality(hall_log, False)
     assert np.all(np.isfinite(summary.node_xy))
-    # measured 0.037 / 0.923 (Isomap of the adaptive graph refined by local stress; Isomap
-    # alone 0.050 / 0.811; scikit-learn's Isomap k = 8 on the same descriptors 0.141 / 0.745)
+    # a drive: mapped by its visual odometry (appmap.mapping.visual), measured 0.0002 /
+    # 1.000; the appearance layout (order_prior = false) 0.037 / 0.923 (Isomap of the
+    # adaptive graph refined by local stress; Isomap alone 0.050 / 0.811; scikit-learn's
+    # Isomap k = 8 on the same descriptors 0.141 / 0.745)
+    assert summary.map_edges > 0 and quality.disparity < 0.005
     assert quality.disparity < 0.05
     assert quality.neighbours > 0.85
 

@@ -3,6 +3,8 @@ the map is shown upright (+y up, not mirrored) in true map coordinates."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import subprocess
 from collections import Counter, defaultdict
@@ -219,11 +221,15 @@ def test_heading_arrows_point_the_way_the_robot_faces(replay) -> None:
 
 
 def test_no_heading_arrow_without_odometry(tmp_path) -> None:
-    """An appearance-only map's frame is arbitrary up to a rotation and a reflection: its
-    nodes have no heading in it, and no arrow is drawn (not a wrong one)."""
+    """An appearance-only layout's frame is arbitrary up to a rotation and a reflection: its
+    nodes have no heading in it, and no arrow is drawn (not a wrong one). (Without the order
+    prior: with it, office's drive is mapped by its visual odometry, whose frame has headings.)"""
     path = tmp_path / "appearance.rrd"
     sink = RerunSink("office", rrd=str(path))
-    run(OFFICE, load_config(use_odometry=False), sink=sink)
+    config = load_config(use_odometry=False)
+    config = dataclasses.replace(config, map=dataclasses.replace(
+        config.map, appearance=dataclasses.replace(config.map.appearance, order_prior=False)))
+    run(OFFICE, config, sink=sink)
     sink.close()
     rows, _ = _rows(path)
     assert rows["/map/candidates"] == FRAMES  # and once more on the final map

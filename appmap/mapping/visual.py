@@ -1,0 +1,123 @@
+"""Odometry from the panoramas themselves, for a drive logged without wheel odometry.
+
+Between two consecutive frames of one drive the Fourier phase measures the turn to a tenth of
+a degree (the verifier's sector-refined heading, :mod:`appmap.localize.verify`: a median error
+of 0.06-0.14 degrees a step on ../shared/devsets/a-drive and b-route and on the simulator's
+routes and loops); nothing else an appearance-only map has is nearly as good. Integrated with
+a constant step forward (a wheeled robot moves the way it faces; a drive's frames come at a
+steady pace; when in a turn it moved, the rotational parallax tells: :class:`VisualOdometry`),
+the turns are the drive's dead reckoning: a visual compass at constant speed.
+The map is then the pose graph's (:mod:`appmap.mapping.posegraph`) with these steps as its
+odometry: the graph learns their noise and closes loops with the appearance's closures as it
+does for wheel odometry. Lengths are in steps (the map is known up to its scale, like every
+appearance-only map).
+
+Measured against the appearance-only layout (Isomap of the appearance graph, which bends a
+drive only where closures pull it; docs/mapping.md): b-route 0.0208 -> 0.0017 in disparity,
+a-drive 0.77 -> 0.04. The step's direction from the rotational parallax
+(:meth:`~appmap.localize.verify.SpectralVerifier.parallax_gathered`) and its length from the
+parallax's size were tried instead of "forward, constant": better on a-drive, worse on a-grid,
+corridor1's route and living-room's loop (docs/mapping.md).
+
+Only a drive has such steps: an image set in no particular order (a grid captured place by
+place, an importer's folder) has consecutive frames that are not neighbours. :func:`is_drive`
+tells them apart on a block of frames; within a drive a step is taken only where the two frames
+are consecutive in time and the earlier is among the later one's nearest in appearance
+(:meth:`VisualOdometry.step`), and the drive's chain is broken elsewhere.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from appmap.mapping.seed import RunningMedian
+from appmap.records import Pose2D
+
+__all__ = ["PHASES", "VisualOdometry", "is_drive"]
+
+
+def is_drive(positions: np.ndarray, k: int) -> bool:
+    """Whether a block of frames (their (b, d) position descriptors, in log order) comes from
+    one drive: for at least half of them the frame before is among their ``k`` nearest of the
+    block's other frames. Frames in no particular order pass that test by chance ``k / (b - 1)``
+    of the time (an eighth for 12 of 97), a drive nearly always."""
+    x = np.asarray(positions, dtype=np.float64).reshape(len(positions), -1)
+    b = len(x)
+    if b < 3 or k < 1:
+        return False
+    sq = np.sum(x * x, axis=1)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * (x @ x.T)
+    np.fill_diagonal(d2, np.inf)
+    kk = min(k, b - 1)
+    nearest = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
+    before = [(i - 1) in nearest[i] for i in range(1, b)]
+    return bool(np.mean(before) >= 0.5)
+
+
+#: When in a frame's turn the robot moved, as fractions of the turn still to come when it
+#: stepped: mid-turn (an arc's chord), after the turn (the frame faces the way it came), before
+#: it (the frame faces the way it goes next); the first wins ties.
+PHASES = (0.5, 0.0, 1.0)
+
+
+class VisualOdometry:
+    """The drive's poses from its turns, one frame at a time (module docstring).
+
+    :meth:`step` takes each frame's stamp, its turn from the frame before (None where the two
+    are not neighbours) and its rotational parallax against it, and returns the frame's pose,
+    or None where the chain breaks.
+
+    The step is one unit forward, along the heading at some point of the turn: where a robot
+    turns in place between frames (a grid's row ends) it matters whether it turned before or
+    after it moved, and logs differ (the simulator's grids face the next position, the
+    devsets' a-grid the way it came). The parallax tells: the step's direction in the frame
+    is ``atan2(b, -a)`` (``(a, b) = g (dx, -dy)``, ``g < 0`` under the conventions' azimuth,
+    :meth:`~appmap.localize.verify.SpectralVerifier.parallax_gathered`). Each step votes, by
+    the size of its turn (a small turn cannot tell the phases apart), for the phase of
+    :data:`PHASES` nearest to what its parallax shows, and every step follows the log's vote
+    so far (scratch /tmp/s20/vo.py, the phases alone and voted: hall grid after-the-turn
+    0.056, before 0.0010, voted 0.0010; a-grid 0.0035 / 0.031 / 0.0035; seed-7 loop hall
+    0.0049 / 0.0046 / 0.0027; per step instead of voted: a-grid 0.0099).
+    """
+
+    def __init__(self) -> None:
+        self.pose: Pose2D | None = None
+        self._stamp: int | None = None
+        self._gaps = RunningMedian()
+        self._votes = np.zeros(len(PHASES))
+
+    def consecutive(self, stamp_ns: int) -> bool:
+        """The frame follows the one before in time: a stamp gap at most 1.5 times the
+        median gap (the appearance graph's own rule, ``TopologicalMap``)."""
+        if self._stamp is None:
+            return False
+        gap = stamp_ns - self._stamp
+        return gap > 0 and (self._gaps.count == 0 or gap <= 1.5 * self._gaps.median())
+
+    def step(self, stamp_ns: int, turn_rad: float | None,
+             parallax: np.ndarray | None = None) -> Pose2D | None:
+        """The frame's pose: the pose before turned by ``turn_rad`` (the frame's yaw less the
+        one before's) and moved one step (class docstring); the first frame at the origin.
+        Without a turn (the two frames are not neighbours) None: the chain breaks there, and
+        the frames after it make a chain of their own (placed where this one left off; where
+        is arbitrary, the pose graph ties a new chain only loosely)."""
+        if self._stamp is not None and stamp_ns > self._stamp:
+            self._gaps.push(float(stamp_ns - self._stamp))
+        self._stamp = stamp_ns
+        if self.pose is None:
+            self.pose = Pose2D(0.0, 0.0, 0.0)
+            return self.pose
+        if turn_rad is None or not math.isfinite(turn_rad):
+            return None
+        turn = math.remainder(turn_rad, 2.0 * math.pi)
+        if parallax is not None and np.all(np.isfinite(parallax)):
+            direction = math.atan2(parallax[1], -parallax[0])
+            miss = [abs(math.remainder(direction + f * turn, 2.0 * math.pi)) for f in PHASES]
+            self._votes[int(np.argmin(miss))] += abs(turn)
+        phase = PHASES[int(np.argmax(self._votes))]
+        yaw = math.remainder(self.pose.yaw_rad + turn, 2.0 * math.pi)
+        heading = yaw - phase * turn
+        self.pose = Pose2D(self.pose.x + math.cos(heading), self.pose.y + math.sin(heading), yaw)
+        return self.pose

@@ -1,0 +1,120 @@
+"""Visual odometry for maps without wheel odometry (appmap.mapping.visual): a drive mapped by
+its turns, an image set in no order left to the appearance layout."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appmap.config import load_config
+from appmap.log.replay import Replay
+from appmap.log.writer import LogWriter
+from appmap.image.camera import METADATA_NAME
+from appmap.mapping.quality import evaluate_map, typical_step
+from appmap.mapping.visual import VisualOdometry, is_drive
+from appmap.process import run
+from recorders.sim.record import SimOptions, record_sim
+from tests.synthetic import position_features, serpentine
+
+
+def test_a_drive_is_told_from_an_image_set_in_no_order():
+    xy = serpentine(12, 8, 0.1)
+    desc = position_features(xy, d=256, sigma_m=0.3, noise=0.002)
+    assert is_drive(desc[:64], 12)
+    order = np.random.default_rng(3).permutation(len(xy))
+    assert not is_drive(desc[order][:64], 12)
+    assert not is_drive(desc[:2], 12)          # too few frames to tell
+
+
+def test_the_turns_are_integrated_and_a_break_starts_a_chain():
+    """A square of side 2 whose frames face the way they came (the parallax of every step
+    straight ahead: ``(a, b) = g (1, 0)``, ``g < 0``): the steps follow the turns after them."""
+    vo = VisualOdometry()
+    ahead = np.array([-0.05, 0.0])
+    poses = [vo.step(0, None)]                   # the first frame: the origin
+    for t, turn in enumerate([0.0, math.pi / 2] * 4, start=1):
+        poses.append(vo.step(t * 100, turn, ahead))
+    assert poses[0].xy.tolist() == [0.0, 0.0]
+    assert [round(v, 9) for v in poses[2].xy] == [1.0, 1.0]
+    end = poses[-1]
+    assert abs(end.x) < 1e-9 and abs(end.y) < 1e-9 and abs(end.yaw_rad) < 1e-9
+    assert vo.consecutive(900) and not vo.consecutive(900 + 500)   # 1.5 times the median gap
+    assert vo.step(900, None) is None            # no turn: the chain breaks
+    after = vo.step(1000, 0.0)                   # and goes on from where it left off
+    assert after.xy.tolist() == pytest.approx([1.0, 0.0])
+
+
+def test_the_parallax_tells_when_in_the_turn_the_robot_moved():
+    """Frames that face the way they go next (each step's parallax points the way the frame
+    before faced): after one vote the steps go along the heading before each turn."""
+    vo = VisualOdometry()
+    vo.step(0, None)
+    turn = math.pi / 2
+    # the step was along the heading before the turn: at -turn in the frame's own terms
+    before = -0.05 * np.array([math.cos(-turn), -math.sin(-turn)])
+    p = vo.step(100, turn, before)
+    assert p.xy.tolist() == pytest.approx([1.0, 0.0]) and p.yaw_rad == pytest.approx(turn)
+    p = vo.step(200, 0.0, before)                # no turn: no vote, the same phase
+    assert p.xy.tolist() == pytest.approx([1.0, 1.0])
+
+
+def _quality(result):
+    truth = np.asarray(result.summary.truth_xy)
+    return evaluate_map(result.summary.node_xy, truth, step=typical_step(truth),
+                        allow_reflection=True)
+
+
+@pytest.fixture(scope="module")
+def route_log(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("sim") / "route.mcap"
+    record_sim(SimOptions(set_name="corridor2", trajectory="route", frames=160,
+                          scene_seed=0), path)
+    return path
+
+
+def test_a_drive_without_odometry_is_mapped_by_its_turns(route_log, tmp_path):
+    """A route driven once, no wheel odometry used: the map follows the drive's turns (the
+    pose graph over visual steps), where the appearance layout straightens it; a log without
+    odometry maps the same as --no-odometry."""
+    visual = run(route_log, load_config(None, use_odometry=False))
+    assert visual.pipeline.visual is not None and visual.pipeline.map.mode == "posegraph"
+    config = load_config(None, use_odometry=False)
+    layout_config = dataclasses.replace(config, map=dataclasses.replace(
+        config.map, appearance=dataclasses.replace(config.map.appearance, order_prior=False)))
+    layout = run(route_log, layout_config)
+    assert layout.pipeline.visual is None and layout.pipeline.map.mode == "appearance"
+    q_visual, q_layout = _quality(visual), _quality(layout)
+    assert q_visual.disparity < 0.01
+    assert q_visual.disparity < 0.5 * q_layout.disparity
+    # the same log without its odometry
+    bare = tmp_path / "bare.mcap"
+    replay = Replay(route_log)
+    with LogWriter(bare) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for frame in replay:
+            w.write_image(frame.stamp_ns, np.asarray(frame.image))
+            w.write_truth(frame.stamp_ns, frame.truth)
+    without = run(bare, load_config())
+    np.testing.assert_array_equal(without.summary.node_xy, visual.summary.node_xy)
+
+
+def test_frames_in_no_order_keep_the_appearance_layout(tmp_path):
+    """A grid's frames written in random order: no drive, so no visual odometry."""
+    grid = tmp_path / "grid.mcap"
+    record_sim(SimOptions(set_name="hall", scene_seed=0), grid)
+    replay = Replay(grid)
+    frames = list(replay)
+    order = np.random.default_rng(5).permutation(len(frames))
+    shuffled = tmp_path / "shuffled.mcap"
+    with LogWriter(shuffled) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, k in enumerate(order):
+            stamp = frames[0].stamp_ns + i * (frames[1].stamp_ns - frames[0].stamp_ns)
+            w.write_image(stamp, np.asarray(frames[k].image))
+            w.write_truth(stamp, frames[k].truth)
+    result = run(shuffled, load_config(None, use_odometry=False))
+    assert result.pipeline.visual is None and result.pipeline.map.mode == "appearance"
