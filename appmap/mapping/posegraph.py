@@ -294,9 +294,15 @@ class PoseGraph:
         pos = np.where(same, nm.position_var(np.where(same, travel, 0.0)), math.inf)
         r_var = nm.sigma_r ** 2
         ok = ~self._rejected[idx] & ~consecutive
-        # the odometry-only prediction (other chains: the current estimate, loosely)
+        # the odometry-only prediction (other chains: the current estimate, loosely), with the
+        # odometry's heading bias as best known: the solution's once heading closures have
+        # fitted it, before that the noise model's (fitted on the revisits): tested against an
+        # unbiased odometry, a biased one's revisits would never pass to fit it (a drive's
+        # visual odometry drifts 5 degrees over a lap of loop kitchen: 0.0048 / 0.077 ->
+        # 0.0012 / 0.974 appearance only)
+        bias = self.bias if self._heading_on[: self._m].any() else nm.bias
         e_h = _wrap(self._phi[idx] - data["delta"] @ nm.w
-                    - np.where(same, data["rel"][:, 2] + self.bias * np.where(same, travel, 0.0),
+                    - np.where(same, data["rel"][:, 2] + bias * np.where(same, travel, 0.0),
                                self._pose[self._pt[idx], 2] - self._pose[self._pj[idx], 2]))
         with np.errstate(invalid="ignore"):
             agree_h = np.where(same, e_h ** 2 <= GATE * (h_var + drift), True)
