@@ -35,7 +35,7 @@ import numpy as np
 from appmap.mapping.seed import RunningMedian
 from appmap.records import Pose2D
 
-__all__ = ["PHASES", "VisualOdometry", "is_drive"]
+__all__ = ["PHASES", "STOP_SHARE", "VisualOdometry", "is_drive"]
 
 
 def is_drive(positions: np.ndarray, k: int) -> bool:
@@ -56,6 +56,12 @@ def is_drive(positions: np.ndarray, k: int) -> bool:
     return bool(np.mean(before) >= 0.5)
 
 
+#: A step counts whole unless its parallax is below this share of the drive's typical moving
+#: step's: a stop's parallax is its noise, a moving step's the motion (a-drive with a stop of
+#: 40 frames spliced in half way: 0.037 -> 0.251 in disparity with whole steps, 0.015 with
+#: this; at a quarter 0.034, but corridor1's grid 0.0022 -> 0.0173, whose steps along the
+#: corridor show little parallax; docs/mapping.md).
+STOP_SHARE = 0.1
 #: When in a frame's turn the robot moved, as fractions of the turn still to come when it
 #: stepped: mid-turn (an arc's chord), after the turn (the frame faces the way it came), before
 #: it (the frame faces the way it goes next); the first wins ties.
@@ -69,7 +75,8 @@ class VisualOdometry:
     are not neighbours) and its rotational parallax against it, and returns the frame's pose,
     or None where the chain breaks.
 
-    The step is one unit forward, along the heading at some point of the turn: where a robot
+    The step is one unit forward (shorter where the parallax shows the robot barely moved,
+    :data:`STOP_SHARE`), along the heading at some point of the turn: where a robot
     turns in place between frames (a grid's row ends) it matters whether it turned before or
     after it moved, and logs differ (the simulator's grids face the next position, the
     devsets' a-grid the way it came). The parallax tells: the step's direction in the frame
@@ -87,6 +94,7 @@ class VisualOdometry:
         self._stamp: int | None = None
         self._gaps = RunningMedian()
         self._votes = np.zeros(len(PHASES))
+        self._sizes = RunningMedian()   # the steps' parallax magnitudes
 
     def consecutive(self, stamp_ns: int) -> bool:
         """The frame follows the one before in time: a stamp gap at most 1.5 times the
@@ -112,12 +120,20 @@ class VisualOdometry:
         if turn_rad is None or not math.isfinite(turn_rad):
             return None
         turn = math.remainder(turn_rad, 2.0 * math.pi)
+        length = 1.0
         if parallax is not None and np.all(np.isfinite(parallax)):
             direction = math.atan2(parallax[1], -parallax[0])
             miss = [abs(math.remainder(direction + f * turn, 2.0 * math.pi)) for f in PHASES]
             self._votes[int(np.argmin(miss))] += abs(turn)
+            size = math.hypot(parallax[0], parallax[1])
+            typical = self._sizes.scale()
+            if typical is not None:
+                length = min(1.0, size / (STOP_SHARE * typical))
+            if length == 1.0:  # the typical step is a moving one's: a long stop does not
+                self._sizes.push(size)  # become the norm
         phase = PHASES[int(np.argmax(self._votes))]
         yaw = math.remainder(self.pose.yaw_rad + turn, 2.0 * math.pi)
         heading = yaw - phase * turn
-        self.pose = Pose2D(self.pose.x + math.cos(heading), self.pose.y + math.sin(heading), yaw)
+        self.pose = Pose2D(self.pose.x + length * math.cos(heading),
+                           self.pose.y + length * math.sin(heading), yaw)
         return self.pose

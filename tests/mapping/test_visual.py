@@ -118,3 +118,19 @@ def test_frames_in_no_order_keep_the_appearance_layout(tmp_path):
             w.write_truth(stamp, frames[k].truth)
     result = run(shuffled, load_config(None, use_odometry=False))
     assert result.pipeline.visual is None and result.pipeline.map.mode == "appearance"
+
+
+def test_a_stop_barely_moves_the_pose():
+    """Frames whose parallax is far below the drive's typical step's (the robot stood still,
+    the parallax is noise) count as a fraction of a step."""
+    vo = VisualOdometry()
+    vo.step(0, None)
+    moving, still = np.array([-0.05, 0.0]), np.array([-0.0002, 0.0001])
+    for t in range(1, 11):
+        p = vo.step(t * 100, 0.0, moving)
+    assert p.x == pytest.approx(10.0)
+    for t in range(11, 41):                      # 30 frames standing still
+        p = vo.step(t * 100, 0.0, still)
+    assert p.x - 10.0 < 30 * 0.1                 # not 30 steps
+    p = vo.step(4100, 0.0, moving)               # moving again: whole steps
+    assert vo.step(4200, 0.0, moving).x - p.x == pytest.approx(1.0)
