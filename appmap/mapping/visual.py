@@ -13,11 +13,12 @@ does for wheel odometry. Lengths are in steps (the map is known up to its scale,
 appearance-only map).
 
 Measured against the appearance-only layout (Isomap of the appearance graph, which bends a
-drive only where closures pull it; docs/mapping.md): b-route 0.0208 -> 0.0017 in disparity,
-a-drive 0.77 -> 0.04. The step's direction from the rotational parallax
-(:meth:`~appmap.localize.verify.SpectralVerifier.parallax_gathered`) and its length from the
-parallax's size were tried instead of "forward, constant": better on a-drive, worse on a-grid,
-corridor1's route and living-room's loop (docs/mapping.md).
+drive only where closures pull it; docs/mapping.md): b-route 0.0208 -> 0.0019 in disparity,
+a-drive 0.77 -> 0.037, a-grid 0.0047 -> 0.0015. The step's direction from the rotational
+parallax (:meth:`~appmap.localize.verify.SpectralVerifier.parallax_gathered`) and its length
+from the parallax's size were tried instead of "forward": better on a-drive, worse on a-grid,
+corridor1's route and living-room's loop (docs/mapping.md); the parallax only shortens the
+steps of a robot that stands still (:data:`STOP_SHARE`) and picks the turn's phase.
 
 Only a drive has such steps: an image set in no particular order (a grid captured place by
 place, an importer's folder) has consecutive frames that are not neighbours. :func:`is_drive`
