@@ -43,7 +43,7 @@ def is_drive(positions: np.ndarray, k: int) -> bool:
     """Whether a block of frames (their (b, d) position descriptors, in log order) comes from
     one drive: for at least half of them the frame before is among their ``k`` nearest of the
     block's other frames. Frames in no particular order pass that test by chance ``k / (b - 1)``
-    of the time (an eighth for 12 of 97), a drive nearly always."""
+    of the time (a fifth for 12 of a block of 64), a drive nearly always."""
     x = np.asarray(positions, dtype=np.float64).reshape(len(positions), -1)
     b = len(x)
     if b < 3 or k < 1:
