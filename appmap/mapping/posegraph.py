@@ -137,6 +137,7 @@ class PoseGraph:
         self._ratio = RunningMedian()
         self.noise: NoiseModel | None = None
         self.bias = 0.0  # the odometry's heading bias, rad/m, as the latest solution shows it
+        self._bias_fitted = False  # ...fitted there with heading closures in the graph
         self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
         self.check_failed = False  # the latest final check fell back (see module text)
         # factors built for the current noise model and estimate (``_graph``); ``_version``
@@ -295,12 +296,12 @@ class PoseGraph:
         r_var = nm.sigma_r ** 2
         ok = ~self._rejected[idx] & ~consecutive
         # the odometry-only prediction (other chains: the current estimate, loosely), with the
-        # odometry's heading bias as best known: the solution's once heading closures have
-        # fitted it, before that the noise model's (fitted on the revisits): tested against an
-        # unbiased odometry, a biased one's revisits would never pass to fit it (a drive's
-        # visual odometry drifts 5 degrees over a lap of loop kitchen: 0.0048 / 0.077 ->
-        # 0.0012 / 0.974 appearance only)
-        bias = self.bias if self._heading_on[: self._m].any() else nm.bias
+        # odometry's heading bias as best known: the solution's once a solve with heading
+        # closures has fitted it, before that the noise model's (fitted on the revisits):
+        # tested against an unbiased odometry, a biased one's revisits would never pass to fit
+        # it (a drive's visual odometry drifts 5 degrees over a lap of loop kitchen: 0.0048 /
+        # 0.077 -> 0.0012 / 0.974 appearance only)
+        bias = self.bias if self._bias_fitted else nm.bias
         e_h = _wrap(self._phi[idx] - data["delta"] @ nm.w
                     - np.where(same, data["rel"][:, 2] + bias * np.where(same, travel, 0.0),
                                self._pose[self._pt[idx], 2] - self._pose[self._pj[idx], 2]))
@@ -498,6 +499,7 @@ class PoseGraph:
             b = b1 - g1 * (b1 - b0) / (g1 - g0)
         best = min(tried, key=lambda x: x[2])
         self.bias, poses = best[0], best[1]
+        self._bias_fitted = bool(heading.any())
         return poses, iterations, best[2] - 0.5 * (best[0] / BIAS_PRIOR) ** 2
 
     def _bias_slope(self, poses: np.ndarray) -> tuple[float, float]:
@@ -646,7 +648,7 @@ class PoseGraph:
             heading, ranged = heading.copy(), ranged.copy()
             heading[drop] = ranged[drop] = False
             if not (heading.any() or ranged.any()):  # the odometry as given, no bias taken
-                self.bias = 0.0
+                self.bias, self._bias_fitted = 0.0, False
                 poses = self._odometry_layout()
                 cost = float(self._graph(heading, ranged).error(self._values(poses)))
                 break
