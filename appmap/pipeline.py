@@ -409,9 +409,9 @@ class Pipeline:
         if t > 0 and self.visual.consecutive(stamp_ns):
             near, _ = self.store.nearest(position, self.config.map.appearance.max_k)
             if t - 1 in near.tolist():
-                turn = self.verifier.heading_rad(record, self.store.verify[t - 1])
-                parallax = self.verifier.parallax_gathered(record, self.store.verify,
-                                                           np.array([t - 1]))[0]
+                turns, parallaxes = self.verifier.heading_and_parallax(
+                    record, self.store.verify, np.array([t - 1]))
+                turn, parallax = float(turns[0]), parallaxes[0]
         return self.visual.step(stamp_ns, turn, parallax)
 
     def _parallax_to(self, record: np.ndarray, nodes: np.ndarray) -> np.ndarray:

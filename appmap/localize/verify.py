@@ -207,6 +207,18 @@ class SpectralVerifier:
         picks = np.asarray(picks)
         return self._headings(queries, picks.shape[:2], lambda part: records[picks[part]])
 
+    def heading_and_parallax(self, query: np.ndarray, records: np.ndarray,
+                             nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The query's heading relative to each of ``records[nodes]`` (as :meth:`heading_rad`
+        gives it) and its rotational parallax against each (:meth:`parallax_gathered`), from
+        one fit: (harmonics - 1, rows) query record, (n, harmonics - 1, rows) records, (m,)
+        indices -> (m,) radians, (m, 2)."""
+        nodes = np.asarray(nodes, dtype=np.int64)
+        theta, parallax = self._headings(np.asarray(query)[None], (1, len(nodes)),
+                                         lambda part: records[nodes[None][part]],
+                                         with_parallax=True)
+        return theta[0], parallax[0]
+
     def parallax_gathered(self, query: np.ndarray, records: np.ndarray,
                           nodes: np.ndarray) -> np.ndarray:
         """The query's rotational parallax against each of ``records[nodes]``: (harmonics -
@@ -222,20 +234,7 @@ class SpectralVerifier:
         direction of the displacement between two frames without their depth
         (:mod:`appmap.mapping.posegraph`'s bearings).
         """
-        h = self.heading_harmonics - 1
-        nodes = np.asarray(nodes, dtype=np.int64)
-        out = np.full((len(nodes), 2), np.nan)
-        if len(nodes) == 0:
-            return out
-        tables = _sector_tables(h)
-        q = np.asarray(query, dtype=np.complex64)[None, :h]
-        r = np.asarray(records[nodes], dtype=np.complex64)[None, :, :h]
-        _, blank, t, use = _chunk_headings(q, r, tables)
-        t, use = t[0], use[0] & ~blank[0][:, None]
-        coef = _lad_fit(t, use, *tables.lad)
-        good = use.sum(axis=1) >= _MIN_SECTORS
-        out[good] = coef[good, 1:]
-        return out
+        return self.heading_and_parallax(query, records, nodes)[1]
 
     def headings_many(self, queries: np.ndarray, references: np.ndarray) -> np.ndarray:
         """:meth:`heading_rad` of a block: (b, harmonics - 1, rows) queries, (b, m,
@@ -261,14 +260,16 @@ class SpectralVerifier:
         references = np.asarray(references, dtype=np.complex64)
         return self._headings(queries, references.shape[:2], lambda part: references[part])
 
-    def _headings(self, queries: np.ndarray, shape: tuple[int, int], references) -> np.ndarray:
+    def _headings(self, queries: np.ndarray, shape: tuple[int, int], references,
+                  with_parallax: bool = False):
         """:meth:`headings_many` of the queries against the (b, m) = ``shape`` references,
-        ``references(part)`` those of the queries ``part`` (a slice)."""
+        ``references(part)`` those of the queries ``part`` (a slice); ``with_parallax``: and
+        the (b, m, 2) parallax (:meth:`parallax_gathered`) of the same fit."""
         h = self.heading_harmonics - 1
         q = np.asarray(queries, dtype=np.complex64)[:, :h]
         b, m = shape
         if b == 0 or m == 0:
-            return np.zeros((b, m))
+            return (np.zeros((b, m)), np.zeros((b, m, 2))) if with_parallax else np.zeros((b, m))
         tables = _sector_tables(h)
         theta = np.empty((b, m))
         blank = np.empty((b, m), dtype=bool)
@@ -281,12 +282,19 @@ class SpectralVerifier:
             r = np.asarray(references(part), dtype=np.complex64)[:, :, :h]
             theta[part], blank[part], t[part], use[part] = _chunk_headings(q[part], r, tables)
         n = b * m
-        theta = theta.reshape(n) + _lad_constant(t.reshape(n, SECTORS), use.reshape(n, SECTORS),
-                                                 *tables.lad)
+        use = use.reshape(n, SECTORS)
+        coef = _lad_fit(t.reshape(n, SECTORS), use, *tables.lad)
+        theta = theta.reshape(n) + coef[:, 0]
         theta = np.remainder(theta + math.pi, 2.0 * math.pi) - math.pi   # [-pi, pi)
         theta[theta == -math.pi] = math.pi
-        theta[blank.reshape(n)] = 0.0
-        return theta.reshape(b, m)
+        blank = blank.reshape(n)
+        theta[blank] = 0.0
+        if not with_parallax:
+            return theta.reshape(b, m)
+        parallax = np.full((n, 2), np.nan)
+        good = ~blank & (use.sum(axis=1) >= _MIN_SECTORS)
+        parallax[good] = coef[good, 1:]
+        return theta.reshape(b, m), parallax.reshape(b, m, 2)
 
 
 #: Pairs of records whose headings are found together (their arrays stay in the cache).
@@ -369,7 +377,7 @@ def _chunk_headings(queries: np.ndarray, references: np.ndarray, tables: _Sector
     most positive one lies where an edge of the other polarity lines up, degrees away. A
     sector whose extremum lies on the edge of the range has no rotation of its own. The
     heading is then ``theta0`` plus the constant term of the sectors' fit
-    (:func:`_lad_constant`).
+    (:func:`_lad_fit`).
 
     Every product is one per pair (stacked, never one over rows of several pairs: OpenBLAS
     rounds a product's tile edges by its size), so that a pair's values are the same alone or
@@ -530,19 +538,12 @@ def _floats(z: np.ndarray) -> np.ndarray:
 _NEIGHBOURS = np.arange(-1, 2)
 
 
-def _lad_constant(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: np.ndarray
-                  ) -> np.ndarray:
-    """The constant term of the least-absolute-deviations fit of ``t`` (n, S) by
-    ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row (iteratively
-    reweighted least squares); 0 for a row of fewer than ``_MIN_SECTORS`` entries.
-    ``products``, ``basis``: :func:`_lad_tables` of the azimuths ``phi``."""
-    return _lad_fit(t, use, products, basis)[:, 0]
-
-
 def _lad_fit(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: np.ndarray
              ) -> np.ndarray:
-    """(n, 3) the coefficients of :func:`_lad_constant`'s fit (constant, sine, cosine), zero
-    for a row of fewer than ``_MIN_SECTORS`` entries."""
+    """(n, 3) the coefficients (constant, sine, cosine) of the least-absolute-deviations fit of
+    ``t`` (n, S) by ``[1, sin phi, cos phi]`` over the entries ``use`` (n, S) of each row
+    (iteratively reweighted least squares); zero for a row of fewer than ``_MIN_SECTORS``
+    entries. ``products``, ``basis``: :func:`_lad_tables` of the azimuths ``phi``."""
     n, sectors = t.shape
     # every product is one per row (stacked), so that a row's fit does not depend on the
     # other rows: the same alone or in a block. Few numpy calls a step: with a frame's few
@@ -576,7 +577,7 @@ def _lad_fit(t: np.ndarray, use: np.ndarray, products: np.ndarray, basis: np.nda
 
 
 def _lad_tables(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For :func:`_lad_constant` at the azimuths ``phi``: per sector, the factors of the
+    """For :func:`_lad_fit` at the azimuths ``phi``: per sector, the factors of the
     cofactors (a product of two of the basis' rows each) and, at the odd columns from 37 on,
     the first row of the normal matrix (the even ones, for the right sides, are zero), (S, 42);
     the basis (3, S)."""
