@@ -40,6 +40,7 @@ from appmap.mapping.quality import align_similarity
 from appmap.mapping.seed import RunningMedian, SeedMap
 from appmap.mapping.spring import Springs
 from appmap.mapping.update import MapUpdate
+from appmap.mapping.visual import follows
 from appmap.records import readonly
 
 __all__ = ["GLOBAL_PERIOD", "TopologicalMap"]
@@ -299,10 +300,8 @@ class TopologicalMap:
         return [(int(j), t) for j in near[:k]]
 
     def _consecutive(self, t: int) -> bool:
-        """Frame ``t`` follows ``t - 1`` in one drive: its stamp gap is at most 1.5 times the
-        median gap."""
-        gap = self._stamps[t] - self._stamps[t - 1]
-        return gap > 0 and gap <= 1.5 * self._period.median()
+        """Frame ``t`` follows ``t - 1`` in one drive (:func:`~appmap.mapping.visual.follows`)."""
+        return follows(self._stamps[t] - self._stamps[t - 1], self._period.median())
 
     def _cost(self) -> float:
         """The map's cost after the latest step, the per-frame energy trace: the pose

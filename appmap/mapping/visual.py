@@ -36,7 +36,18 @@ import numpy as np
 from appmap.mapping.seed import RunningMedian
 from appmap.records import Pose2D
 
-__all__ = ["PHASES", "STOP_SHARE", "VisualOdometry", "is_drive"]
+__all__ = ["PHASES", "STOP_SHARE", "VisualOdometry", "follows", "is_drive"]
+
+#: A frame follows the one before in one drive when its stamp gap is at most this many times
+#: the drive's median gap.
+GAP_SLACK = 1.5
+
+
+def follows(gap_ns: float, median_gap_ns: float | None) -> bool:
+    """Whether a frame ``gap_ns`` after the one before follows it in one drive (the appearance
+    graph's order prior and the visual odometry's steps alike): a positive gap of at most
+    :data:`GAP_SLACK` times the median gap (any positive one before there is a median)."""
+    return gap_ns > 0 and (median_gap_ns is None or gap_ns <= GAP_SLACK * median_gap_ns)
 
 
 def is_drive(positions: np.ndarray, k: int) -> bool:
@@ -98,12 +109,11 @@ class VisualOdometry:
         self._sizes = RunningMedian()   # the steps' parallax magnitudes
 
     def consecutive(self, stamp_ns: int) -> bool:
-        """The frame follows the one before in time: a stamp gap at most 1.5 times the
-        median gap (the appearance graph's own rule, ``TopologicalMap``)."""
+        """The frame follows the one before in time (:func:`follows`)."""
         if self._stamp is None:
             return False
-        gap = stamp_ns - self._stamp
-        return gap > 0 and (self._gaps.count == 0 or gap <= 1.5 * self._gaps.median())
+        return follows(stamp_ns - self._stamp,
+                       self._gaps.median() if self._gaps.count else None)
 
     def step(self, stamp_ns: int, turn_rad: float | None,
              parallax: np.ndarray | None = None) -> Pose2D | None:
