@@ -5,7 +5,8 @@ a degree (the verifier's sector-refined heading, :mod:`appmap.localize.verify`: 
 of 0.06-0.14 degrees a step on ../shared/devsets/a-drive and b-route and on the simulator's
 routes and loops); nothing else an appearance-only map has is nearly as good. Integrated with
 a constant step forward (a wheeled robot moves the way it faces; a drive's frames come at a
-steady pace; when in a turn it moved, the rotational parallax tells: :class:`VisualOdometry`),
+steady pace, and a frame lost on the way is a period the robot went on; when in a turn it
+moved, the rotational parallax tells: :class:`VisualOdometry`),
 the turns are the drive's dead reckoning: a visual compass at constant speed.
 The map is then the pose graph's (:mod:`appmap.mapping.posegraph`) with these steps as its
 odometry: the graph learns their noise and closes loops with the appearance's closures as it
@@ -45,8 +46,9 @@ GAP_SLACK = 1.5
 
 def follows(gap_ns: float, median_gap_ns: float | None) -> bool:
     """Whether a frame ``gap_ns`` after the one before follows it in one drive (the appearance
-    graph's order prior and the visual odometry's steps alike): a positive gap of at most
-    :data:`GAP_SLACK` times the median gap (any positive one before there is a median)."""
+    graph's order prior): a positive gap of at most :data:`GAP_SLACK` times the median gap
+    (any positive one before there is a median). The visual odometry bridges longer gaps
+    (frames lost on the way, :meth:`VisualOdometry.step`)."""
     return gap_ns > 0 and (median_gap_ns is None or gap_ns <= GAP_SLACK * median_gap_ns)
 
 
@@ -88,8 +90,15 @@ class VisualOdometry:
     or None where the chain breaks.
 
     The step is one unit forward (shorter where the parallax shows the robot barely moved,
-    :data:`STOP_SHARE`), along the heading at some point of the turn: where a robot
-    turns in place between frames (a grid's row ends) it matters whether it turned before or
+    :data:`STOP_SHARE`); after a gap of ``n`` frame periods (frames lost: a camera that drops
+    frames, a log cut), up to ``n`` units, as far as the parallax's size shows against the
+    drive's typical step (at least one: the time says how far the robot could have gone at its
+    pace, the parallax how far it went; frames that stopped coming while it stood still are one
+    step). Before, a gap of more than :data:`GAP_SLACK` periods broke the chain, and every
+    break left its frame alone, tied to the rest by closures and a loose prior only (a-drive
+    with 30 of its 200 frames lost: 0.119 / 0.769 in disparity / neighbours, now 0.030 /
+    0.944; docs/mapping.md). The step goes along the heading at some point of the turn: where
+    a robot turns in place between frames (a grid's row ends) it matters whether it turned before or
     after it moved, and logs differ (the simulator's grids face the next position, the
     devsets' a-grid the way it came). The parallax tells: the step's direction in the frame
     is ``atan2(b, -a)`` (``(a, b) = g (dx, -dy)``, ``g < 0`` under the conventions' azimuth,
@@ -109,11 +118,10 @@ class VisualOdometry:
         self._sizes = RunningMedian()   # the steps' parallax magnitudes
 
     def consecutive(self, stamp_ns: int) -> bool:
-        """The frame follows the one before in time (:func:`follows`)."""
-        if self._stamp is None:
-            return False
-        return follows(stamp_ns - self._stamp,
-                       self._gaps.median() if self._gaps.count else None)
+        """The frame comes after the one before. However long the gap, the two may be one
+        step apart (frames lost on the way, :meth:`step`); whether they are neighbours the
+        appearance tells (the caller's test)."""
+        return self._stamp is not None and stamp_ns > self._stamp
 
     def step(self, stamp_ns: int, turn_rad: float | None,
              parallax: np.ndarray | None = None) -> Pose2D | None:
@@ -122,8 +130,12 @@ class VisualOdometry:
         Without a turn (the two frames are not neighbours) None: the chain breaks there, and
         the frames after it make a chain of their own (placed where this one left off; where
         is arbitrary, the pose graph ties a new chain only loosely)."""
+        periods = 1
         if self._stamp is not None and stamp_ns > self._stamp:
-            self._gaps.push(float(stamp_ns - self._stamp))
+            gap = float(stamp_ns - self._stamp)
+            if self._gaps.count:
+                periods = max(1, round(gap / self._gaps.median()))
+            self._gaps.push(gap)
         self._stamp = stamp_ns
         if self.pose is None:
             self.pose = Pose2D(0.0, 0.0, 0.0)
@@ -131,7 +143,7 @@ class VisualOdometry:
         if turn_rad is None or not math.isfinite(turn_rad):
             return None
         turn = math.remainder(turn_rad, 2.0 * math.pi)
-        length = 1.0
+        length = float(periods)
         if parallax is not None and np.all(np.isfinite(parallax)):
             direction = math.atan2(parallax[1], -parallax[0])
             miss = [abs(math.remainder(direction + f * turn, 2.0 * math.pi)) for f in PHASES]
@@ -139,9 +151,12 @@ class VisualOdometry:
             size = math.hypot(parallax[0], parallax[1])
             typical = self._sizes.scale()
             if typical is not None:
-                length = min(1.0, size / (STOP_SHARE * typical))
-            if length == 1.0:  # the typical step is a moving one's: a long stop does not
-                self._sizes.push(size)  # become the norm
+                if size < STOP_SHARE * typical:   # standing (still)
+                    length = size / (STOP_SHARE * typical)
+                elif periods > 1:   # as far as the parallax shows, no farther than the time
+                    length = min(float(periods), max(1.0, size / typical))
+            if periods == 1 and length == 1.0:   # the typical step is a moving one's, of
+                self._sizes.push(size)           # one period: a stop does not become the norm
         phase = PHASES[int(np.argmax(self._votes))]
         yaw = math.remainder(self.pose.yaw_rad + turn, 2.0 * math.pi)
         heading = yaw - phase * turn

@@ -42,7 +42,8 @@ def test_the_turns_are_integrated_and_a_break_starts_a_chain():
     assert [round(v, 9) for v in poses[2].xy] == [1.0, 1.0]
     end = poses[-1]
     assert abs(end.x) < 1e-9 and abs(end.y) < 1e-9 and abs(end.yaw_rad) < 1e-9
-    assert vo.consecutive(900) and not vo.consecutive(900 + 500)   # 1.5 times the median gap
+    assert vo.consecutive(900) and vo.consecutive(900 + 500)   # lost frames: a step yet
+    assert not vo.consecutive(800)                               # no later than the last
     assert vo.step(900, None) is None            # no turn: the chain breaks
     after = vo.step(1000, 0.0)                   # and goes on from where it left off
     assert after.xy.tolist() == pytest.approx([1.0, 0.0])
@@ -134,3 +135,42 @@ def test_a_stop_barely_moves_the_pose():
     assert p.x - 10.0 < 30 * 0.1                 # not 30 steps
     p = vo.step(4100, 0.0, moving)               # moving again: whole steps
     assert vo.step(4200, 0.0, moving).x - p.x == pytest.approx(1.0)
+
+
+def test_dropped_frames_count_as_the_time_they_took():
+    """A steady camera that lost frames: a gap of n frame periods is n steps at the drive's
+    pace, as far as the parallax shows the robot moved (no farther than one step where it
+    shows one: frames that stopped coming while the robot stood)."""
+    vo = VisualOdometry()
+    vo.step(0, None)
+    moving = np.array([-0.05, 0.0])
+    for t in range(1, 11):
+        p = vo.step(t * 100, 0.0, moving)
+    assert vo.consecutive(1000 + 300)
+    p = vo.step(1300, 0.0, 3 * moving)             # two frames lost: three periods, three steps
+    assert p.x == pytest.approx(13.0)
+    p = vo.step(1700, 0.0, moving)                 # four periods, the parallax of one step
+    assert p.x == pytest.approx(14.0)
+    p = vo.step(1800, 0.0, moving)                 # and on at the pace
+    assert p.x == pytest.approx(15.0)
+
+
+def test_a_drive_that_lost_frames_is_mapped_as_one(route_log, tmp_path):
+    """The route with two frames in every 25 lost (their stamps missing): one chain, mapped
+    about as well as the whole drive."""
+    replay = Replay(route_log)
+    frames = list(replay)
+    lossy = tmp_path / "lossy.mcap"
+    with LogWriter(lossy) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, frame in enumerate(frames):
+            if i % 25 in (12, 13):
+                continue
+            w.write_image(frame.stamp_ns, np.asarray(frame.image))
+            w.write_truth(frame.stamp_ns, frame.truth)
+    whole = run(route_log, load_config(None, use_odometry=False))
+    lost = run(lossy, load_config(None, use_odometry=False))
+    graph = lost.pipeline.map._graph
+    chains = np.flatnonzero(graph._chain[: graph.n] == np.arange(graph.n))
+    assert chains.tolist() == [0]
+    assert _quality(lost).disparity < max(2.0 * _quality(whole).disparity, 0.002)

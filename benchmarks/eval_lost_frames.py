@@ -1,0 +1,99 @@
+"""Drives without wheel odometry that lost frames: the visual odometry's map against the truth.
+
+    python -m benchmarks.eval_lost_frames [--devsets ../shared/devsets] [--out FILE.md]
+
+Each drive (the simulator's corridor2 route and kitchen loop; with ``--devsets`` also a-drive
+and b-route, odometry left out) is written again without some of its frames, their stamps
+missing as a camera that dropped them would leave them: ``drop8`` / ``drop30`` that many frames
+at random, ``runN`` N frames in a row every 25. Each log is mapped as ``appmap process LOG``
+maps a log without odometry (the visual odometry, docs/mapping.md) and scored as
+``../shared/devsets/score.py map`` scores a map (Procrustes disparity, reflection allowed; the
+share of each node's 4 nearest true neighbours among its 4 nearest in the map), with the
+number of chains the pose graph ended with (1: the drive held together).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree, procrustes
+
+from appmap.config import load_config
+from appmap.image.camera import METADATA_NAME
+from appmap.log.replay import Replay
+from appmap.log.writer import LogWriter
+from appmap.process import run
+from benchmarks.common import DEFAULT_CACHE, sim_log
+
+#: (name, frames lost): at random (``drop``) or in runs every 25 frames (``run``)
+LOSSES = [("drop8", 8), ("drop30", 30), ("run1", 1), ("run2", 2), ("run4", 4), ("run6", 6),
+          ("run10", 10)]
+
+
+def lost(name: str, count: int, n: int) -> set[int]:
+    """The frames of an ``n``-frame drive that loss ``name`` takes out (never the first or last
+    five)."""
+    if name.startswith("drop"):
+        rng = np.random.default_rng(1)
+        return set(rng.choice(np.arange(5, n - 5), count, replace=False).tolist())
+    return {i for start in range(12, n - count - 2, 25) for i in range(start, start + count)}
+
+
+def write_lossy(src: Path, dst: Path, name: str, count: int) -> None:
+    """``src`` without its odometry and without the frames of loss ``name``."""
+    replay = Replay(src)
+    frames = list(replay)
+    gone = lost(name, count, len(frames))
+    with LogWriter(dst) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, frame in enumerate(frames):
+            if i not in gone:
+                w.write_image(frame.stamp_ns, np.asarray(frame.image))
+                w.write_truth(frame.stamp_ns, frame.truth)
+
+
+def score(log: Path) -> tuple[float, float, int]:
+    """(disparity, 4-neighbour preservation, chains) of ``log`` mapped without odometry."""
+    pipeline = run(log, load_config(None, use_odometry=False)).pipeline
+    est, truth = pipeline.node_xy(), pipeline.node_truth()[:, :2]
+    _, _, disparity = procrustes(truth, est)
+    _, a = cKDTree(truth).query(truth, 5)
+    _, b = cKDTree(est).query(est, 5)
+    keep = float(np.mean([len(set(a[i, 1:]) & set(b[i, 1:])) / 4 for i in range(len(est))]))
+    graph = pipeline.map._graph
+    chains = int(np.sum(graph._chain[: graph.n] == np.arange(graph.n))) if graph else 0
+    return float(disparity), keep, chains
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--devsets", type=Path, help="../shared/devsets: add a-drive, b-route")
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    parser.add_argument("--out", type=Path, help="write the table (markdown) here")
+    args = parser.parse_args()
+    drives = {"sim route corridor2": sim_log(args.cache, "corridor2", trajectory="route"),
+              "sim loop kitchen": sim_log(args.cache, "kitchen", trajectory="loop")}
+    if args.devsets:
+        drives["devsets a-drive"] = args.devsets / "a-drive.mcap"
+        drives["devsets b-route"] = args.devsets / "b-route.mcap"
+    work = args.cache / "lost-frames"
+    work.mkdir(parents=True, exist_ok=True)
+    lines = ["| drive | frames lost | disparity | 4-neighbours | chains |", "|---|---|---|---|---|"]
+    for label, src in drives.items():
+        cases = [("none", src)]
+        for name, count in LOSSES:
+            dst = work / f"{src.stem}_{name}.mcap"
+            write_lossy(src, dst, name, count)
+            cases.append((name, dst))
+        for name, log in cases:
+            disparity, keep, chains = score(log)
+            lines.append(f"| {label} | {name} | {disparity:.4f} | {keep:.3f} | {chains} |")
+            print(lines[-1], flush=True)
+    if args.out:
+        args.out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
