@@ -309,14 +309,14 @@ class Pipeline:
             t3 = time.perf_counter()
             localize_s = block_localize if growing is not None else t3 - t2
             odom_xy = odom_yaw = None
+            new_chain = False
             if self.config.use_odometry and frame.odom is not None:
                 odom_xy, odom_yaw = frame.odom.xy, frame.odom.yaw_rad
             elif self.visual is not None:
                 pose = self._visual_step(frame.stamp_ns, position, record)
-                if pose is not None:
-                    odom_xy, odom_yaw = pose.xy, pose.yaw_rad
+                odom_xy, odom_yaw, new_chain = pose.xy, pose.yaw_rad, self.visual.broke
             update = self.map.update(position, odom_xy, frame.stamp_ns, odom_yaw, orientation,
-                                     record)
+                                     record, new_chain=new_chain)
             self.store.add(position, orientation, frame.stamp_ns, record)
             self.truths.add(frame.truth)
             self._edges.remove(update.removed)
@@ -400,10 +400,11 @@ class Pipeline:
                                   heading=self._heading_to, parallax=self._parallax_to)
 
     def _visual_step(self, stamp_ns: int, position: np.ndarray,
-                     record: np.ndarray) -> Pose2D | None:
-        """The frame's visual odometry pose (None: its chain breaks here): a step from the
-        frame before when the two are consecutive in time and the one before is among this
-        one's nearest earlier nodes in appearance (the appearance graph's order rule)."""
+                     record: np.ndarray) -> Pose2D:
+        """The frame's visual odometry pose (``self.visual.broke``: its chain breaks here): a
+        step from the frame before when the two are consecutive in time and the one before is
+        among this one's nearest earlier nodes in appearance (the appearance graph's order
+        rule)."""
         turn = parallax = None
         t = self.store.size
         if t > 0 and self.visual.consecutive(stamp_ns):

@@ -166,13 +166,13 @@ class PoseGraph:
     # -- insertion
     def add(self, odom: tuple[float, float, float] | None, distance_prev: float | None,
             heading_prev: float | None, near: np.ndarray, near_d: np.ndarray,
-            heading_to, parallax_to=None) -> list[tuple[int, int]]:
+            heading_to, parallax_to=None, new_chain: bool = False) -> list[tuple[int, int]]:
         """Insert the next pose.
 
         Parameters
         ----------
         odom : (x m, y m, yaw rad) or None
-            The frame's odometry pose; None starts a new chain.
+            The frame's odometry pose; None starts a new chain (and so does the frame after).
         distance_prev : float or None
             Descriptor distance to the previous frame.
         heading_prev : float or None
@@ -185,6 +185,9 @@ class PoseGraph:
         parallax_to : callable((k,) int) -> (k, 2) float, or None
             This frame's rotational parallax against each of the nodes given
             (``SpectralVerifier.parallax_gathered``; None: no bearings).
+        new_chain : bool
+            The odometry does not link this frame to the one before (its pose is the start of
+            a new chain: a visual odometry that lost the thread here).
 
         Returns
         -------
@@ -197,7 +200,8 @@ class PoseGraph:
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
         self._odom[t] = o
-        linked = t > 0 and odom is not None and not math.isnan(self._odom[t - 1, 0])
+        linked = (t > 0 and odom is not None and not new_chain
+                  and not math.isnan(self._odom[t - 1, 0]))
         edges: list[tuple[int, int]] = []
         parallax: list[int] = []  # pairs whose parallax is measured (in one call, below)
         if linked:

@@ -173,7 +173,7 @@ class TopologicalMap:
     def update(self, descriptor: np.ndarray, odom_xy: np.ndarray | None = None,
                stamp_ns: int = 0, odom_yaw: float | None = None,
                orientation: np.ndarray | None = None,
-               record: np.ndarray | None = None) -> MapUpdate:
+               record: np.ndarray | None = None, new_chain: bool = False) -> MapUpdate:
         """Insert the node of one frame.
 
         Parameters
@@ -190,6 +190,9 @@ class TopologicalMap:
             The frame's orientation record, for the heading of loop closures.
         record : array or None
             The frame's verification record, for the bearing of loop closures.
+        new_chain : bool
+            The odometry does not link this frame to the one before (:meth:`PoseGraph.add
+            <appmap.mapping.posegraph.PoseGraph.add>`).
 
         Returns
         -------
@@ -222,7 +225,8 @@ class TopologicalMap:
             prev_d = float(np.linalg.norm(self._index.descriptors[t].astype(np.float64)
                                           - self._index.descriptors[t - 1]))
         if self._mode == "posegraph":
-            added = self._insert_pose(t, odom, prev_d, near, near_d, orientation, record)
+            added = self._insert_pose(t, odom, prev_d, near, near_d, orientation, record,
+                                      new_chain)
         else:
             added = self._insert_appearance(t, prev_d, near, near_d)
         self._last_orientation = orientation
@@ -265,7 +269,8 @@ class TopologicalMap:
     # -- pieces
     def _insert_pose(self, t: int, odom, prev_d: float | None, near: np.ndarray,
                      near_d: np.ndarray, orientation: np.ndarray | None,
-                     record: np.ndarray | None) -> list[tuple[int, int]]:
+                     record: np.ndarray | None, new_chain: bool = False
+                     ) -> list[tuple[int, int]]:
         heading_to = heading_prev = parallax_to = None
         if self._heading_fn is not None and orientation is not None:
             def heading_to(nodes: np.ndarray) -> np.ndarray:
@@ -276,7 +281,7 @@ class TopologicalMap:
             def parallax_to(nodes: np.ndarray) -> np.ndarray:
                 return self._parallax_fn(record, nodes)
         return self._graph.add(odom, prev_d, heading_prev, near, near_d, heading_to,
-                               parallax_to)
+                               parallax_to, new_chain=new_chain)
 
     def _insert_appearance(self, t: int, prev_d: float | None, near: np.ndarray,
                            near_d: np.ndarray) -> list[tuple[int, int]]:

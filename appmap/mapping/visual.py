@@ -86,8 +86,8 @@ class VisualOdometry:
     """The drive's poses from its turns, one frame at a time (module docstring).
 
     :meth:`step` takes each frame's stamp, its turn from the frame before (None where the two
-    are not neighbours) and its rotational parallax against it, and returns the frame's pose,
-    or None where the chain breaks.
+    are not neighbours) and its rotational parallax against it, and returns the frame's pose;
+    :attr:`broke` says whether the chain broke there.
 
     The step is one unit forward (shorter where the parallax shows the robot barely moved,
     :data:`STOP_SHARE`); after a gap of ``n`` frame periods (frames lost: a camera that drops
@@ -116,6 +116,8 @@ class VisualOdometry:
         self._gaps = RunningMedian()
         self._votes = np.zeros(len(PHASES))
         self._sizes = RunningMedian()   # the steps' parallax magnitudes
+        #: the last :meth:`step` broke the chain: its frame starts a new one
+        self.broke = False
 
     def consecutive(self, stamp_ns: int) -> bool:
         """The frame comes after the one before. However long the gap, the two may be one
@@ -124,12 +126,15 @@ class VisualOdometry:
         return self._stamp is not None and stamp_ns > self._stamp
 
     def step(self, stamp_ns: int, turn_rad: float | None,
-             parallax: np.ndarray | None = None) -> Pose2D | None:
+             parallax: np.ndarray | None = None) -> Pose2D:
         """The frame's pose: the pose before turned by ``turn_rad`` (the frame's yaw less the
         one before's) and moved one step (class docstring); the first frame at the origin.
-        Without a turn (the two frames are not neighbours) None: the chain breaks there, and
-        the frames after it make a chain of their own (placed where this one left off; where
-        is arbitrary, the pose graph ties a new chain only loosely)."""
+        Without a turn (the two frames are not neighbours) the chain breaks there
+        (:attr:`broke`): this frame starts a chain of its own, placed where the one before
+        left off (where is arbitrary: the pose graph ties a new chain only loosely). Before,
+        the breaking frame had no pose and was left alone, and the chain began at the frame
+        after it (sim loop kitchen with 30 of its frames lost: 0.0370 -> 0.0017 in
+        disparity; docs/mapping.md)."""
         periods = 1
         if self._stamp is not None and stamp_ns > self._stamp:
             gap = float(stamp_ns - self._stamp)
@@ -140,8 +145,9 @@ class VisualOdometry:
         if self.pose is None:
             self.pose = Pose2D(0.0, 0.0, 0.0)
             return self.pose
-        if turn_rad is None or not math.isfinite(turn_rad):
-            return None
+        self.broke = turn_rad is None or not math.isfinite(turn_rad)
+        if self.broke:
+            return self.pose
         turn = math.remainder(turn_rad, 2.0 * math.pi)
         length = float(periods)
         if parallax is not None and np.all(np.isfinite(parallax)):

@@ -525,3 +525,17 @@ def test_bearings_fix_what_ranges_cannot_see_along_the_rows():
     dead = quality(odom[:, :2], xy, 0.1)
     assert with_bearings.disparity < 0.8 * alone.disparity
     assert with_bearings.disparity < dead.disparity
+
+
+def test_a_new_chain_starts_at_its_own_frame():
+    """``new_chain``: the frame's pose starts a chain (the one before is not linked to it), the
+    frames after it stay on it; a frame without odometry is alone, the next starts again."""
+    graph = PoseGraph(OdometryParams())
+    near, near_d = np.zeros(0, np.int64), np.zeros(0)
+    steps = [((0.1 * t, 0.0, 0.0), False) for t in range(4)] + [((0.4, 0.0, 0.0), True),
+                                                                   ((0.5, 0.0, 0.0), False),
+                                                                   (None, False),
+                                                                   ((0.7, 0.0, 0.0), False)]
+    for odom, new_chain in steps:
+        graph.add(odom, None, None, near, near_d, None, new_chain=new_chain)
+    assert graph._chain[: graph.n].tolist() == [0, 0, 0, 0, 4, 4, 6, 7]

@@ -44,9 +44,10 @@ def test_the_turns_are_integrated_and_a_break_starts_a_chain():
     assert abs(end.x) < 1e-9 and abs(end.y) < 1e-9 and abs(end.yaw_rad) < 1e-9
     assert vo.consecutive(900) and vo.consecutive(900 + 500)   # lost frames: a step yet
     assert not vo.consecutive(800)                               # no later than the last
-    assert vo.step(900, None) is None            # no turn: the chain breaks
-    after = vo.step(1000, 0.0)                   # and goes on from where it left off
-    assert after.xy.tolist() == pytest.approx([1.0, 0.0])
+    broken = vo.step(900, None)                  # no turn: the chain breaks
+    assert vo.broke and broken.xy.tolist() == pytest.approx([0.0, 0.0], abs=1e-9)  # left off
+    after = vo.step(1000, 0.0)                   # and goes on from there
+    assert not vo.broke and after.xy.tolist() == pytest.approx([1.0, 0.0])
 
 
 def test_the_parallax_tells_when_in_the_turn_the_robot_moved():
