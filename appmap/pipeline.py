@@ -404,11 +404,15 @@ class Pipeline:
         """The frame's visual odometry pose (``self.visual.broke``: its chain breaks here): a
         step from the frame before when the two are consecutive in time and the one before is
         among this one's nearest earlier nodes in appearance (the appearance graph's order
-        rule)."""
+        rule), ``max_k`` of them per frame period between the two: after ``n`` periods (frames
+        lost) the robot passed ``n`` times as many places, any of which may look nearer
+        (b-route with six frames lost in every 25: 0.596 -> 0.003 in disparity; the test at
+        ``max_k`` broke its chain; docs/mapping.md)."""
         turn = parallax = None
         t = self.store.size
         if t > 0 and self.visual.consecutive(stamp_ns):
-            near, _ = self.store.nearest(position, self.config.map.appearance.max_k)
+            k = self.config.map.appearance.max_k * self.visual.periods(stamp_ns)
+            near, _ = self.store.nearest(position, k)
             if t - 1 in near.tolist():
                 turns, parallaxes = self.verifier.heading_and_parallax(
                     record, self.store.verify, np.array([t - 1]))

@@ -125,6 +125,13 @@ class VisualOdometry:
         appearance tells (the caller's test)."""
         return self._stamp is not None and stamp_ns > self._stamp
 
+    def periods(self, stamp_ns: int) -> int:
+        """Frame periods from the frame before to one at ``stamp_ns``: its gap in median gaps,
+        rounded, at least 1 (more where frames were lost on the way)."""
+        if self._stamp is None or not self._gaps.count:
+            return 1
+        return max(1, round((stamp_ns - self._stamp) / self._gaps.median()))
+
     def step(self, stamp_ns: int, turn_rad: float | None,
              parallax: np.ndarray | None = None) -> Pose2D:
         """The frame's pose: the pose before turned by ``turn_rad`` (the frame's yaw less the
@@ -135,12 +142,9 @@ class VisualOdometry:
         the breaking frame had no pose and was left alone, and the chain began at the frame
         after it (sim loop kitchen with 30 of its frames lost: 0.0370 -> 0.0017 in
         disparity; docs/mapping.md)."""
-        periods = 1
+        periods = self.periods(stamp_ns)
         if self._stamp is not None and stamp_ns > self._stamp:
-            gap = float(stamp_ns - self._stamp)
-            if self._gaps.count:
-                periods = max(1, round(gap / self._gaps.median()))
-            self._gaps.push(gap)
+            self._gaps.push(float(stamp_ns - self._stamp))
         self._stamp = stamp_ns
         if self.pose is None:
             self.pose = Pose2D(0.0, 0.0, 0.0)

@@ -156,16 +156,19 @@ def test_dropped_frames_count_as_the_time_they_took():
     assert p.x == pytest.approx(15.0)
 
 
-def test_a_drive_that_lost_frames_is_mapped_as_one(route_log, tmp_path):
-    """The route with two frames in every 25 lost (their stamps missing): one chain, mapped
-    about as well as the whole drive."""
+@pytest.mark.parametrize("lost", [(12, 13), tuple(range(12, 18))])
+def test_a_drive_that_lost_frames_is_mapped_as_one(route_log, tmp_path, lost):
+    """The route with two (six) frames in every 25 lost, their stamps missing: one chain, mapped
+    about as well as the whole drive. (Where the neighbour test per period matters, b-route
+    after six lost frames, is measured by ``benchmarks/eval_lost_frames.py``: this simulated
+    route keeps one chain either way.)"""
     replay = Replay(route_log)
     frames = list(replay)
     lossy = tmp_path / "lossy.mcap"
     with LogWriter(lossy) as w:
         w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
         for i, frame in enumerate(frames):
-            if i % 25 in (12, 13):
+            if i % 25 in lost:
                 continue
             w.write_image(frame.stamp_ns, np.asarray(frame.image))
             w.write_truth(frame.stamp_ns, frame.truth)
