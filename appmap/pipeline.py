@@ -216,8 +216,11 @@ class Pipeline:
 
             self.store = None  # made at the first frame, when the descriptor's shape is known
             self.truths = _Truths(np.zeros((0, 3)))
+            # (the log's odometry may start after its first frames: process.run turned
+            # use_odometry off for a log without any)
             self.map = TopologicalMap(config.map, heading=self._heading_to,
-                                      parallax=self._parallax_to if self.verifier else None)
+                                      parallax=self._parallax_to if self.verifier else None,
+                                      odometry=config.use_odometry)
         self._edges = _EdgeSet()
         # a map without wheel odometry: visual odometry when the frames are a drive (decided
         # at the first block, appmap.mapping.visual)

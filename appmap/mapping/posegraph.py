@@ -118,7 +118,11 @@ class PoseGraph:
         self._odom = np.zeros((0, 3))  # odometry pose as given (NaN: none)
         self._chain = np.zeros(0, np.int64)  # first node of the node's odometry chain
         self._travel = np.zeros(0)  # odometry path length from the start of the chain
-        self._step = np.zeros((0, 3))  # odometry step into the node (x, y, yaw in t - 1's frame)
+        self._step = np.zeros((0, 3))  # odometry step into the node (x, y, yaw in _from's frame)
+        # the node the odometry step comes from: t - 1, or the latest node before it with
+        # odometry where frames between had none (the odometry is a running pose)
+        self._from = np.zeros(0, np.int64)
+        self._last_odom = -1  # the latest node with odometry (-1: none yet)
         # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
         self._pj = np.zeros(0, np.int64)
         self._pt = np.zeros(0, np.int64)
@@ -158,10 +162,14 @@ class PoseGraph:
         return np.stack([self._pj[: self._m][on], self._pt[: self._m][on]], axis=1)
 
     def odometry_pairs(self) -> np.ndarray:
-        """(m, 2) int64 odometry steps (t - 1, t)."""
-        t = np.arange(1, self.n)
-        linked = self._chain[1: self.n] != t
-        return np.stack([t[linked] - 1, t[linked]], axis=1)
+        """(m, 2) int64 odometry steps (from, t): from is t - 1 but where frames between had no
+        odometry."""
+        t = self._linked()
+        return np.stack([self._from[t], t], axis=1)
+
+    def _linked(self) -> np.ndarray:
+        """The nodes an odometry step leads into (every node but the chains' first)."""
+        return np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
 
     # -- insertion
     def add(self, odom: tuple[float, float, float] | None, distance_prev: float | None,
@@ -195,24 +203,25 @@ class PoseGraph:
             Edges added: the odometry step and the closures the current model accepts.
         """
         t = self.n
-        for name in ("_pose", "_odom", "_chain", "_travel", "_step"):
+        for name in ("_pose", "_odom", "_chain", "_travel", "_step", "_from"):
             setattr(self, name, grow(getattr(self, name), t + 1))
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
         self._odom[t] = o
-        linked = (t > 0 and odom is not None and not new_chain
-                  and not math.isnan(self._odom[t - 1, 0]))
+        prev = self._last_odom
+        linked = odom is not None and not new_chain and prev >= 0
         edges: list[tuple[int, int]] = []
         parallax: list[int] = []  # pairs whose parallax is measured (in one call, below)
         if linked:
-            rel = _between(self._odom[t - 1], self._odom[t])
-            self._step[t] = rel
+            rel = _between(self._odom[prev], self._odom[t])
+            self._step[t], self._from[t] = rel, prev
             step = math.hypot(rel[0], rel[1])
-            self._chain[t] = self._chain[t - 1]
-            self._travel[t] = self._travel[t - 1] + step
-            self._pose[t] = _compose(self._pose[t - 1], rel)
-            edges.append((t - 1, t))
-            if distance_prev is not None and distance_prev > 0 and step > 1e-9:
+            self._chain[t] = self._chain[prev]
+            self._travel[t] = self._travel[prev] + step
+            self._pose[t] = _compose(self._pose[prev], rel)
+            edges.append((prev, t))
+            if (prev == t - 1 and distance_prev is not None and distance_prev > 0
+                    and step > 1e-9):
                 self._d_step.push(distance_prev)
                 self._m_step.push(step)
                 self._ratio.push(step / distance_prev)
@@ -222,6 +231,8 @@ class PoseGraph:
             self._chain[t] = t
             self._travel[t] = 0.0
             self._pose[t] = self._pose[t - 1] if t > 0 else (o if odom is not None else 0.0)
+        if odom is not None:
+            self._last_odom = t
         d1 = self._d_step.scale()
         if d1 is None or self.params.closures == 0 or heading_to is None:
             self._measure_parallax(parallax, parallax_to)
@@ -405,6 +416,7 @@ class PoseGraph:
         cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
         # (plain floats: the same arithmetic as on the arrays, without numpy's per-element cost)
         chain, steps = self._chain[: self.n].tolist(), self._step[: self.n].tolist()
+        start = self._from[: self.n].tolist()
         bias, diagonal, robust = self.bias, gtsam.noiseModel.Diagonal.Sigmas, \
             gtsam.noiseModel.Robust.Create
         for t in range(1, self.n):
@@ -414,7 +426,8 @@ class PoseGraph:
             dx, dy, dth = steps[t]
             length = math.hypot(dx, dy)
             sx, sth = nm.step_sigmas(length)
-            graph.add(gtsam.BetweenFactorPose2(t - 1, t, gtsam.Pose2(dx, dy, dth + bias * length),
+            graph.add(gtsam.BetweenFactorPose2(start[t], t,
+                                               gtsam.Pose2(dx, dy, dth + bias * length),
                                                robust(cauchy, diagonal([sx, sx, sth]))))
         self._odometry_cache = (nm, key, graph)
         return graph
@@ -511,24 +524,26 @@ class PoseGraph:
         theorem, that of the cost minimised over the poses) and its curvature with the poses
         held."""
         nm = self.noise
-        t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
+        t = self._linked()
         if t.size == 0 or nm is None:
             return 0.0, 1.0
-        rel = _between_many(self._odom[t - 1], self._odom[t])
+        f = self._from[t]
+        rel = _between_many(self._odom[f], self._odom[t])
         length = np.hypot(rel[:, 0], rel[:, 1])
         var = np.array([nm.step_sigmas(x)[1] ** 2 for x in length])
-        u = _wrap(_between_many(poses[t - 1], poses[t])[:, 2] - rel[:, 2] - self.bias * length)
+        u = _wrap(_between_many(poses[f], poses[t])[:, 2] - rel[:, 2] - self.bias * length)
         slope = -float(np.sum(u * length / var)) + self.bias / BIAS_PRIOR ** 2
         return slope, float(np.sum(length * length / var)) + 1.0 / BIAS_PRIOR ** 2
 
     def _odometry_chi2(self, poses: np.ndarray) -> tuple[float, int]:
         nm = self.noise
-        t = np.flatnonzero(self._chain[1: self.n] != np.arange(1, self.n)) + 1
+        t = self._linked()
         if t.size == 0:
             return 0.0, 0
-        rel = _between_many(self._odom[t - 1], self._odom[t])
+        f = self._from[t]
+        rel = _between_many(self._odom[f], self._odom[t])
         rel[:, 2] += self.bias * np.hypot(rel[:, 0], rel[:, 1])
-        got = _between_many(poses[t - 1], poses[t])
+        got = _between_many(poses[f], poses[t])
         e = got - rel
         e[:, 2] = _wrap(e[:, 2])
         sig = np.array([nm.step_sigmas(s) for s in np.hypot(rel[:, 0], rel[:, 1])])
@@ -665,7 +680,8 @@ class PoseGraph:
         out = self._pose[: self.n].copy()
         for t in range(1, self.n):
             if self._chain[t] != t:
-                out[t] = _compose(out[t - 1], _between(self._odom[t - 1], self._odom[t]))
+                f = self._from[t]
+                out[t] = _compose(out[f], _between(self._odom[f], self._odom[t]))
         return out
 
 

@@ -4,8 +4,11 @@
 Which map a run builds is decided by its data, the same way for every command:
 
 - ``method = "seed"``: the first seed's spring map as published (:mod:`~appmap.mapping.seed`);
-- otherwise, when ``use_odometry`` and the first frame has odometry: the pose graph
-  (:mod:`~appmap.mapping.posegraph`), metres;
+- otherwise, when ``use_odometry`` and the first frame has odometry, or the log has odometry
+  (``odometry = True``: the pipeline's log has an odometry track, which may start after the
+  first frames or have gaps): the pose graph (:mod:`~appmap.mapping.posegraph`), metres (a
+  frame without odometry is a node without a step, the next with odometry steps on from the
+  latest that had it);
 - otherwise (``use_odometry = false``, or a log without odometry): the appearance-only map
   (:mod:`~appmap.mapping.appearance`), descriptor units. A log without odometry therefore
   maps exactly as ``--no-odometry``. (The pipeline gives a drive without wheel odometry its
@@ -69,11 +72,16 @@ class TopologicalMap:
     parallax : ParallaxFn or None
         Rotational parallax of a new frame against earlier nodes (the pose graph's range
         closures carry the bearing it gives); None: range closures without bearings.
+    odometry : bool
+        The log has odometry (with ``params.use_odometry``: the pose graph even where the
+        first frames come before the odometry's first sample). False: decided by the first
+        frame.
     """
 
     def __init__(self, params: MapParams = MapParams(), heading: HeadingFn | None = None,
-                 parallax: ParallaxFn | None = None) -> None:
+                 parallax: ParallaxFn | None = None, odometry: bool = False) -> None:
         self.params = params
+        self._odometry_log = odometry and params.use_odometry
         self._heading_fn = heading
         self._parallax_fn = parallax
         self._mode: str | None = "seed" if params.method == "seed" else None
@@ -207,7 +215,8 @@ class TopologicalMap:
                 yaw = float(odom_yaw) if odom_yaw is not None and math.isfinite(odom_yaw) else 0.0
                 odom = (float(o[0]), float(o[1]), yaw)
         if self._mode is None:
-            self._mode = "posegraph" if odom is not None else "appearance"
+            self._mode = ("posegraph" if odom is not None or self._odometry_log
+                          else "appearance")
             if self._mode == "posegraph":
                 self._graph = PoseGraph(self.params.odometry)
         if self._mode == "seed":

@@ -529,7 +529,8 @@ def test_bearings_fix_what_ranges_cannot_see_along_the_rows():
 
 def test_a_new_chain_starts_at_its_own_frame():
     """``new_chain``: the frame's pose starts a chain (the one before is not linked to it), the
-    frames after it stay on it; a frame without odometry is alone, the next starts again."""
+    frames after it stay on it; a frame without odometry is alone, and the next one with
+    odometry steps on from the latest that had it (the odometry is a running pose)."""
     graph = PoseGraph(OdometryParams())
     near, near_d = np.zeros(0, np.int64), np.zeros(0)
     steps = [((0.1 * t, 0.0, 0.0), False) for t in range(4)] + [((0.4, 0.0, 0.0), True),
@@ -538,4 +539,35 @@ def test_a_new_chain_starts_at_its_own_frame():
                                                                    ((0.7, 0.0, 0.0), False)]
     for odom, new_chain in steps:
         graph.add(odom, None, None, near, near_d, None, new_chain=new_chain)
-    assert graph._chain[: graph.n].tolist() == [0, 0, 0, 0, 4, 4, 6, 7]
+    assert graph._chain[: graph.n].tolist() == [0, 0, 0, 0, 4, 4, 6, 4]
+    assert graph.odometry_pairs().tolist() == [[0, 1], [1, 2], [2, 3], [4, 5], [5, 7]]
+    assert graph.poses[7, 0] - graph.poses[5, 0] == pytest.approx(0.2)   # 5 -> 7: 0.5 -> 0.7
+
+
+def test_odometry_that_starts_late_still_maps_with_odometry(tmp_path):
+    """A log whose first frames come before its first odometry sample, with a gap later: the
+    pose graph all the same (before, the first frame decided the appearance-only map), each
+    frame after a gap stepping on from the latest with odometry."""
+    from appmap.image.camera import METADATA_NAME
+    from appmap.log.replay import Replay
+    from appmap.log.writer import LogWriter
+    from appmap.mapping.quality import typical_step
+    from appmap.process import run
+    from recorders.sim.record import SimOptions, record_sim
+
+    full = tmp_path / "hall.mcap"
+    record_sim(SimOptions(set_name="hall", scene_seed=0), full)
+    replay = Replay(full)
+    late = tmp_path / "late.mcap"
+    with LogWriter(late) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, frame in enumerate(replay):
+            w.write_image(frame.stamp_ns, np.asarray(frame.image))
+            w.write_truth(frame.stamp_ns, frame.truth)
+            if i not in (0, 1, 2, 40, 41, 80):
+                w.write_odometry(frame.stamp_ns, frame.odom)
+    result = run(late, load_config())
+    assert result.pipeline.map.mode == "posegraph"
+    truth = np.asarray(result.summary.truth_xy)
+    quality = evaluate_map(result.summary.node_xy, truth, step=typical_step(truth))
+    assert quality.disparity < 0.01       # the appearance-only map of these frames: 0.021
