@@ -1,7 +1,8 @@
-"""Drives without wheel odometry that lost frames: the visual odometry's map against the truth.
+"""Logs that lost frames or odometry: the map against the truth.
 
     python -m benchmarks.eval_lost_frames [--devsets ../shared/devsets] [--out FILE.md]
 
+*Lost frames* (the visual odometry of a drive without wheel odometry):
 Each drive (the simulator's corridor2 route and kitchen loop; with ``--devsets`` also a-drive
 and b-route, odometry left out) is written again without some of its frames, their stamps
 missing as a camera that dropped them would leave them: ``drop8`` / ``drop30`` that many frames
@@ -10,22 +11,30 @@ maps a log without odometry (the visual odometry, docs/mapping.md) and scored as
 ``../shared/devsets/score.py map`` scores a map (Procrustes disparity, reflection allowed; the
 share of each node's 4 nearest true neighbours among its 4 nearest in the map), with the
 number of chains the pose graph ended with (1: the drive held together).
+
+*Lost odometry* (the map with wheel odometry): logs written again with the odometry message of
+a few frames left out (the first ones, and a gap or two later: a bag whose camera started
+before its odometry), mapped as ``appmap process LOG`` maps them, scored the same way beside
+the same log with all of its odometry.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree, procrustes
 
+from appmap.atomic import atomic_path
 from appmap.config import load_config
 from appmap.image.camera import METADATA_NAME
 from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
 from appmap.process import run
-from benchmarks.common import DEFAULT_CACHE, sim_log
+from benchmarks.common import DEFAULT_CACHE, child_env, sim_log
 
 #: (name, frames lost): at random (``drop``) or in runs every 25 frames (``run``)
 LOSSES = [("drop8", 8), ("drop30", 30), ("run1", 1), ("run2", 2), ("run4", 4), ("run6", 6),
@@ -41,6 +50,26 @@ def lost(name: str, count: int, n: int) -> set[int]:
     return {i for start in range(12, n - count - 2, 25) for i in range(start, start + count)}
 
 
+#: (simulator set, trajectory, drift, frames whose odometry message is left out)
+ODOMETRY_GAPS = [("hall", "grid", "bias", (0, 1, 2, 40, 41, 80)),
+                 ("corridor2", "grid", "bias", (0, 1, 100, 101, 200, 250)),
+                 ("hall", "loop", "walk", (0, 1, 30, 31, 32, 60)),
+                 ("living-room", "grid", "walk", (0, 1, 2, 50, 51, 52, 53, 120, 200))]
+DEVSET_GAPS = (0, 1, 2, 3, 4, 60, 61, 120)   # a-grid's
+
+
+def write_without_odometry(src: Path, dst: Path, frames) -> None:
+    """``src`` with the odometry message of ``frames`` left out."""
+    replay = Replay(src)
+    with LogWriter(dst) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, frame in enumerate(replay):
+            w.write_image(frame.stamp_ns, np.asarray(frame.image))
+            w.write_truth(frame.stamp_ns, frame.truth)
+            if i not in frames and frame.odom is not None:
+                w.write_odometry(frame.stamp_ns, frame.odom)
+
+
 def write_lossy(src: Path, dst: Path, name: str, count: int) -> None:
     """``src`` without its odometry and without the frames of loss ``name``."""
     replay = Replay(src)
@@ -54,9 +83,10 @@ def write_lossy(src: Path, dst: Path, name: str, count: int) -> None:
                 w.write_truth(frame.stamp_ns, frame.truth)
 
 
-def score(log: Path) -> tuple[float, float, int]:
-    """(disparity, 4-neighbour preservation, chains) of ``log`` mapped without odometry."""
-    pipeline = run(log, load_config(None, use_odometry=False)).pipeline
+def score(log: Path, use_odometry: bool = False) -> tuple[float, float, int]:
+    """(disparity, 4-neighbour preservation, chains) of ``log`` mapped (without odometry
+    unless ``use_odometry``)."""
+    pipeline = run(log, load_config(None, use_odometry=use_odometry)).pipeline
     est, truth = pipeline.node_xy(), pipeline.node_truth()[:, :2]
     _, _, disparity = procrustes(truth, est)
     _, a = cKDTree(truth).query(truth, 5)
@@ -91,8 +121,33 @@ def main() -> None:
             disparity, keep, chains = score(log)
             lines.append(f"| {label} | {name} | {disparity:.4f} | {keep:.3f} | {chains} |")
             print(lines[-1], flush=True)
+    lines += ["", "| log | frames without odometry | disparity | 4-neighbours | with all its "
+              "odometry |", "|---|---|---|---|---|"]
+    logs = [(f"sim {s} {t} {d}", sim_log_drift(args.cache, s, t, d), gaps)
+            for s, t, d, gaps in ODOMETRY_GAPS]
+    if args.devsets:
+        logs.append(("devsets a-grid", args.devsets / "a-grid.mcap", DEVSET_GAPS))
+    for label, src, gaps in logs:
+        dst = work / f"{src.stem}_odometry-gaps.mcap"
+        write_without_odometry(src, dst, set(gaps))
+        disparity, keep, _ = score(dst, use_odometry=True)
+        whole, whole_keep, _ = score(src, use_odometry=True)
+        lines.append(f"| {label} | {', '.join(map(str, gaps))} | {disparity:.4f} | {keep:.3f} "
+                     f"| {whole:.4f} / {whole_keep:.3f} |")
+        print(lines[-1], flush=True)
     if args.out:
         args.out.write_text("\n".join(lines) + "\n")
+
+
+def sim_log_drift(cache: Path, set_name: str, trajectory: str, drift: str) -> Path:
+    """A simulated log with an odometry drift model, rendered once into ``cache``."""
+    path = cache / f"{set_name}_{trajectory}_{drift}.mcap"
+    if not path.exists():
+        with atomic_path(path, suffix=".mcap") as part:
+            subprocess.run([sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
+                            "--trajectory", trajectory, "--odometry-drift", drift, "-o",
+                            str(part)], check=True, env=child_env(), stdout=subprocess.DEVNULL)
+    return path
 
 
 if __name__ == "__main__":
