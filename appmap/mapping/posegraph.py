@@ -6,7 +6,10 @@ Nodes are the frames' poses; factors:
   slip that the closures contradict is taken as the outlier it is): translation std ``a``
   times the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
   step's heading corrected by the odometry's heading bias per metre, which is fitted with the
-  poses (below); a frame without odometry starts a new chain, tied to the last pose loosely;
+  poses (below); a frame without odometry is a node without a step, tied to the last pose
+  loosely, and the next one with odometry steps on from the latest that had it (the step
+  across the gap, from the running odometry pose); a break of a visual odometry
+  (``new_chain``) starts a new chain at its frame, tied loosely;
 - *loop closures*: pairs of nodes the appearance graph joins (each new node and its
   ``closures`` nearest earlier nodes in descriptor space, within ``LINEAR_RANGE`` one-step
   descriptor distances): the relative heading the Fourier phase measures, the learnt parallax
@@ -180,7 +183,9 @@ class PoseGraph:
         Parameters
         ----------
         odom : (x m, y m, yaw rad) or None
-            The frame's odometry pose; None starts a new chain (and so does the frame after).
+            The frame's odometry pose; None: a node without an odometry step (a chain of its
+            own, tied by its closures), the next frame with odometry stepping on from the
+            latest that had it (the odometry is a running pose).
         distance_prev : float or None
             Descriptor distance to the previous frame.
         heading_prev : float or None
