@@ -71,6 +71,9 @@ def command() -> None:
 @click.option("--frames", type=click.IntRange(1),
               help="Frames of a random, route or loop trajectory (route/loop default: steps "
               "of a third of the set's grid step).")
+@click.option("--pace", type=click.Choice(["steady", "varying"]), default="steady",
+              show_default=True, help="A route's or loop's speed: steps of one length, or a "
+              "speed swinging between 0.4 and 1.6 times its mean (frames at a steady rate).")
 @click.option("--odometry-drift", "drift", type=Names(_drifts),
               default="bias", show_default=True,
               help="Odometry drift model: 1 deg/m yaw bias (with 0.3 deg/step noise), heading "

@@ -84,6 +84,8 @@ DRIFTS = {
 
 #: Trajectories of ``appmap record sim --trajectory``.
 TRAJECTORIES = ("grid", "random", "route", "loop")
+#: How a route or loop is driven: steps of one length, or a speed that swings (``_route_drive``)
+PACES = ("steady", "varying")
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,8 @@ class SimOptions:
     heading: str = "drive"
     occluders: int = 0
     offset: tuple[float, float] = (0.0, 0.0)
+    #: a route's or loop's speed: "steady" or "varying" (:data:`PACES`)
+    pace: str = "steady"
     odometry: OdometryNoise = OdometryNoise()
     camera_height_m: float = sim_render.CAMERA_HEIGHT_M
     #: the room's seed (geometry, furniture, textures); None: ``seed``, as before there was
@@ -154,10 +158,13 @@ def _random_drive(image_set, frames: int, heading: str, rng: np.random.Generator
 
 
 def _route_drive(image_set, frames: int | None, loop: bool, rng: np.random.Generator,
-                 offset: tuple[float, float]) -> list[Pose2D]:
+                 offset: tuple[float, float], pace: str = "steady") -> list[Pose2D]:
     """A smooth wiggly drive with the heading along travel, steps of about a third of the
     grid step: ``loop`` False, once across the room's long side; True, around a closed
-    wiggly loop one and a half times (the second half-lap revisits the first)."""
+    wiggly loop one and a half times (the second half-lap revisits the first). ``pace``
+    "steady": every step as long; "varying": the speed swings smoothly between 0.4 and 1.6
+    times its mean, three times over the drive (a robot driven by hand, frames at a steady
+    rate)."""
     ex, ey = image_set.extent_m
     ex, ey = max(ex, image_set.step_m), max(ey, image_set.step_m)
     step = max(0.02, image_set.step_m / 3.0)
@@ -175,6 +182,12 @@ def _route_drive(image_set, frames: int | None, loop: bool, rng: np.random.Gener
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
     count = frames or int(arc[-1] / step) + 1
     at = np.linspace(0.0, arc[-1], count)
+    if pace == "varying" and count > 2:
+        u = np.arange(count - 1) / (count - 1)
+        speed = 1.0 + 0.6 * np.sin(2 * math.pi * 3.0 * u + rng.uniform(0, 2 * math.pi))
+        at = arc[-1] * np.concatenate([[0.0], np.cumsum(speed)]) / np.sum(speed)
+    elif pace != "steady":
+        raise AppmapError(f"unknown pace {pace!r}; use one of {', '.join(PACES)}")
     px, py = np.interp(at, arc, x), np.interp(at, arc, y)
     yaw = np.arctan2(np.gradient(py), np.gradient(px))
     return [Pose2D(float(a + offset[0]), float(b + offset[1]), float(c))
@@ -192,7 +205,7 @@ def drive_poses(options: SimOptions) -> list[Pose2D]:
         return _random_drive(image_set, frames, options.heading, rng, options.offset)
     if options.trajectory in ("route", "loop"):
         return _route_drive(image_set, options.frames, options.trajectory == "loop", rng,
-                            options.offset)
+                            options.offset, options.pace)
     raise AppmapError(f"unknown trajectory {options.trajectory!r}; use one of "
                       f"{', '.join(TRAJECTORIES)}")
 

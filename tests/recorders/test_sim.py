@@ -235,3 +235,25 @@ def test_a_person_on_the_left_is_at_a_quarter_turn(renderer, yaw_deg):
 def test_pose_outside_the_room_is_refused(renderer):
     with pytest.raises(AppmapError):
         _pano(renderer, 50.0, 0.0)
+
+
+@pytest.mark.parametrize("trajectory", ["route", "loop"])
+def test_a_varying_pace_swings_the_steps_over_the_same_path(trajectory):
+    """``pace = "varying"``: the same path and frame count, steps from about 0.4 to 1.6 times
+    their mean (a steady pace: every step as long); an unknown pace is refused."""
+    from recorders.sim.record import SimOptions, drive_poses
+
+    def steps(pace):
+        poses = drive_poses(SimOptions(set_name="hall", trajectory=trajectory, pace=pace))
+        xy = np.array([p.xy for p in poses])
+        return xy, np.hypot(*np.diff(xy, axis=0).T)
+
+    steady_xy, steady = steps("steady")
+    varying_xy, varying = steps("varying")
+    assert len(varying_xy) == len(steady_xy)
+    np.testing.assert_allclose(varying_xy[[0, -1]], steady_xy[[0, -1]], atol=1e-9)
+    assert steady.std() / steady.mean() < 0.06     # (chords of the tight bends)
+    assert 0.3 < varying.std() / varying.mean() < 0.5
+    assert varying.max() / varying.min() > 3.0
+    with pytest.raises(AppmapError, match="unknown pace"):
+        drive_poses(SimOptions(set_name="hall", trajectory=trajectory, pace="brisk"))
