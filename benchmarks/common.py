@@ -97,12 +97,16 @@ def child_env() -> dict[str, str]:
 
 
 def sim_log(cache: Path, set_name: str, *, frames: int | None = None,
-            trajectory: str = "grid", seed: int = 0, lighting: str = "day") -> Path:
-    """A simulated log rendered once into ``cache`` (``appmap record sim``) and reused."""
+            trajectory: str = "grid", seed: int = 0, lighting: str = "day",
+            drift: str | None = None) -> Path:
+    """A simulated log rendered once into ``cache`` (``appmap record sim``) and reused;
+    ``drift``: its ``--odometry-drift`` (None: the recorder's default)."""
     cache.mkdir(parents=True, exist_ok=True)
     tag = f"{set_name}_{trajectory}_{frames or 'all'}_s{seed}"
     if lighting != "day":
         tag += f"_{lighting}"
+    if drift is not None:
+        tag += f"_{drift}"
     path = cache / f"{tag}.mcap"
     if path.exists():
         return path
@@ -113,6 +117,8 @@ def sim_log(cache: Path, set_name: str, *, frames: int | None = None,
                "-o", str(part)]
         if frames is not None:
             cmd += ["--frames", str(frames)]
+        if drift is not None:
+            cmd += ["--odometry-drift", drift]
         subprocess.run(cmd, check=True, env=child_env(), stdout=subprocess.DEVNULL)
     return path
 

@@ -21,20 +21,17 @@ the same log with all of its odometry.
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree, procrustes
 
-from appmap.atomic import atomic_path
 from appmap.config import load_config
 from appmap.image.camera import METADATA_NAME
 from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
+from appmap.mapping.quality import neighbour_preservation, procrustes_disparity
 from appmap.process import run
-from benchmarks.common import DEFAULT_CACHE, child_env, sim_log
+from benchmarks.common import DEFAULT_CACHE, sim_log
 
 #: (name, frames lost): at random (``drop``) or in runs every 25 frames (``run``)
 LOSSES = [("drop8", 8), ("drop30", 30), ("run1", 1), ("run2", 2), ("run4", 4), ("run6", 6),
@@ -88,13 +85,11 @@ def score(log: Path, use_odometry: bool = False) -> tuple[float, float, int]:
     unless ``use_odometry``)."""
     pipeline = run(log, load_config(None, use_odometry=use_odometry)).pipeline
     est, truth = pipeline.node_xy(), pipeline.node_truth()[:, :2]
-    _, _, disparity = procrustes(truth, est)
-    _, a = cKDTree(truth).query(truth, 5)
-    _, b = cKDTree(est).query(est, 5)
-    keep = float(np.mean([len(set(a[i, 1:]) & set(b[i, 1:])) / 4 for i in range(len(est))]))
+    disparity = procrustes_disparity(est, truth)
+    keep = neighbour_preservation(est, truth, k=4)   # score.py's: 4 nearest against 4 nearest
     graph = pipeline.map._graph
     chains = int(np.sum(graph._chain[: graph.n] == np.arange(graph.n))) if graph else 0
-    return float(disparity), keep, chains
+    return disparity, keep, chains
 
 
 def main() -> None:
@@ -123,7 +118,7 @@ def main() -> None:
             print(lines[-1], flush=True)
     lines += ["", "| log | frames without odometry | disparity | 4-neighbours | with all its "
               "odometry |", "|---|---|---|---|---|"]
-    logs = [(f"sim {s} {t} {d}", sim_log_drift(args.cache, s, t, d), gaps)
+    logs = [(f"sim {s} {t} {d}", sim_log(args.cache, s, trajectory=t, drift=d), gaps)
             for s, t, d, gaps in ODOMETRY_GAPS]
     if args.devsets:
         logs.append(("devsets a-grid", args.devsets / "a-grid.mcap", DEVSET_GAPS))
@@ -137,17 +132,6 @@ def main() -> None:
         print(lines[-1], flush=True)
     if args.out:
         args.out.write_text("\n".join(lines) + "\n")
-
-
-def sim_log_drift(cache: Path, set_name: str, trajectory: str, drift: str) -> Path:
-    """A simulated log with an odometry drift model, rendered once into ``cache``."""
-    path = cache / f"{set_name}_{trajectory}_{drift}.mcap"
-    if not path.exists():
-        with atomic_path(path, suffix=".mcap") as part:
-            subprocess.run([sys.executable, "-m", "appmap", "record", "sim", "--set", set_name,
-                            "--trajectory", trajectory, "--odometry-drift", drift, "-o",
-                            str(part)], check=True, env=child_env(), stdout=subprocess.DEVNULL)
-    return path
 
 
 if __name__ == "__main__":
