@@ -400,7 +400,8 @@ class Pipeline:
             return
         self.visual = VisualOdometry()
         self.map = TopologicalMap(dataclasses.replace(params, use_odometry=True),
-                                  heading=self._heading_to, parallax=self._parallax_to)
+                                  heading=self._heading_to, parallax=self._parallax_to,
+                                  measured_steps=False)
 
     def _visual_step(self, stamp_ns: int, position: np.ndarray,
                      record: np.ndarray) -> Pose2D:

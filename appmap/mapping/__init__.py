@@ -10,6 +10,7 @@ Modules, one concept each:
 - :mod:`~appmap.mapping.batch` -- the first seed's batch map;
 - :mod:`~appmap.mapping.appearance` -- the appearance graph and the appearance-only layout;
 - :mod:`~appmap.mapping.landmarks` -- graph geodesics to landmarks and landmark MDS;
+- :mod:`~appmap.mapping.speed` -- the robot's speed along its odometry (step lengths smoothed);
 - :mod:`~appmap.mapping.posegraph` -- the map with odometry (GTSAM);
 - :mod:`~appmap.mapping.topomap` -- the incremental map over these parts;
 - :mod:`~appmap.mapping.mapfile` -- saved maps (versioned ``.npz``, never pickled);

@@ -3,7 +3,11 @@
 Nodes are the frames' poses; factors:
 
 - *odometry*: a between-factor per odometry step behind a Cauchy kernel (a burst of wheel
-  slip that the closures contradict is taken as the outlier it is): translation std ``a``
+  slip that the closures contradict is taken as the outlier it is), the step's length the
+  robot's speed there as the whole odometry shows it (:mod:`appmap.mapping.speed`, refitted at
+  every global pass; its direction and turn as given; a visual odometry's steps as they are,
+  ``measured_steps``; the gates, the final check and its dead reckoning use this odometry):
+  translation std ``a``
   times the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
   step's heading corrected by the odometry's heading bias per metre, which is fitted with the
   poses (below); a frame without odometry is a node without a step, tied to the last pose
@@ -83,6 +87,7 @@ from appmap.mapping.noise import (
 )
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
+from appmap.mapping.speed import smooth_speeds
 
 __all__ = ["GATE", "PoseGraph", "range_factor"]
 
@@ -114,11 +119,18 @@ class PoseGraph:
     params : OdometryParams
     """
 
-    def __init__(self, params: OdometryParams = OdometryParams()) -> None:
+    def __init__(self, params: OdometryParams = OdometryParams(),
+                 measured_steps: bool = True) -> None:
         self.params = params
+        #: the odometry measures its steps' lengths (wheels), which :func:`smooth_speeds`
+        #: then smooths; a visual odometry's are its own guess, used as they are
+        self.measured_steps = measured_steps
         self.n = 0
         self._pose = np.zeros((0, 3))  # current estimate (x, y, yaw)
-        self._odom = np.zeros((0, 3))  # odometry pose as given (NaN: none)
+        self._raw = np.zeros((0, 3))  # odometry pose as given (NaN: none)
+        # the odometry as the graph takes it: the steps as given, their lengths smoothed at
+        # every global pass (_smooth_steps), composed from each chain's first pose as given
+        self._odom = np.zeros((0, 3))
         self._chain = np.zeros(0, np.int64)  # first node of the node's odometry chain
         self._travel = np.zeros(0)  # odometry path length from the start of the chain
         self._step = np.zeros((0, 3))  # odometry step into the node (x, y, yaw in _from's frame)
@@ -208,18 +220,19 @@ class PoseGraph:
             Edges added: the odometry step and the closures the current model accepts.
         """
         t = self.n
-        for name in ("_pose", "_odom", "_chain", "_travel", "_step", "_from"):
+        for name in ("_pose", "_raw", "_odom", "_chain", "_travel", "_step", "_from"):
             setattr(self, name, grow(getattr(self, name), t + 1))
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
-        self._odom[t] = o
+        self._raw[t] = self._odom[t] = o
         prev = self._last_odom
         linked = odom is not None and not new_chain and prev >= 0
         edges: list[tuple[int, int]] = []
         parallax: list[int] = []  # pairs whose parallax is measured (in one call, below)
         if linked:
-            rel = _between(self._odom[prev], self._odom[t])
+            rel = _between(self._raw[prev], self._raw[t])
             self._step[t], self._from[t] = rel, prev
+            self._odom[t] = _compose(self._odom[prev], rel)
             step = math.hypot(rel[0], rel[1])
             self._chain[t] = self._chain[prev]
             self._travel[t] = self._travel[prev] + step
@@ -560,6 +573,7 @@ class PoseGraph:
         ``final``, check the solution against the odometry); returns the solver iterations."""
         if self.n < 2:
             return 0
+        self._smooth_steps()
         self._learn()
         m = self._m
         if self.noise is not None and m:
@@ -597,6 +611,41 @@ class PoseGraph:
         self._heading_on[: m], self._range_on[: m] = heading, ranged
         self.cost = cost
         return iterations
+
+    def _smooth_steps(self) -> None:
+        """The odometry's step lengths smoothed (:func:`~appmap.mapping.speed.smooth_speeds`,
+        per frame period where frames without odometry lie between), their directions and
+        turns as given; the graph's odometry composed again from them."""
+        if not self.measured_steps:
+            return
+        t = self._linked()
+        if t.size == 0:
+            return
+        f = self._from[t]
+        raw = _between_many(self._raw[f], self._raw[t])
+        length = np.hypot(raw[:, 0], raw[:, 1])
+        periods = (t - f).astype(np.float64)
+        smooth = smooth_speeds(length / periods) * periods
+        moved = length > 0.0
+        scale = np.where(moved, smooth / np.where(moved, length, 1.0), 1.0)
+        step = raw.copy()
+        step[:, :2] *= scale[:, None]
+        # a step the odometry saw as none (a frame given a neighbour's sample) has no direction
+        # of its own: forward, as a wheeled robot moves
+        step[~moved, 0] = smooth[~moved]
+        self._step[t] = step
+        # composed: a step keeps its direction and turn, so the graph's odometry has the
+        # headings as given and, along each chain, its first pose plus the scaled displacements
+        inc = scale[:, None] * (self._raw[t, :2] - self._raw[f, :2])
+        yaw = self._raw[f[~moved], 2]
+        inc[~moved] = smooth[~moved, None] * np.column_stack([np.cos(yaw), np.sin(yaw)])
+        chain = self._chain[t]
+        for c in np.unique(chain).tolist():
+            on = chain == c
+            self._odom[t[on], :2] = self._raw[c, :2] + np.cumsum(inc[on], axis=0)
+            self._odom[t[on], 2] = self._raw[t[on], 2]
+            self._travel[t[on]] = np.cumsum(smooth[on])
+        self._odometry_cache = None
 
     def _verified(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray):
         """Solve; drop (for good) the closures beyond ``VERIFY`` standard deviations of their

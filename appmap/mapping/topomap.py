@@ -76,11 +76,17 @@ class TopologicalMap:
         The log has odometry (with ``params.use_odometry``: the pose graph even where the
         first frames come before the odometry's first sample). False: decided by the first
         frame.
+    measured_steps : bool
+        The odometry measures its steps (wheels: the pose graph smooths their lengths,
+        :mod:`appmap.mapping.speed`); False for a visual odometry's steps, which are its own
+        guess of the pace.
     """
 
     def __init__(self, params: MapParams = MapParams(), heading: HeadingFn | None = None,
-                 parallax: ParallaxFn | None = None, odometry: bool = False) -> None:
+                 parallax: ParallaxFn | None = None, odometry: bool = False,
+                 measured_steps: bool = True) -> None:
         self.params = params
+        self._measured_steps = measured_steps
         self._odometry_log = odometry and params.use_odometry
         self._heading_fn = heading
         self._parallax_fn = parallax
@@ -218,7 +224,7 @@ class TopologicalMap:
             self._mode = ("posegraph" if odom is not None or self._odometry_log
                           else "appearance")
             if self._mode == "posegraph":
-                self._graph = PoseGraph(self.params.odometry)
+                self._graph = PoseGraph(self.params.odometry, self._measured_steps)
         if self._mode == "seed":
             update = self._seed.update(descriptor, stamp_ns)
             self._stamps.append(int(stamp_ns))

@@ -1,0 +1,98 @@
+"""The odometry's speed (appmap.mapping.speed) and the pose graph that takes its steps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from appmap.mapping import OdometryParams
+from appmap.mapping.posegraph import PoseGraph
+from appmap.mapping.quality import evaluate_map
+from appmap.mapping.speed import smooth_speeds
+from tests.synthetic import serpentine
+
+
+def test_a_steady_pace_gets_its_mean_step_everywhere():
+    rng = np.random.default_rng(0)
+    steps = 0.1 + rng.normal(0.0, 0.008, 200)
+    smooth = smooth_speeds(steps)
+    assert np.std(steps - 0.1) > 0.007
+    assert np.ptp(smooth) < 1e-4 and abs(float(np.mean(smooth)) - 0.1) < 0.002
+
+
+def test_a_varying_pace_is_followed_with_less_noise():
+    rng = np.random.default_rng(1)
+    t = np.arange(300)
+    pace = 0.1 * (1.0 + 0.6 * np.sin(2 * math.pi * t / 70))
+    steps = pace + rng.normal(0.0, 0.008, len(t))
+    smooth = smooth_speeds(steps)
+    assert np.std(smooth - pace) < 0.7 * np.std(steps - pace)
+    assert np.corrcoef(smooth, pace)[0, 1] > 0.98
+
+
+def test_a_stop_stays_a_stop():
+    """A robot that stood still for 40 steps: the speed before and after is the speed it had,
+    not a ramp into the stop, and the stop stays (nearly) zero."""
+    rng = np.random.default_rng(2)
+    pace = np.r_[np.full(80, 0.1), np.zeros(40), np.full(80, 0.1)]
+    steps = pace + np.where(pace > 0, rng.normal(0.0, 0.008, len(pace)), 0.0)
+    smooth = smooth_speeds(steps)
+    assert np.all(smooth[80:120] < 0.003)
+    assert np.all(np.abs(smooth[70:80] - 0.1) < 0.01)
+    assert np.all(np.abs(smooth[120:130] - 0.1) < 0.01)
+    assert np.std(smooth - pace) < 0.5 * np.std(steps - pace)
+
+
+def test_a_single_long_step_is_a_measurement_error():
+    rng = np.random.default_rng(4)
+    steps = 0.1 + rng.normal(0.0, 0.004, 200)
+    steps[50] += 0.1
+    assert abs(smooth_speeds(steps)[50] - 0.1) < 0.005
+
+
+def test_odometry_paired_by_the_nearest_sample_keeps_its_travel():
+    """Two frames without a sample of their own take their neighbours' (a zero step, a triple
+    one, a zero one): the smoothed steps spread the triple back and keep the travel."""
+    rng = np.random.default_rng(5)
+    steps = 0.1 + rng.normal(0.0, 0.002, 200)
+    steps[40:43] = (0.0, 0.3, 0.0)
+    smooth = smooth_speeds(steps)
+    assert np.all(np.abs(smooth[38:45] - 0.1) < 0.01)
+    assert abs(smooth.sum() - steps.sum()) < 0.002 * steps.sum()   # the weighted mean: 0.1 %
+
+
+def test_short_or_constant_steps_are_kept():
+    assert smooth_speeds(np.array([0.1, 0.2, 0.1])).tolist() == [0.1, 0.2, 0.1]
+    assert smooth_speeds(np.full(20, 0.05)).tolist() == [0.05] * 20
+
+
+def _drive(graph: PoseGraph, odom: np.ndarray) -> np.ndarray:
+    near, near_d = np.zeros(0, np.int64), np.zeros(0)
+    for t, pose in enumerate(odom):
+        graph.add(tuple(pose), 0.05 if t else None, None, near, near_d, None)
+    graph.solve(final=True)
+    return graph.poses[:, :2]
+
+
+def test_the_pose_graph_takes_the_odometrys_steps_smoothed():
+    """A grid driven at a steady pace whose wheel odometry measures every step with 8 % of
+    white noise (and nothing else wrong): the map from the smoothed steps is nearer the truth
+    than dead reckoning; a visual odometry's steps (``measured_steps=False``) are taken as
+    they are."""
+    xy = serpentine(12, 8, 0.1)
+    d = np.diff(xy, axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    yaw = np.concatenate([yaw[:1], yaw])
+    rng = np.random.default_rng(3)
+    odom = np.zeros((len(xy), 3))
+    odom[0] = (xy[0, 0], xy[0, 1], yaw[0])
+    for t in range(1, len(xy)):
+        length = 0.1 * (1.0 + 0.08 * rng.normal())
+        odom[t] = (odom[t - 1, 0] + length * math.cos(yaw[t]),
+                   odom[t - 1, 1] + length * math.sin(yaw[t]), yaw[t])
+    dead = evaluate_map(odom[:, :2], xy, step=0.1).disparity
+    smoothed = evaluate_map(_drive(PoseGraph(OdometryParams()), odom), xy, step=0.1).disparity
+    as_given = _drive(PoseGraph(OdometryParams(), measured_steps=False), odom)
+    assert smoothed < 0.2 * dead
+    assert np.allclose(as_given, odom[:, :2], atol=1e-6)
