@@ -67,17 +67,22 @@ def _loglik(ds: np.ndarray, inv_w: np.ndarray, inv_u: np.ndarray, q: float) -> f
     return -float(np.sum(np.log(chol[0]))) - 0.5 * n * math.log(r)
 
 
-def _best_q(ds: np.ndarray, inv_w: np.ndarray, inv_u: np.ndarray) -> float:
-    """``Q / R`` of the largest likelihood: a coarse grid over ``_LOG_Q``, then a golden-section
-    refinement around its best point."""
-    grid = np.linspace(*_LOG_Q, 23)
+def _best_q(ds: np.ndarray, inv_w: np.ndarray, inv_u: np.ndarray,
+            near: float | None = None) -> float:
+    """``Q / R`` of the largest likelihood: a coarse grid over ``_LOG_Q`` (or, given the
+    previous round's ``near``, a decade either side of it), then a golden-section refinement
+    around the grid's best point, to a hundredth of a decade."""
+    if near is None:
+        grid = np.linspace(*_LOG_Q, 23)
+    else:
+        grid = math.log10(near) + np.linspace(-1.0, 1.0, 5)
     ll = [_loglik(ds, inv_w, inv_u, 10.0 ** g) for g in grid]
     k = int(np.argmax(ll))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
     golden = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
     fa, fb = _loglik(ds, inv_w, inv_u, 10.0 ** a), _loglik(ds, inv_w, inv_u, 10.0 ** b)
-    for _ in range(20):
+    while hi - lo > 0.01:
         if fa >= fb:
             hi, b, fb = b, a, fa
             a = hi - golden * (hi - lo)
@@ -107,10 +112,10 @@ def smooth_speeds(lengths: np.ndarray) -> np.ndarray:
     if len(s) < _MIN_STEPS or not np.all(np.isfinite(s)) or np.ptp(s) == 0.0:
         return s.copy()
     w, u = np.ones(len(s)), np.ones(len(s) - 1)  # Cauchy weights: the steps, the changes
-    v = s
+    v, q = s, None
     for _ in range(_ROUNDS):
         inv_w = 1.0 / w
-        q = _best_q(np.diff(s), inv_w, 1.0 / u)
+        q = _best_q(np.diff(s), inv_w, 1.0 / u, q)
         v = _smooth(s, 1.0 / inv_w, u, q)
         # the two variances from the residuals, then Cauchy weights on each
         r2 = (s - v) ** 2

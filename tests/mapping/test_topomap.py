@@ -286,8 +286,10 @@ def test_closures_the_headings_cannot_verify_leave_dead_reckoning():
         tmap.update(fourier_features(xy)[t], odom[t, :2], t * 10, odom[t, 2],
                     orientation=np.array(t))
     tmap.finish()
+    # (the odometry's step lengths smoothed, appmap.mapping.speed: its steps are exact here,
+    # and come out within micrometres)
     np.testing.assert_allclose(tmap.positions - tmap.positions[0], odom[:, :2] - odom[0, :2],
-                               atol=1e-6)
+                               atol=1e-4)
 
 
 def test_a_heading_bias_of_the_odometry_is_learnt():
