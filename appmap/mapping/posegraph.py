@@ -6,9 +6,10 @@ Nodes are the frames' poses; factors:
   slip that the closures contradict is taken as the outlier it is), the step's length the
   robot's speed there as the whole odometry shows it (:mod:`appmap.mapping.speed`, refitted at
   every global pass; its direction and turn as given; a visual odometry's steps as they are,
-  ``measured_steps``; the gates, the final check and its dead reckoning use this odometry):
-  translation std ``a``
-  times the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
+  ``measured_steps``; the gates, the final check and its dead reckoning use this odometry),
+  a step that no wheel could have measured (an odometry restarted mid-log;
+  :meth:`PoseGraph._broken`) taken from the panoramas instead: translation std ``a`` times
+  the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
   step's heading corrected by the odometry's heading bias per metre, which is fitted with the
   poses (below); a frame without odometry is a node without a step, tied to the last pose
   loosely, and the next one with odometry steps on from the latest that had it (the step
@@ -138,6 +139,10 @@ class PoseGraph:
         # odometry where frames between had none (the odometry is a running pose)
         self._from = np.zeros(0, np.int64)
         self._last_odom = -1  # the latest node with odometry (-1: none yet)
+        # the Fourier phase's turn from the frame before (NaN: none), and that pair's index
+        # among the pairs (-1: none): what a broken odometry step is replaced with
+        self._phase_turn = np.zeros(0)
+        self._cons = np.zeros(0, np.int64)
         # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
         self._pj = np.zeros(0, np.int64)
         self._pt = np.zeros(0, np.int64)
@@ -220,11 +225,14 @@ class PoseGraph:
             Edges added: the odometry step and the closures the current model accepts.
         """
         t = self.n
-        for name in ("_pose", "_raw", "_odom", "_chain", "_travel", "_step", "_from"):
+        for name in ("_pose", "_raw", "_odom", "_chain", "_travel", "_step", "_from",
+                     "_phase_turn", "_cons"):
             setattr(self, name, grow(getattr(self, name), t + 1))
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
         self._raw[t] = self._odom[t] = o
+        self._phase_turn[t] = math.nan if heading_prev is None or t == 0 else heading_prev
+        self._cons[t] = -1
         prev = self._last_odom
         linked = odom is not None and not new_chain and prev >= 0
         edges: list[tuple[int, int]] = []
@@ -244,7 +252,8 @@ class PoseGraph:
                 self._m_step.push(step)
                 self._ratio.push(step / distance_prev)
                 if heading_prev is not None and math.isfinite(heading_prev):
-                    parallax.append(self._add_pair(t - 1, t, heading_prev, distance_prev))
+                    self._cons[t] = self._add_pair(t - 1, t, heading_prev, distance_prev)
+                    parallax.append(int(self._cons[t]))
         else:
             self._chain[t] = t
             self._travel[t] = 0.0
@@ -615,7 +624,8 @@ class PoseGraph:
     def _smooth_steps(self) -> None:
         """The odometry's step lengths smoothed (:func:`~appmap.mapping.speed.smooth_speeds`,
         per frame period where frames without odometry lie between), their directions and
-        turns as given; the graph's odometry composed again from them."""
+        turns as given but for broken steps (:meth:`_broken`); the graph's odometry composed
+        again from them along each chain, from its first pose as given."""
         if not self.measured_steps:
             return
         t = self._linked()
@@ -625,27 +635,67 @@ class PoseGraph:
         raw = _between_many(self._raw[f], self._raw[t])
         length = np.hypot(raw[:, 0], raw[:, 1])
         periods = (t - f).astype(np.float64)
-        smooth = smooth_speeds(length / periods) * periods
+        speeds = smooth_speeds(length / periods)
+        smooth = speeds.lengths * periods
         moved = length > 0.0
-        scale = np.where(moved, smooth / np.where(moved, length, 1.0), 1.0)
         step = raw.copy()
-        step[:, :2] *= scale[:, None]
+        step[:, :2] *= np.where(moved, smooth / np.where(moved, length, 1.0), 1.0)[:, None]
         # a step the odometry saw as none (a frame given a neighbour's sample) has no direction
         # of its own: forward, as a wheeled robot moves
         step[~moved, 0] = smooth[~moved]
+        broken = self._broken(t, f, raw, smooth, speeds.z2)
+        if broken.any():
+            step[broken] = self._seen_steps(t[broken], f[broken], smooth[broken])
         self._step[t] = step
-        # composed: a step keeps its direction and turn, so the graph's odometry has the
-        # headings as given and, along each chain, its first pose plus the scaled displacements
-        inc = scale[:, None] * (self._raw[t, :2] - self._raw[f, :2])
-        yaw = self._raw[f[~moved], 2]
-        inc[~moved] = smooth[~moved, None] * np.column_stack([np.cos(yaw), np.sin(yaw)])
         chain = self._chain[t]
         for c in np.unique(chain).tolist():
             on = chain == c
-            self._odom[t[on], :2] = self._raw[c, :2] + np.cumsum(inc[on], axis=0)
-            self._odom[t[on], 2] = self._raw[t[on], 2]
+            yaw = self._raw[c, 2] + np.cumsum(step[on, 2])
+            before = np.concatenate([[self._raw[c, 2]], yaw[:-1]])
+            cos, sin = np.cos(before), np.sin(before)
+            world = np.column_stack([cos * step[on, 0] - sin * step[on, 1],
+                                     sin * step[on, 0] + cos * step[on, 1]])
+            self._odom[t[on], :2] = self._raw[c, :2] + np.cumsum(world, axis=0)
+            self._odom[t[on], 2] = yaw
             self._travel[t[on]] = np.cumsum(smooth[on])
         self._odometry_cache = None
+
+    def _broken(self, t: np.ndarray, f: np.ndarray, raw: np.ndarray, smooth: np.ndarray,
+                z2: np.ndarray) -> np.ndarray:
+        """The odometry steps no wheel could have measured: a length far from the speed's
+        (its squared error ``z2`` in the speed fit's noise) and a turn far from the one the
+        Fourier phase measures between the two frames (in the noise model's heading noise
+        over the step the speed says it was, ``smooth``), both beyond the test of every step
+        of the log at once (Bonferroni: at most a 1 % chance that a step of a log with
+        nothing broken fails both parts). What
+        breaks a step so: an odometry that restarts from zero mid-log (the driver restarted:
+        its pose jumps back to the origin in one frame period), a log spliced from two runs.
+        A burst of wheel slip fails the length part, not the turn's (its turn error is a
+        fraction of a degree a step), and stays a step."""
+        nm = self.noise
+        if nm is None:
+            return np.zeros(len(t), bool)
+        family = _chi2_quantile(1.0 - 0.01 / len(t), 1)
+        phase = self._phase_turn[t]
+        e = _wrap(phase - raw[:, 2] - self.bias * smooth)
+        with np.errstate(invalid="ignore"):
+            turn_off = e * e > family * (nm.heading_var(smooth) + nm.drift_var(smooth))
+        return (z2 > family) & turn_off & np.isfinite(phase) & (t - f == 1)
+
+    def _seen_steps(self, t: np.ndarray, f: np.ndarray, length: np.ndarray) -> np.ndarray:
+        """(k, 3) steps ``f -> t`` from what the panoramas and the speed say: the smoothed
+        length, the Fourier phase's turn less the learnt rotational parallax, and the
+        direction the pair's rotational parallax shows (``atan2(b, -a)`` in the later frame,
+        :class:`~appmap.mapping.visual.VisualOdometry`; forward where it has none)."""
+        nm = self.noise
+        yaw = self._pose[f, 2]  # the step about forward from the current estimate of f
+        d = length[:, None] * np.column_stack([np.cos(yaw), np.sin(yaw)])
+        turn = self._phase_turn[t] - d @ nm.w
+        k = self._cons[t]
+        ab = np.where((k >= 0)[:, None], self._ab[np.maximum(k, 0)], math.nan)
+        seen = np.arctan2(ab[:, 1], -ab[:, 0])
+        direction = np.where(np.isfinite(seen), turn + seen, 0.0)
+        return np.column_stack([length * np.cos(direction), length * np.sin(direction), turn])
 
     def _verified(self, heading: np.ndarray, ranged: np.ndarray, poses: np.ndarray):
         """Solve; drop (for good) the closures beyond ``VERIFY`` standard deviations of their

@@ -38,11 +38,12 @@ and the devsets' 4, 20 maps better in disparity by more than a tenth, 6 worse (a
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_solve_banded, cholesky_banded, solveh_banded
 
-__all__ = ["smooth_speeds"]
+__all__ = ["Speeds", "smooth_speeds"]
 
 _CAUCHY = 2.3849  # Cauchy kernel scale (95 % efficiency on normal errors)
 _ROUNDS = 5  # reweighting rounds at most
@@ -104,15 +105,26 @@ def _smooth(s: np.ndarray, w: np.ndarray, u: np.ndarray, q: float) -> np.ndarray
     return solveh_banded(ab, w * s)
 
 
-def smooth_speeds(lengths: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True)
+class Speeds:
+    """A drive's smoothed step lengths and how far each measured one lies from them."""
+
+    #: (n,) the smoothed step lengths (m)
+    lengths: np.ndarray
+    #: (n,) each measured length's squared error in the fit's noise (``(s - v)^2 / R``; 0 where
+    #: nothing was fitted)
+    z2: np.ndarray
+
+
+def smooth_speeds(lengths: np.ndarray) -> Speeds:
     """The smoothed step lengths of a drive's consecutive steps ``lengths`` (m, in order; see
     the module text). Fewer than ``_MIN_STEPS`` steps, or steps that do not vary: returned as
     they are."""
     s = np.asarray(lengths, dtype=np.float64)
     if len(s) < _MIN_STEPS or not np.all(np.isfinite(s)) or np.ptp(s) == 0.0:
-        return s.copy()
+        return Speeds(s.copy(), np.zeros(len(s)))
     w, u = np.ones(len(s)), np.ones(len(s) - 1)  # Cauchy weights: the steps, the changes
-    v, q = s, None
+    v, q, scale = s, None, 0.0
     for _ in range(_ROUNDS):
         inv_w = 1.0 / w
         q = _best_q(np.diff(s), inv_w, 1.0 / u, q)
@@ -129,4 +141,5 @@ def smooth_speeds(lengths: np.ndarray) -> np.ndarray:
         if max(np.max(np.abs(new_w - w)), np.max(np.abs(new_u - u))) < 1e-3:
             break
         w, u = new_w, new_u
-    return v
+    z2 = (s - v) ** 2 / scale if scale > 0.0 else np.zeros(len(s))
+    return Speeds(v, z2)

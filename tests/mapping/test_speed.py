@@ -16,7 +16,7 @@ from tests.synthetic import serpentine
 def test_a_steady_pace_gets_its_mean_step_everywhere():
     rng = np.random.default_rng(0)
     steps = 0.1 + rng.normal(0.0, 0.008, 200)
-    smooth = smooth_speeds(steps)
+    smooth = smooth_speeds(steps).lengths
     assert np.std(steps - 0.1) > 0.007
     assert np.ptp(smooth) < 1e-4 and abs(float(np.mean(smooth)) - 0.1) < 0.002
 
@@ -26,7 +26,7 @@ def test_a_varying_pace_is_followed_with_less_noise():
     t = np.arange(300)
     pace = 0.1 * (1.0 + 0.6 * np.sin(2 * math.pi * t / 70))
     steps = pace + rng.normal(0.0, 0.008, len(t))
-    smooth = smooth_speeds(steps)
+    smooth = smooth_speeds(steps).lengths
     assert np.std(smooth - pace) < 0.7 * np.std(steps - pace)
     assert np.corrcoef(smooth, pace)[0, 1] > 0.98
 
@@ -37,7 +37,7 @@ def test_a_stop_stays_a_stop():
     rng = np.random.default_rng(2)
     pace = np.r_[np.full(80, 0.1), np.zeros(40), np.full(80, 0.1)]
     steps = pace + np.where(pace > 0, rng.normal(0.0, 0.008, len(pace)), 0.0)
-    smooth = smooth_speeds(steps)
+    smooth = smooth_speeds(steps).lengths
     assert np.all(smooth[80:120] < 0.003)
     assert np.all(np.abs(smooth[70:80] - 0.1) < 0.01)
     assert np.all(np.abs(smooth[120:130] - 0.1) < 0.01)
@@ -48,7 +48,7 @@ def test_a_single_long_step_is_a_measurement_error():
     rng = np.random.default_rng(4)
     steps = 0.1 + rng.normal(0.0, 0.004, 200)
     steps[50] += 0.1
-    assert abs(smooth_speeds(steps)[50] - 0.1) < 0.005
+    assert abs(smooth_speeds(steps).lengths[50] - 0.1) < 0.005
 
 
 def test_odometry_paired_by_the_nearest_sample_keeps_its_travel():
@@ -57,14 +57,14 @@ def test_odometry_paired_by_the_nearest_sample_keeps_its_travel():
     rng = np.random.default_rng(5)
     steps = 0.1 + rng.normal(0.0, 0.002, 200)
     steps[40:43] = (0.0, 0.3, 0.0)
-    smooth = smooth_speeds(steps)
+    smooth = smooth_speeds(steps).lengths
     assert np.all(np.abs(smooth[38:45] - 0.1) < 0.01)
     assert abs(smooth.sum() - steps.sum()) < 0.002 * steps.sum()   # the weighted mean: 0.1 %
 
 
 def test_short_or_constant_steps_are_kept():
-    assert smooth_speeds(np.array([0.1, 0.2, 0.1])).tolist() == [0.1, 0.2, 0.1]
-    assert smooth_speeds(np.full(20, 0.05)).tolist() == [0.05] * 20
+    assert smooth_speeds(np.array([0.1, 0.2, 0.1])).lengths.tolist() == [0.1, 0.2, 0.1]
+    assert smooth_speeds(np.full(20, 0.05)).lengths.tolist() == [0.05] * 20
 
 
 def _drive(graph: PoseGraph, odom: np.ndarray) -> np.ndarray:
@@ -96,3 +96,29 @@ def test_the_pose_graph_takes_the_odometrys_steps_smoothed():
     as_given = _drive(PoseGraph(OdometryParams(), measured_steps=False), odom)
     assert smoothed < 0.2 * dead
     assert np.allclose(as_given, odom[:, :2], atol=1e-6)
+
+
+def test_an_odometry_that_restarts_mid_log_is_mapped_across_the_restart():
+    """The odometry restarts from zero at frame 30 (a driver restart: its pose jumps back to
+    the origin in one frame period, in a frame turned with the robot). The step across the
+    restart is one no wheel could measure, in length and in turn against the Fourier phase:
+    it is taken from the panoramas instead, and the map is about the one of the intact log;
+    the steps of a log with nothing broken are all kept."""
+    from tests.mapping.test_topomap import build, fourier_features, headings_along, odometry
+
+    xy = serpentine(10, 6, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=2, walk_deg=0.3)
+    o0 = odom[30].copy()
+    c, s = math.cos(-o0[2]), math.sin(-o0[2])
+    restarted = odom.copy()
+    d = odom[30:, :2] - o0[:2]
+    restarted[30:, 0] = c * d[:, 0] - s * d[:, 1]
+    restarted[30:, 1] = s * d[:, 0] + c * d[:, 1]
+    restarted[30:, 2] = odom[30:, 2] - o0[2]
+    desc = fourier_features(xy)
+    intact = evaluate_map(build(desc, odom, yaw).positions, xy, step=0.1).disparity
+    mapped = evaluate_map(build(desc, restarted, yaw).positions, xy, step=0.1).disparity
+    dead = evaluate_map(restarted[:, :2], xy, step=0.1).disparity
+    assert dead > 0.1
+    assert mapped < max(2.0 * intact, 0.005)
