@@ -16,11 +16,17 @@ number of chains the pose graph ended with (1: the drive held together).
 a few frames left out (the first ones, and a gap or two later: a bag whose camera started
 before its odometry), mapped as ``appmap process LOG`` maps them, scored the same way beside
 the same log with all of its odometry.
+
+*A restarted odometry* (a driver that restarts mid-log: its odometry from zero again): logs
+written again with the odometry from a frame on in a new frame placed at the robot, mapped
+as ``appmap process LOG`` maps them, beside the restarted odometry itself (dead reckoning)
+and the log with its odometry intact.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +37,7 @@ from appmap.log.replay import Replay
 from appmap.log.writer import LogWriter
 from appmap.mapping.quality import neighbour_preservation, procrustes_disparity
 from appmap.process import run
+from appmap.records import Pose2D
 from benchmarks.common import DEFAULT_CACHE, sim_log
 
 #: (name, frames lost): at random (``drop``) or in runs every 25 frames (``run``)
@@ -53,6 +60,32 @@ ODOMETRY_GAPS = [("hall", "grid", "bias", (0, 1, 2, 40, 41, 80)),
                  ("hall", "loop", "walk", (0, 1, 30, 31, 32, 60)),
                  ("living-room", "grid", "walk", (0, 1, 2, 50, 51, 52, 53, 120, 200))]
 DEVSET_GAPS = (0, 1, 2, 3, 4, 60, 61, 120)   # a-grid's
+#: (simulator set, trajectory, drift, the frame where the odometry restarts from zero)
+RESTARTS = [("hall", "grid", "bias", 54), ("corridor2", "grid", "bias", 175),
+            ("hall", "loop", "walk", 60)]
+
+
+def write_restarted(src: Path, dst: Path, at: int) -> None:
+    """``src`` with its odometry restarted from zero at frame ``at`` (a driver restart: from
+    there on the poses are those of a new odometry frame placed at the robot, turned with
+    it)."""
+    replay = Replay(src)
+    frames = list(replay)
+    origin = frames[at].odom
+    c, s = math.cos(-origin.yaw_rad), math.sin(-origin.yaw_rad)
+    with LogWriter(dst) as w:
+        w.add_metadata(METADATA_NAME, replay.camera.to_metadata())
+        for i, frame in enumerate(frames):
+            w.write_image(frame.stamp_ns, np.asarray(frame.image))
+            w.write_truth(frame.stamp_ns, frame.truth)
+            o = frame.odom
+            if o is None:
+                continue
+            if i >= at:
+                dx, dy = o.x - origin.x, o.y - origin.y
+                o = Pose2D(c * dx - s * dy, s * dx + c * dy,
+                           math.remainder(o.yaw_rad - origin.yaw_rad, 2.0 * math.pi))
+            w.write_odometry(frame.stamp_ns, o)
 
 
 def write_without_odometry(src: Path, dst: Path, frames) -> None:
@@ -128,6 +161,26 @@ def main() -> None:
         disparity, keep, _ = score(dst, use_odometry=True)
         whole, whole_keep, _ = score(src, use_odometry=True)
         lines.append(f"| {label} | {', '.join(map(str, gaps))} | {disparity:.4f} | {keep:.3f} "
+                     f"| {whole:.4f} / {whole_keep:.3f} |")
+        print(lines[-1], flush=True)
+    lines += ["", "| log | odometry restarted at frame | disparity | 4-neighbours | dead "
+              "reckoning | with its odometry intact |", "|---|---|---|---|---|---|"]
+    logs = [(f"sim {s} {t} {d}", sim_log(args.cache, s, trajectory=t, drift=d), at)
+            for s, t, d, at in RESTARTS]
+    if args.devsets:
+        logs += [("devsets a-grid", args.devsets / "a-grid.mcap", 90),
+                 ("devsets a-drive", args.devsets / "a-drive.mcap", 100),
+                 ("devsets b-route", args.devsets / "b-route.mcap", 160)]
+    for label, src, at in logs:
+        dst = work / f"{src.stem}_restart{at}.mcap"
+        write_restarted(src, dst, at)
+        disparity, keep, _ = score(dst, use_odometry=True)
+        replay = Replay(dst)
+        odom = np.array([f.odom.xy for f in replay])
+        truth = np.array([f.truth.xy for f in Replay(dst)])
+        dead = procrustes_disparity(odom, truth)
+        whole, whole_keep, _ = score(src, use_odometry=True)
+        lines.append(f"| {label} | {at} | {disparity:.4f} | {keep:.3f} | {dead:.4f} "
                      f"| {whole:.4f} / {whole_keep:.3f} |")
         print(lines[-1], flush=True)
     if args.out:
