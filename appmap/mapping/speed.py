@@ -19,9 +19,8 @@ of speed too and stays (the lengths alone cannot tell it from the robot speeding
 same weight for every step the smoothed lengths keep the steps' sum (the normal equations' sum
 row: ``D 1 = 0``), and near enough with the weights: odometry paired with frames by the
 nearest sample (a frame without a sample of its own takes a neighbour's: a zero step, then a
-double one) is spread back over its steps. Where the likelihood
-prefers the steps as they are (``Q`` large: a speed that changes from step to step), the
-smoothed speeds are the steps.
+double one) is spread back over its steps. Where the likelihood prefers the steps as they are
+(``Q`` large: a speed that changes from step to step), the smoothed speeds are the steps.
 
 Why by hand: the smoother is a tridiagonal solve (scipy's banded solver), the likelihood a
 banded Cholesky factor; what no library packages is the model and its robust fit (statsmodels'
@@ -32,7 +31,8 @@ Measured (docs/mapping.md, "The odometry's speed"): over the simulator's 51 logs
 and the devsets' 4, 20 maps better in disparity by more than a tenth, 6 worse (at most 0.0021 ->
 0.0031); ../shared/devsets/a-grid 0.0030 / 0.904 -> 0.0019 / 0.935 in disparity /
 4-neighbours, a-drive 0.0050 / 0.905 (its dead reckoning: no closure passes there) -> 0.0039 /
-0.950.
+0.950; on ten logs rendered after it was chosen, 3 better, lab1's 0.3 m grid (whose only
+closures are ranges) worse than its dead reckoning (0.0034 -> 0.0063 against 0.0049).
 """
 
 from __future__ import annotations
