@@ -175,10 +175,9 @@ def main() -> None:
         dst = work / f"{src.stem}_restart{at}.mcap"
         write_restarted(src, dst, at)
         disparity, keep, _ = score(dst, use_odometry=True)
-        replay = Replay(dst)
-        odom = np.array([f.odom.xy for f in replay])
-        truth = np.array([f.truth.xy for f in Replay(dst)])
-        dead = procrustes_disparity(odom, truth)
+        poses = [(f.odom.xy, f.truth.xy) for f in Replay(dst)]
+        dead = procrustes_disparity(np.array([o for o, _ in poses]),
+                                    np.array([t for _, t in poses]))
         whole, whole_keep, _ = score(src, use_odometry=True)
         lines.append(f"| {label} | {at} | {disparity:.4f} | {keep:.3f} | {dead:.4f} "
                      f"| {whole:.4f} / {whole_keep:.3f} |")

@@ -89,6 +89,7 @@ from appmap.mapping.noise import (
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 from appmap.mapping.speed import smooth_speeds
+from appmap.mapping.visual import motion_direction
 
 __all__ = ["GATE", "PoseGraph", "range_factor"]
 
@@ -685,15 +686,15 @@ class PoseGraph:
     def _seen_steps(self, t: np.ndarray, f: np.ndarray, length: np.ndarray) -> np.ndarray:
         """(k, 3) steps ``f -> t`` from what the panoramas and the speed say: the smoothed
         length, the Fourier phase's turn less the learnt rotational parallax, and the
-        direction the pair's rotational parallax shows (``atan2(b, -a)`` in the later frame,
-        :class:`~appmap.mapping.visual.VisualOdometry`; forward where it has none)."""
+        direction the pair's rotational parallax shows in the later frame
+        (:func:`~appmap.mapping.visual.motion_direction`; forward where it has none)."""
         nm = self.noise
         yaw = self._pose[f, 2]  # the step about forward from the current estimate of f
         d = length[:, None] * np.column_stack([np.cos(yaw), np.sin(yaw)])
         turn = self._phase_turn[t] - d @ nm.w
         k = self._cons[t]
         ab = np.where((k >= 0)[:, None], self._ab[np.maximum(k, 0)], math.nan)
-        seen = np.arctan2(ab[:, 1], -ab[:, 0])
+        seen = motion_direction(ab)
         direction = np.where(np.isfinite(seen), turn + seen, 0.0)
         return np.column_stack([length * np.cos(direction), length * np.sin(direction), turn])
 

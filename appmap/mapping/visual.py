@@ -37,7 +37,8 @@ import numpy as np
 from appmap.mapping.seed import RunningMedian
 from appmap.records import Pose2D
 
-__all__ = ["PHASES", "STOP_SHARE", "VisualOdometry", "follows", "is_drive"]
+__all__ = ["PHASES", "STOP_SHARE", "VisualOdometry", "follows", "is_drive",
+           "motion_direction"]
 
 #: A frame follows the one before in one drive when its stamp gap is at most this many times
 #: the drive's median gap.
@@ -80,6 +81,15 @@ STOP_SHARE = 0.1
 #: stepped: mid-turn (an arc's chord), after the turn (the frame faces the way it came), before
 #: it (the frame faces the way it goes next); the first wins ties.
 PHASES = (0.5, 0.0, 1.0)
+
+
+def motion_direction(parallax: np.ndarray) -> np.ndarray:
+    """The direction of the motion between two frames in the later one's frame, rad, from
+    their rotational parallax ``(a, b) = g (dx, -dy)`` (``g < 0`` under the conventions'
+    azimuth, :meth:`~appmap.localize.verify.SpectralVerifier.parallax_gathered`):
+    ``atan2(b, -a)``, for (..., 2) parallaxes."""
+    p = np.asarray(parallax, dtype=np.float64)
+    return np.arctan2(p[..., 1], -p[..., 0])
 
 
 class VisualOdometry:
@@ -155,7 +165,7 @@ class VisualOdometry:
         turn = math.remainder(turn_rad, 2.0 * math.pi)
         length = float(periods)
         if parallax is not None and np.all(np.isfinite(parallax)):
-            direction = math.atan2(parallax[1], -parallax[0])
+            direction = float(motion_direction(parallax))
             miss = [abs(math.remainder(direction + f * turn, 2.0 * math.pi)) for f in PHASES]
             self._votes[int(np.argmin(miss))] += abs(turn)
             size = math.hypot(parallax[0], parallax[1])
