@@ -20,7 +20,9 @@ the same log with all of its odometry.
 *A restarted odometry* (a driver that restarts mid-log: its odometry from zero again): logs
 written again with the odometry from a frame on in a new frame placed at the robot, mapped
 as ``appmap process LOG`` maps them, beside the restarted odometry itself (dead reckoning)
-and the log with its odometry intact.
+and the log with its odometry intact; then the same restarts with the ``RESTART_GAP``
+frames up to the restart logged without odometry (a driver down a moment), beside the log
+with those frames' odometry left out and not restarted.
 """
 
 from __future__ import annotations
@@ -63,12 +65,15 @@ DEVSET_GAPS = (0, 1, 2, 3, 4, 60, 61, 120)   # a-grid's
 #: (simulator set, trajectory, drift, the frame where the odometry restarts from zero)
 RESTARTS = [("hall", "grid", "bias", 54), ("corridor2", "grid", "bias", 175),
             ("hall", "loop", "walk", 60)]
+#: frames without odometry up to a restart (the fourth table: a driver down a moment)
+RESTART_GAP = 4
 
 
-def write_restarted(src: Path, dst: Path, at: int) -> None:
+def write_restarted(src: Path, dst: Path, at: int, gap: int = 0) -> None:
     """``src`` with its odometry restarted from zero at frame ``at`` (a driver restart: from
     there on the poses are those of a new odometry frame placed at the robot, turned with
-    it)."""
+    it); with ``gap``, the odometry of the ``gap`` frames up to ``at`` left out (the driver
+    down a moment before it came back)."""
     replay = Replay(src)
     frames = list(replay)
     origin = frames[at].odom
@@ -79,7 +84,7 @@ def write_restarted(src: Path, dst: Path, at: int) -> None:
             w.write_image(frame.stamp_ns, np.asarray(frame.image))
             w.write_truth(frame.stamp_ns, frame.truth)
             o = frame.odom
-            if o is None:
+            if o is None or at - gap < i <= at:
                 continue
             if i >= at:
                 dx, dy = o.x - origin.x, o.y - origin.y
@@ -181,6 +186,19 @@ def main() -> None:
         whole, whole_keep, _ = score(src, use_odometry=True)
         lines.append(f"| {label} | {at} | {disparity:.4f} | {keep:.3f} | {dead:.4f} "
                      f"| {whole:.4f} / {whole_keep:.3f} |")
+        print(lines[-1], flush=True)
+    lines += ["", "| log | odometry restarted at frame, the frames before without it | "
+              "disparity | 4-neighbours | the same frames without odometry, not restarted |",
+              "|---|---|---|---|---|"]
+    for label, src, at in logs:
+        dst = work / f"{src.stem}_restart{at}_gap{RESTART_GAP}.mcap"
+        write_restarted(src, dst, at, RESTART_GAP)
+        disparity, keep, _ = score(dst, use_odometry=True)
+        gapped = work / f"{src.stem}_gap{at}.mcap"
+        write_without_odometry(src, gapped, set(range(at - RESTART_GAP + 1, at + 1)))
+        alone, alone_keep, _ = score(gapped, use_odometry=True)
+        lines.append(f"| {label} | {at}, {at - RESTART_GAP + 1}-{at} | {disparity:.4f} | "
+                     f"{keep:.3f} | {alone:.4f} / {alone_keep:.3f} |")
         print(lines[-1], flush=True)
     if args.out:
         args.out.write_text("\n".join(lines) + "\n")

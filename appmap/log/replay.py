@@ -66,9 +66,17 @@ class ReadReport:
 
 
 class PoseTrack:
-    """Time-sorted planar poses; looks up the pose at a time by interpolation."""
+    """Time-sorted planar poses; looks up the pose at a time by interpolation.
 
-    def __init__(self, stamps_ns: list[int], poses: list[Pose2D], tolerance_ns: int) -> None:
+    ``frames_ns`` (the frames' stamps, any order): a sample on one side only (no sample on
+    the other within tolerance) is the pose of the frame nearest to it, not of a frame
+    farther off; the frame beside a gap in the samples then has none, where before it took
+    its neighbour's pose, a whole frame period off (a robot turning there: a step with the
+    turn of the period next to it; ../shared/devsets/a-grid without odometry in frames
+    87-90: 0.57 in disparity). Without it, the nearest sample within tolerance."""
+
+    def __init__(self, stamps_ns: list[int], poses: list[Pose2D], tolerance_ns: int,
+                 frames_ns: list[int] | None = None) -> None:
         order = np.argsort(np.asarray(stamps_ns, dtype=np.int64), kind="stable")
         stamps = np.asarray(stamps_ns, dtype=np.int64)[order]
         xyz = np.array([[poses[i].x, poses[i].y, poses[i].yaw_rad] for i in order],
@@ -80,6 +88,7 @@ class PoseTrack:
         if len(self.values):
             self.values[:, 2] = np.unwrap(self.values[:, 2])
         self.tolerance_ns = tolerance_ns
+        self.frames = None if frames_ns is None else np.unique(np.asarray(frames_ns, np.int64))
 
     def __len__(self) -> int:
         return len(self.stamps)
@@ -102,14 +111,23 @@ class PoseTrack:
             t0, t1 = self.stamps[before], self.stamps[after]
             w = (stamp_ns - t0) / (t1 - t0)
             v = (1 - w) * self.values[before] + w * self.values[after]
-        elif ok_b:
+        elif ok_b and self._nearest_frame(self.stamps[before], stamp_ns):
             v = self.values[before]
-        elif ok_a:
+        elif ok_a and self._nearest_frame(self.stamps[after], stamp_ns):
             v = self.values[after]
         else:
             return None
         yaw = math.remainder(float(v[2]), 2 * math.pi)
         return Pose2D(float(v[0]), float(v[1]), yaw)
+
+    def _nearest_frame(self, sample_ns: int, stamp_ns: int) -> bool:
+        """Whether no frame lies nearer the sample at ``sample_ns`` than the one at
+        ``stamp_ns`` (always, without the frames' stamps)."""
+        if self.frames is None or len(self.frames) == 0:
+            return True
+        k = int(np.searchsorted(self.frames, sample_ns))
+        near = [int(self.frames[i]) for i in (k - 1, k) if 0 <= i < len(self.frames)]
+        return abs(stamp_ns - sample_ns) <= min(abs(f - sample_ns) for f in near)
 
 
 def _pick(channels: list[ChannelInfo], counts: Counter, types: tuple[str, ...],
@@ -165,6 +183,7 @@ class Replay:
         small: dict[int, tuple[list[int], list[Pose2D]]] = {}
         bad_pose: Counter = Counter()
         image_ids: set[int] = set()
+        image_times: dict[int, list[int]] = {}
 
         # pass 1: everything but frame payloads; its decompressed chunks are kept (up to
         # _KEEP_BYTES) for the frames' pass, which then need not decompress them again
@@ -173,6 +192,7 @@ class Replay:
             counts[channel.id] += 1
             if channel.msgtype in IMAGE_TYPES:
                 image_ids.add(channel.id)
+                image_times.setdefault(channel.id, []).append(log_time)
                 continue
             if channel.msgtype in (ros.ODOMETRY, ros.POSE_STAMPED):
                 try:
@@ -209,7 +229,8 @@ class Replay:
                       present)
         for topic, n in bad_pose.items():
             log.warning("%d pose sample(s) on %s with NaN/infinite values ignored", n, topic)
-        self.odometry = PoseTrack(*small.get(odom.id, ([], [])), tolerance_ns) if odom else None
+        self.odometry = PoseTrack(*small.get(odom.id, ([], [])), tolerance_ns,
+                                  image_times.get(image.id, [])) if odom else None
         self.truth = PoseTrack(*small.get(truth.id, ([], [])), tolerance_ns) if truth else None
         self.odom_topic = odom.topic if odom else None
         self.truth_topic = truth.topic if truth else None

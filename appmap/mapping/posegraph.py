@@ -13,7 +13,9 @@ Nodes are the frames' poses; factors:
   step's heading corrected by the odometry's heading bias per metre, which is fitted with the
   poses (below); a frame without odometry is a node without a step, tied to the last pose
   loosely, and the next one with odometry steps on from the latest that had it (the step
-  across the gap, from the running odometry pose); a break of a visual odometry
+  across the gap, from the running odometry pose, kept as it is: the speed smooths the steps
+  of one period only; a restart within the gap is found and mended as one between two
+  frames is, from the gap's own phase turns, :meth:`PoseGraph._gap_step`); a break of a visual odometry
   (``new_chain``) starts a new chain at its frame, tied loosely;
 - *loop closures*: pairs of nodes the appearance graph joins (each new node and its
   ``closures`` nearest earlier nodes in descriptor space, within ``LINEAR_RANGE`` one-step
@@ -89,7 +91,7 @@ from appmap.mapping.noise import (
 from appmap.mapping.params import OdometryParams
 from appmap.mapping.seed import RunningMedian, grow
 from appmap.mapping.speed import smooth_speeds
-from appmap.mapping.visual import motion_direction
+from appmap.mapping.visual import PHASES, motion_direction
 
 __all__ = ["GATE", "PoseGraph", "range_factor"]
 
@@ -144,6 +146,7 @@ class PoseGraph:
         # among the pairs (-1: none): what a broken odometry step is replaced with
         self._phase_turn = np.zeros(0)
         self._cons = np.zeros(0, np.int64)
+        self._seen_sigma = np.zeros((0, 2))  # a seen step's (translation, heading) std (NaN: none)
         # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
         self._pj = np.zeros(0, np.int64)
         self._pt = np.zeros(0, np.int64)
@@ -227,13 +230,14 @@ class PoseGraph:
         """
         t = self.n
         for name in ("_pose", "_raw", "_odom", "_chain", "_travel", "_step", "_from",
-                     "_phase_turn", "_cons"):
+                     "_phase_turn", "_cons", "_seen_sigma"):
             setattr(self, name, grow(getattr(self, name), t + 1))
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
         self._raw[t] = self._odom[t] = o
         self._phase_turn[t] = math.nan if heading_prev is None or t == 0 else heading_prev
         self._cons[t] = -1
+        self._seen_sigma[t] = math.nan
         prev = self._last_odom
         linked = odom is not None and not new_chain and prev >= 0
         edges: list[tuple[int, int]] = []
@@ -444,6 +448,7 @@ class PoseGraph:
         cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY)
         # (plain floats: the same arithmetic as on the arrays, without numpy's per-element cost)
         chain, steps = self._chain[: self.n].tolist(), self._step[: self.n].tolist()
+        seen = self._seen_sigma[: self.n].tolist()
         start = self._from[: self.n].tolist()
         bias, diagonal, robust = self.bias, gtsam.noiseModel.Diagonal.Sigmas, \
             gtsam.noiseModel.Robust.Create
@@ -454,6 +459,8 @@ class PoseGraph:
             dx, dy, dth = steps[t]
             length = math.hypot(dx, dy)
             sx, sth = nm.step_sigmas(length)
+            if seen[t][0] == seen[t][0]:  # a seen step across a gap (not NaN)
+                sx, sth = seen[t]
             graph.add(gtsam.BetweenFactorPose2(start[t], t,
                                                gtsam.Pose2(dx, dy, dth + bias * length),
                                                robust(cauchy, diagonal([sx, sx, sth]))))
@@ -558,13 +565,20 @@ class PoseGraph:
         f = self._from[t]
         rel = _between_many(self._odom[f], self._odom[t])
         length = np.hypot(rel[:, 0], rel[:, 1])
-        var = np.array([nm.step_sigmas(x)[1] ** 2 for x in length])
+        var = self._sigmas(t, length)[:, 1] ** 2
         u = _wrap(_between_many(poses[f], poses[t])[:, 2] - rel[:, 2] - self.bias * length)
         slope = -float(np.sum(u * length / var)) + self.bias / BIAS_PRIOR ** 2
         return slope, float(np.sum(length * length / var)) + 1.0 / BIAS_PRIOR ** 2
 
-    def _odometry_chi2(self, poses: np.ndarray) -> tuple[float, int]:
+    def _sigmas(self, t: np.ndarray, length: np.ndarray) -> np.ndarray:
+        """(k, 2) the (translation, heading) std of the odometry steps into nodes ``t`` of
+        ``length`` metres: the noise model's, a seen step's own across a gap."""
         nm = self.noise
+        out = np.array([nm.step_sigmas(x) for x in length.tolist()]).reshape(-1, 2)
+        seen = self._seen_sigma[t]
+        return np.where(np.isfinite(seen), seen, out)
+
+    def _odometry_chi2(self, poses: np.ndarray) -> tuple[float, int]:
         t = self._linked()
         if t.size == 0:
             return 0.0, 0
@@ -574,7 +588,7 @@ class PoseGraph:
         got = _between_many(poses[f], poses[t])
         e = got - rel
         e[:, 2] = _wrap(e[:, 2])
-        sig = np.array([nm.step_sigmas(s) for s in np.hypot(rel[:, 0], rel[:, 1])])
+        sig = self._sigmas(t, np.hypot(rel[:, 0], rel[:, 1]))
         total = float(np.sum((e[:, :2] / sig[:, :1]) ** 2) + np.sum((e[:, 2] / sig[:, 1]) ** 2))
         return total, 3 * t.size
 
@@ -624,9 +638,13 @@ class PoseGraph:
 
     def _smooth_steps(self) -> None:
         """The odometry's step lengths smoothed (:func:`~appmap.mapping.speed.smooth_speeds`,
-        per frame period where frames without odometry lie between), their directions and
-        turns as given but for broken steps (:meth:`_broken`); the graph's odometry composed
-        again from them along each chain, from its first pose as given."""
+        on the steps of one frame period), their directions and turns as given but for broken
+        steps (:meth:`_broken`); the graph's odometry composed again from them along each
+        chain, from its first pose as given. A step across frames without odometry (a gap)
+        is the odometry's displacement over the gap, kept as it is: the robot may have turned
+        on the way, so its length is no pace (a serpentine's row end crossed in a gap is 0.1 m
+        of displacement for 0.5 m driven); its travel is the pace around it times the gap's
+        periods (at least the displacement)."""
         if not self.measured_steps:
             return
         t = self._linked()
@@ -636,17 +654,44 @@ class PoseGraph:
         raw = _between_many(self._raw[f], self._raw[t])
         length = np.hypot(raw[:, 0], raw[:, 1])
         periods = (t - f).astype(np.float64)
-        speeds = smooth_speeds(length / periods)
-        smooth = speeds.lengths * periods
+        single = periods == 1.0
+        smooth, travel, z2 = length.copy(), length.copy(), np.zeros(len(t))
+        driven = length.copy()
+        if single.any():
+            speeds = smooth_speeds(length[single])
+            smooth[single] = travel[single] = driven[single] = speeds.lengths
+            z2[single] = speeds.z2
+            gap = ~single
+            if gap.any():
+                # the pace around a gap (the smoothed speed of the nearest steps); a
+                # displacement longer than the robot can have driven in the gap is tested
+                # as a step's length is (one-sided: a turn on the way only shortens it)
+                driven[gap] = np.interp(t[gap], t[single], speeds.lengths) * periods[gap]
+                travel[gap] = np.maximum(driven[gap], length[gap])
+                excess = np.maximum(length[gap] - driven[gap], 0.0)
+                z2[gap] = excess ** 2 / np.maximum(periods[gap] * speeds.noise, 1e-300)
         moved = length > 0.0
         step = raw.copy()
-        step[:, :2] *= np.where(moved, smooth / np.where(moved, length, 1.0), 1.0)[:, None]
+        scale = np.where(moved & single, smooth / np.where(moved, length, 1.0), 1.0)
+        step[:, :2] *= scale[:, None]
         # a step the odometry saw as none (a frame given a neighbour's sample) has no direction
         # of its own: forward, as a wheeled robot moves
-        step[~moved, 0] = smooth[~moved]
-        broken = self._broken(t, f, raw, smooth, speeds.z2)
+        zero = ~moved & single
+        step[zero, 0] = smooth[zero]
+        self._seen_sigma[: self.n] = math.nan
+        broken = self._broken(t, f, raw, driven, z2)
         if broken.any():
-            step[broken] = self._seen_steps(t[broken], f[broken], smooth[broken])
+            travel[broken] = driven[broken]  # (not the broken step's own length)
+            step[broken] = self._seen_steps(t[broken], f[broken], travel[broken])
+            across = broken & ~single
+            if across.any():
+                # across a gap: the gap's frames' own turns, each period a chord of its
+                # arc at the pace (the visual odometry's step), the displacement as uncertain
+                # as where in each period the robot turned, and its pace
+                phase = _turn_phase(raw[single & moved])
+                for i in np.flatnonzero(across).tolist():
+                    step[i], self._seen_sigma[t[i]] = self._gap_step(
+                        int(f[i]), int(t[i]), travel[i], speeds.noise, phase)
         self._step[t] = step
         chain = self._chain[t]
         for c in np.unique(chain).tolist():
@@ -658,41 +703,83 @@ class PoseGraph:
                                      sin * step[on, 0] + cos * step[on, 1]])
             self._odom[t[on], :2] = self._raw[c, :2] + np.cumsum(world, axis=0)
             self._odom[t[on], 2] = yaw
-            self._travel[t[on]] = np.cumsum(smooth[on])
+            self._travel[t[on]] = np.cumsum(travel[on])
         self._odometry_cache = None
 
-    def _broken(self, t: np.ndarray, f: np.ndarray, raw: np.ndarray, smooth: np.ndarray,
+    def _gap_step(self, f: int, t: int, travel: float, noise: float, phase: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """The step ``f -> t`` across frames without a usable odometry, from the panoramas:
+        composed of the gap's consecutive phase turns, each period a step at the pace around
+        the gap (``travel`` over the periods) in the direction the odometry's own steps take
+        within their turns (``phase``, :func:`_turn_phase`), the learnt parallax taken off
+        the turn; and its (translation, heading) std: where in each period the robot turned
+        (``|turn| / sqrt(12)`` of the step, as if anywhere within it), the pace's noise
+        ``noise`` per period and the summed phase's."""
+        nm = self.noise
+        periods = t - f
+        pace = travel / periods
+        turns = self._phase_turn[f + 1: t + 1]
+        yaw = np.concatenate([[0.0], np.cumsum(turns)])
+        chord = yaw[:-1] + (1.0 - phase) * turns
+        x, y = float(np.sum(pace * np.cos(chord))), float(np.sum(pace * np.sin(chord)))
+        w = nm.w @ np.array([math.cos(self._pose[f, 2]) * x - math.sin(self._pose[f, 2]) * y,
+                             math.sin(self._pose[f, 2]) * x + math.cos(self._pose[f, 2]) * y])
+        var_xy = float(np.sum((pace * turns) ** 2) / 12.0) + periods * noise \
+            + (nm.a * travel) ** 2
+        var_h = float(self._phase_var(np.array([float(periods)]), np.array([travel]))[0])
+        return (np.array([x, y, float(yaw[-1]) - w]),
+                np.array([math.sqrt(var_xy), math.sqrt(var_h)]))
+
+    def _phase_turns(self, t: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """The turn ``f -> t`` the Fourier phase measures: the sum of the consecutive frames'
+        phase turns over ``(f, t]`` (NaN where one of them is missing)."""
+        pt = self._phase_turn[: self.n]
+        finite = np.isfinite(pt)
+        total = np.concatenate([[0.0], np.cumsum(np.where(finite, pt, 0.0))])
+        missing = np.concatenate([[0], np.cumsum(~finite)])
+        return np.where(missing[t + 1] == missing[f + 1], total[t + 1] - total[f + 1], math.nan)
+
+    def _phase_var(self, periods: np.ndarray, travel: np.ndarray) -> np.ndarray:
+        """Variance of a summed phase turn over ``periods`` consecutive pairs spread over
+        ``travel`` metres, with the odometry's heading drift over that travel."""
+        nm = self.noise
+        return periods * nm.heading_var(travel / periods) + nm.drift_var(travel)
+
+    def _broken(self, t: np.ndarray, f: np.ndarray, raw: np.ndarray, travel: np.ndarray,
                 z2: np.ndarray) -> np.ndarray:
         """The odometry steps no wheel could have measured: a length far from the speed's
-        (its squared error ``z2`` in the speed fit's noise) and a turn far from the one the
-        Fourier phase measures between the two frames (in the noise model's heading noise
-        over the step the speed says it was, ``smooth``), both beyond the test of every step
+        (its squared error ``z2`` in the speed fit's noise; across a gap, how far the
+        displacement exceeds what the pace can have driven) and a turn far from the one the
+        Fourier phase measures between the two frames (summed over a gap's frames; in the
+        noise model's heading noise over the ``travel``), both beyond the test of every step
         of the log at once (Bonferroni: at most a 1 % chance that a step of a log with
-        nothing broken fails both parts). What
-        breaks a step so: an odometry that restarts from zero mid-log (the driver restarted:
-        its pose jumps back to the origin in one frame period), a log spliced from two runs.
+        nothing broken fails both parts). What breaks a step so: an odometry that restarts
+        from zero mid-log (the driver restarted: its pose jumps back to the origin, in one
+        frame period or across the frames it missed), a log spliced from two runs.
         A burst of wheel slip fails the length part, not the turn's (its turn error is a
         fraction of a degree a step), and stays a step."""
         nm = self.noise
         if nm is None:
             return np.zeros(len(t), bool)
         family = _chi2_quantile(1.0 - 0.01 / len(t), 1)
-        phase = self._phase_turn[t]
-        e = _wrap(phase - raw[:, 2] - self.bias * smooth)
+        phase = self._phase_turns(t, f)
+        e = _wrap(phase - raw[:, 2] - self.bias * travel)
+        periods = (t - f).astype(np.float64)
         with np.errstate(invalid="ignore"):
-            turn_off = e * e > family * (nm.heading_var(smooth) + nm.drift_var(smooth))
-        return (z2 > family) & turn_off & np.isfinite(phase) & (t - f == 1)
+            turn_off = e * e > family * self._phase_var(periods, travel)
+        return (z2 > family) & turn_off & np.isfinite(phase)
 
     def _seen_steps(self, t: np.ndarray, f: np.ndarray, length: np.ndarray) -> np.ndarray:
         """(k, 3) steps ``f -> t`` from what the panoramas and the speed say: the smoothed
-        length, the Fourier phase's turn less the learnt rotational parallax, and the
-        direction the pair's rotational parallax shows in the later frame
-        (:func:`~appmap.mapping.visual.motion_direction`; forward where it has none)."""
+        length (across a gap, the distance driven), the Fourier phase's turn less the learnt
+        rotational parallax, and the direction the pair's rotational parallax shows in the
+        later frame (:func:`~appmap.mapping.visual.motion_direction`; forward where it has
+        none, and across a gap)."""
         nm = self.noise
         yaw = self._pose[f, 2]  # the step about forward from the current estimate of f
         d = length[:, None] * np.column_stack([np.cos(yaw), np.sin(yaw)])
-        turn = self._phase_turn[t] - d @ nm.w
-        k = self._cons[t]
+        turn = self._phase_turns(t, f) - d @ nm.w
+        k = np.where(t - f == 1, self._cons[t], -1)
         ab = np.where((k >= 0)[:, None], self._ab[np.maximum(k, 0)], math.nan)
         seen = motion_direction(ab)
         direction = np.where(np.isfinite(seen), turn + seen, 0.0)
@@ -863,6 +950,18 @@ def _bearing_error(pose_t: np.ndarray, xy_j: np.ndarray, bearing) -> np.ndarray:
     pose_t, xy_j = np.asarray(pose_t, dtype=np.float64), np.asarray(xy_j, dtype=np.float64)
     d = xy_j - pose_t[..., :2]
     return _wrap(np.arctan2(d[..., 1], d[..., 0]) - pose_t[..., 2] - bearing)
+
+
+def _turn_phase(steps: np.ndarray) -> float:
+    """When in its turn the robot moves, as the odometry's steps ``(k, 3)`` show it: the
+    share of a step's turn still to come when it moved (:data:`~appmap.mapping.visual.PHASES`:
+    an arc's chord, after the turn, before it) that explains the steps' directions best,
+    each step voting with its turn (as the visual odometry votes with the parallax)."""
+    turn = steps[:, 2]
+    direction = np.arctan2(steps[:, 1], steps[:, 0])
+    miss = np.stack([np.abs(_wrap(direction - (1.0 - p) * turn)) for p in PHASES])
+    votes = np.bincount(np.argmin(miss, axis=0), weights=np.abs(turn), minlength=len(PHASES))
+    return PHASES[int(np.argmax(votes))]
 
 
 def _fields(model: NoiseModel) -> dict:

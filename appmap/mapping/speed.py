@@ -114,6 +114,8 @@ class Speeds:
     #: (n,) each measured length's squared error in the fit's noise (``(s - v)^2 / R``; 0 where
     #: nothing was fitted)
     z2: np.ndarray
+    #: the fitted length noise ``R`` (m^2; 0 where nothing was fitted)
+    noise: float = 0.0
 
 
 def smooth_speeds(lengths: np.ndarray) -> Speeds:
@@ -142,4 +144,4 @@ def smooth_speeds(lengths: np.ndarray) -> Speeds:
             break
         w, u = new_w, new_u
     z2 = (s - v) ** 2 / scale if scale > 0.0 else np.zeros(len(s))
-    return Speeds(v, z2)
+    return Speeds(v, z2, max(scale, 0.0))

@@ -90,6 +90,24 @@ def test_nan_odometry_is_ignored(tmp_path: Path) -> None:
     assert frames[1].odom is None  # its only sample within tolerance was NaN
 
 
+def test_a_frame_beside_an_odometry_gap_takes_no_other_frames_sample(tmp_path: Path) -> None:
+    """Odometry at the frame rate with frames 2-3's samples missing: frames 2 and 3 have no
+    odometry (each of the samples 1 and 4 within tolerance is another frame's own), not the
+    neighbour's pose a period off; a frame with a sample at its stamp keeps it."""
+    path = tmp_path / "gap.mcap"
+    with LogWriter(path) as w:
+        w.add_metadata(METADATA_NAME, CAM.to_metadata())
+        for i in range(6):
+            w.write_image(i * 200, smooth_panorama(seed=i))
+        for i in (0, 1, 4, 5):
+            w.write_odometry(i * 200, Pose2D(0.1 * i, 0, 0.5 * i))
+        w.write_odometry(1_100, Pose2D(9.0, 9.0, 0.0))  # a late sample, nearest frame 5
+    frames = list(Replay(path, tolerance_ns=200))
+    assert [f.odom is None for f in frames] == [False, False, True, True, False, False]
+    assert frames[1].odom.x == pytest.approx(0.1) and frames[4].odom.x == pytest.approx(0.4)
+    assert frames[5].odom.x == pytest.approx(0.5)  # its own, not the late one 100 ns after
+
+
 def test_map_file_validation(tmp_path: Path) -> None:
     n = 4
     data = MapData(params={"descriptor": "fourier"}, position=np.ones((n, 8), np.float32),

@@ -122,3 +122,29 @@ def test_an_odometry_that_restarts_mid_log_is_mapped_across_the_restart():
     dead = evaluate_map(restarted[:, :2], xy, step=0.1).disparity
     assert dead > 0.1
     assert mapped < max(2.0 * intact, 0.005)
+
+
+def test_an_odometry_that_restarts_within_a_gap_is_mapped_across_it():
+    """The usual way a driver restarts: its odometry stops for a few frames (frames 28-31
+    logged without it) and comes back from zero. The step across the gap is tested as one of
+    a single period is, its turn against the Fourier phase summed over the gap's frames:
+    the map is about the one of the log with the gap alone."""
+    from tests.mapping.test_topomap import build, fourier_features, headings_along, odometry
+
+    xy = serpentine(10, 6, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=2, walk_deg=0.3)
+    o0 = odom[32].copy()
+    c, s = math.cos(-o0[2]), math.sin(-o0[2])
+    restarted = odom.copy()
+    d = odom[32:, :2] - o0[:2]
+    restarted[32:, 0] = c * d[:, 0] - s * d[:, 1]
+    restarted[32:, 1] = s * d[:, 0] + c * d[:, 1]
+    restarted[32:, 2] = odom[32:, 2] - o0[2]
+    gap = range(28, 32)
+    with_gap = [None if t in gap else odom[t] for t in range(len(odom))]
+    broken = [None if t in gap else restarted[t] for t in range(len(odom))]
+    desc = fourier_features(xy)
+    intact = evaluate_map(build(desc, with_gap, yaw).positions, xy, step=0.1).disparity
+    mapped = evaluate_map(build(desc, broken, yaw).positions, xy, step=0.1).disparity
+    assert mapped < max(2.0 * intact, 0.005), (mapped, intact)
