@@ -11,11 +11,13 @@ Nodes are the frames' poses; factors:
   :meth:`PoseGraph._broken`) taken from the panoramas instead: translation std ``a`` times
   the step, heading the learnt random walk ``q`` (:mod:`appmap.mapping.noise`), the
   step's heading corrected by the odometry's heading bias per metre, which is fitted with the
-  poses (below); a frame without odometry is a node without a step, tied to the last pose
-  loosely, and the next one with odometry steps on from the latest that had it (the step
-  across the gap, from the running odometry pose, kept as it is: the speed smooths the steps
-  of one period only; a restart within the gap is found and mended as one between two
-  frames is, from the gap's own phase turns, :meth:`PoseGraph._gap_step`); a break of a visual odometry
+  poses (below); a frame without odometry is a node without an odometry step, and the next
+  one with odometry steps on from the latest that had it (the step across the gap, from the
+  running odometry pose, kept as it is: the speed smooths the steps of one period only; a
+  restart within the gap is found and mended as one between two frames is, from the gap's
+  own phase turns, :meth:`PoseGraph._gap_step`); each frame of the gap, and the one after
+  it, is tied to the frame before by the step the panoramas give (its phase turn at the pace
+  around it, :meth:`PoseGraph._visual_steps`); a break of a visual odometry
   (``new_chain``) starts a new chain at its frame, tied loosely;
 - *loop closures*: pairs of nodes the appearance graph joins (each new node and its
   ``closures`` nearest earlier nodes in descriptor space, within ``LINEAR_RANGE`` one-step
@@ -147,6 +149,7 @@ class PoseGraph:
         self._phase_turn = np.zeros(0)
         self._cons = np.zeros(0, np.int64)
         self._seen_sigma = np.zeros((0, 2))  # a seen step's (translation, heading) std (NaN: none)
+        self._vo = np.zeros((0, 5))  # a frame without odometry: its step from the one before, std
         # node pairs the appearance graph joins: (j, t), measured heading, descriptor distance
         self._pj = np.zeros(0, np.int64)
         self._pt = np.zeros(0, np.int64)
@@ -230,7 +233,7 @@ class PoseGraph:
         """
         t = self.n
         for name in ("_pose", "_raw", "_odom", "_chain", "_travel", "_step", "_from",
-                     "_phase_turn", "_cons", "_seen_sigma"):
+                     "_phase_turn", "_cons", "_seen_sigma", "_vo"):
             setattr(self, name, grow(getattr(self, name), t + 1))
         self.n = t + 1
         o = np.full(3, math.nan) if odom is None else np.asarray(odom, dtype=np.float64)
@@ -238,6 +241,7 @@ class PoseGraph:
         self._phase_turn[t] = math.nan if heading_prev is None or t == 0 else heading_prev
         self._cons[t] = -1
         self._seen_sigma[t] = math.nan
+        self._vo[t] = math.nan
         prev = self._last_odom
         linked = odom is not None and not new_chain and prev >= 0
         edges: list[tuple[int, int]] = []
@@ -464,6 +468,10 @@ class PoseGraph:
             graph.add(gtsam.BetweenFactorPose2(start[t], t,
                                                gtsam.Pose2(dx, dy, dth + bias * length),
                                                robust(cauchy, diagonal([sx, sx, sth]))))
+        for g in np.flatnonzero(np.isfinite(self._vo[: self.n, 0])).tolist():
+            x, y, yaw, sx, sth = self._vo[g].tolist()
+            graph.add(gtsam.BetweenFactorPose2(g - 1, g, gtsam.Pose2(x, y, yaw),
+                                               robust(cauchy, diagonal([sx, sx, sth]))))
         self._odometry_cache = (nm, key, graph)
         return graph
 
@@ -671,6 +679,8 @@ class PoseGraph:
                 excess = np.maximum(length[gap] - driven[gap], 0.0)
                 z2[gap] = excess ** 2 / np.maximum(periods[gap] * speeds.noise, 1e-300)
         moved = length > 0.0
+        if single.any():
+            self._visual_steps(t[single], speeds, _turn_phase(raw[single & moved]))
         step = raw.copy()
         scale = np.where(moved & single, smooth / np.where(moved, length, 1.0), 1.0)
         step[:, :2] *= scale[:, None]
@@ -705,6 +715,30 @@ class PoseGraph:
             self._odom[t[on], 2] = yaw
             self._travel[t[on]] = np.cumsum(travel[on])
         self._odometry_cache = None
+
+    def _visual_steps(self, t: np.ndarray, speeds, phase: float) -> None:
+        """For every frame without odometry, and the first with it after such frames, its
+        step from the frame before as the panoramas give it (``_vo``: x, y, yaw, and the
+        translation and heading std): the Fourier phase's turn, a step at the pace around it
+        (the smoothed speeds of the steps ``t``) in the direction the odometry's steps take
+        within their turns (``phase``), as uncertain as :meth:`_gap_step` says one period is."""
+        n = self.n
+        self._vo[:n] = math.nan
+        if self.noise is None or n < 2:
+            return
+        has = np.isfinite(self._raw[:n, 0])
+        wanted = np.flatnonzero(~has[1:] | ~has[:-1]) + 1
+        turn = self._phase_turn[wanted]
+        wanted, turn = wanted[np.isfinite(turn)], turn[np.isfinite(turn)]
+        if wanted.size == 0:
+            return
+        pace = np.interp(wanted, t, speeds.lengths)
+        nm = self.noise
+        d = (1.0 - phase) * turn
+        var_xy = (pace * turn) ** 2 / 12.0 + speeds.noise + (nm.a * pace) ** 2
+        var_h = nm.heading_var(pace) + nm.drift_var(pace)
+        self._vo[wanted] = np.column_stack([pace * np.cos(d), pace * np.sin(d), turn,
+                                            np.sqrt(var_xy), np.sqrt(var_h)])
 
     def _gap_step(self, f: int, t: int, travel: float, noise: float, phase: float
                   ) -> tuple[np.ndarray, np.ndarray]:

@@ -148,3 +148,23 @@ def test_an_odometry_that_restarts_within_a_gap_is_mapped_across_it():
     intact = evaluate_map(build(desc, with_gap, yaw).positions, xy, step=0.1).disparity
     mapped = evaluate_map(build(desc, broken, yaw).positions, xy, step=0.1).disparity
     assert mapped < max(2.0 * intact, 0.005), (mapped, intact)
+
+
+def test_frames_without_odometry_are_stepped_by_their_phase_turns():
+    """The frames of an odometry gap across a row end (28-31: two 90-degree turns) are
+    placed by the steps the panoramas give them (phase turn, the pace around, the odometry's
+    way of turning), not by their closures alone: the whole map, the gap's frames included,
+    as good as with every frame's odometry."""
+    from tests.mapping.test_topomap import build, fourier_features, headings_along, odometry
+
+    xy = serpentine(10, 6, 0.1)
+    yaw = headings_along(xy)
+    odom = odometry(xy, yaw, seed=2, walk_deg=0.3)
+    desc = fourier_features(xy)
+    with_gap = [None if 28 <= t < 32 else odom[t] for t in range(len(odom))]
+    tmap = build(desc, with_gap, yaw)
+    whole = evaluate_map(build(desc, odom, yaw).positions, xy, step=0.1).disparity
+    gap = evaluate_map(tmap.positions, xy, step=0.1).disparity
+    err = np.hypot(*(tmap.positions[28:32] - tmap.positions[27] - (xy[28:32] - xy[27])).T)
+    assert gap < max(2.0 * whole, 0.001), (gap, whole)
+    assert err.max() < 0.03, err
