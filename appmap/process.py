@@ -460,6 +460,24 @@ def run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | No
                     sequence=sequence, block=BLOCK if block is None else block, replay=replay)
 
 
+def odometry_notes(graph, stamps_ns) -> list[str]:
+    """What the summary says of a map's odometry where it was not whole: the frames without
+    it, the steps no wheel could have measured (a restart), a final check that dropped
+    closures (``graph``: the map's :class:`~appmap.mapping.posegraph.PoseGraph`;
+    ``stamps_ns``: the nodes' stamps)."""
+    notes = []
+    if graph.without_odometry:
+        notes.append(f"{graph.without_odometry} frame(s) without it, each stepped from the one "
+                     "before by its panorama's turn")
+    if len(graph.broken_steps):
+        first = int(stamps_ns[int(graph.broken_steps[0])] - stamps_ns[0]) / 1e9
+        notes.append(f"{len(graph.broken_steps)} step(s) no wheel could have measured (a "
+                     f"restart? the first {first:.1f} s into the log), taken from the panoramas")
+    if graph.check_failed:
+        notes.append("closures that bent it beyond its noise were dropped (final check)")
+    return notes
+
+
 def _run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | None,
          topics: Topics, reference: MapData | None, sink: Sink | None,
          matches: CsvOut | None, progress: Callable[[int, int], None] | None,
@@ -517,6 +535,15 @@ def _run(log_path: str | Path, config: ProcessConfig, *, camera: CameraModel | N
     else:
         lines.append(f"map: {len(xy)} nodes, {len(edges)} edges"
                      + (" (reference map)" if reference is not None else ""))
+    graph = pipeline.map.pose_graph if pipeline.map is not None else None
+    if graph is not None and graph.measured_steps:
+        stamps = pipeline.map.stamps_ns
+        notes = odometry_notes(graph, stamps)
+        if notes:
+            lines.append("odometry: " + "; ".join(notes))
+        for node in graph.broken_steps.tolist():
+            sink.warning(int(stamps[node]), "the odometry jumps here (a restart?): its step "
+                         "taken from the panoramas")
     aligned = None
     if reference is not None:
         label = {None: "", "filter": "sequence filter: ", "smooth": "sequence smoother: "}

@@ -171,6 +171,9 @@ class PoseGraph:
         self._bias_fitted = False  # ...fitted there with heading closures in the graph
         self.cost = 0.0  # the graph's cost (robust, GTSAM's error) at the current estimate
         self.check_failed = False  # the latest final check fell back (see module text)
+        #: nodes whose odometry step no wheel could have measured (:meth:`_broken`), taken
+        #: from the panoramas at the latest global pass
+        self.broken_steps = np.zeros(0, np.int64)
         # factors built for the current noise model and estimate (``_graph``); ``_version``
         # counts the writes of the estimate the factors are made from
         self._version = 0
@@ -178,6 +181,11 @@ class PoseGraph:
         self._closure_cache: dict = {}
 
     # -- reading
+    @property
+    def without_odometry(self) -> int:
+        """How many of the nodes have no odometry pose of their own."""
+        return int(np.isnan(self._raw[: self.n, 0]).sum())
+
     @property
     def poses(self) -> np.ndarray:
         """(n, 3) float64 (x m, y m, yaw rad)."""
@@ -690,6 +698,7 @@ class PoseGraph:
         step[zero, 0] = smooth[zero]
         self._seen_sigma[: self.n] = math.nan
         broken = self._broken(t, f, raw, driven, z2)
+        self.broken_steps = t[broken]
         if broken.any():
             travel[broken] = driven[broken]  # (not the broken step's own length)
             step[broken] = self._seen_steps(t[broken], f[broken], travel[broken])

@@ -117,6 +117,11 @@ class TopologicalMap:
         return self._mode
 
     @property
+    def pose_graph(self) -> PoseGraph | None:
+        """The map with odometry's pose graph (None for the other maps)."""
+        return self._graph if self._mode == "posegraph" else None
+
+    @property
     def positions(self) -> np.ndarray:
         """(n, 2) float64 node positions (metres with odometry, descriptor units without)."""
         if self._mode == "seed":

@@ -122,6 +122,8 @@ def test_an_odometry_that_restarts_mid_log_is_mapped_across_the_restart():
     dead = evaluate_map(restarted[:, :2], xy, step=0.1).disparity
     assert dead > 0.1
     assert mapped < max(2.0 * intact, 0.005)
+    assert build(desc, restarted, yaw).pose_graph.broken_steps.tolist() == [30]
+    assert build(desc, odom, yaw).pose_graph.broken_steps.size == 0
 
 
 def test_an_odometry_that_restarts_within_a_gap_is_mapped_across_it():

@@ -570,6 +570,9 @@ def test_odometry_that_starts_late_still_maps_with_odometry(tmp_path):
                 w.write_odometry(frame.stamp_ns, frame.odom)
     result = run(late, load_config())
     assert result.pipeline.map.mode == "posegraph"
+    said = [line for line in result.summary.lines if line.startswith("odometry: ")]
+    # (frame 80's pose is interpolated between its neighbours' samples: five without)
+    assert said and said[0].startswith("odometry: 5 frame(s) without it"), said
     truth = np.asarray(result.summary.truth_xy)
     quality = evaluate_map(result.summary.node_xy, truth, step=typical_step(truth))
     assert quality.disparity < 0.01       # the appearance-only map of these frames: 0.021
