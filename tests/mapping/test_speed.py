@@ -98,6 +98,19 @@ def test_the_pose_graph_takes_the_odometrys_steps_smoothed():
     assert np.allclose(as_given, odom[:, :2], atol=1e-6)
 
 
+def restart(odom: np.ndarray, at: int) -> np.ndarray:
+    """``odom`` (n, 3) restarted from zero at frame ``at``: from there on in a new odometry
+    frame placed at the robot, turned with it."""
+    o0 = odom[at]
+    c, s = math.cos(-o0[2]), math.sin(-o0[2])
+    out = odom.copy()
+    d = odom[at:, :2] - o0[:2]
+    out[at:, 0] = c * d[:, 0] - s * d[:, 1]
+    out[at:, 1] = s * d[:, 0] + c * d[:, 1]
+    out[at:, 2] = odom[at:, 2] - o0[2]
+    return out
+
+
 def test_an_odometry_that_restarts_mid_log_is_mapped_across_the_restart():
     """The odometry restarts from zero at frame 30 (a driver restart: its pose jumps back to
     the origin in one frame period, in a frame turned with the robot). The step across the
@@ -109,13 +122,7 @@ def test_an_odometry_that_restarts_mid_log_is_mapped_across_the_restart():
     xy = serpentine(10, 6, 0.1)
     yaw = headings_along(xy)
     odom = odometry(xy, yaw, seed=2, walk_deg=0.3)
-    o0 = odom[30].copy()
-    c, s = math.cos(-o0[2]), math.sin(-o0[2])
-    restarted = odom.copy()
-    d = odom[30:, :2] - o0[:2]
-    restarted[30:, 0] = c * d[:, 0] - s * d[:, 1]
-    restarted[30:, 1] = s * d[:, 0] + c * d[:, 1]
-    restarted[30:, 2] = odom[30:, 2] - o0[2]
+    restarted = restart(odom, 30)
     desc = fourier_features(xy)
     intact = evaluate_map(build(desc, odom, yaw).positions, xy, step=0.1).disparity
     mapped = evaluate_map(build(desc, restarted, yaw).positions, xy, step=0.1).disparity
@@ -136,13 +143,7 @@ def test_an_odometry_that_restarts_within_a_gap_is_mapped_across_it():
     xy = serpentine(10, 6, 0.1)
     yaw = headings_along(xy)
     odom = odometry(xy, yaw, seed=2, walk_deg=0.3)
-    o0 = odom[32].copy()
-    c, s = math.cos(-o0[2]), math.sin(-o0[2])
-    restarted = odom.copy()
-    d = odom[32:, :2] - o0[:2]
-    restarted[32:, 0] = c * d[:, 0] - s * d[:, 1]
-    restarted[32:, 1] = s * d[:, 0] + c * d[:, 1]
-    restarted[32:, 2] = odom[32:, 2] - o0[2]
+    restarted = restart(odom, 32)
     gap = range(28, 32)
     with_gap = [None if t in gap else odom[t] for t in range(len(odom))]
     broken = [None if t in gap else restarted[t] for t in range(len(odom))]
