@@ -704,9 +704,7 @@ class PoseGraph:
             step[broken] = self._seen_steps(t[broken], f[broken], travel[broken])
             across = broken & ~single
             if across.any():
-                # across a gap: the gap's frames' own turns, each period a chord of its
-                # arc at the pace (the visual odometry's step), the displacement as uncertain
-                # as where in each period the robot turned, and its pace
+                # across a gap: composed of the gap's frames' own phase turns (_gap_step)
                 phase = _turn_phase(raw[single & moved])
                 for i in np.flatnonzero(across).tolist():
                     step[i], self._seen_sigma[t[i]] = self._gap_step(
@@ -730,7 +728,8 @@ class PoseGraph:
         step from the frame before as the panoramas give it (``_vo``: x, y, yaw, and the
         translation and heading std): the Fourier phase's turn, a step at the pace around it
         (the smoothed speeds of the steps ``t``) in the direction the odometry's steps take
-        within their turns (``phase``), as uncertain as :meth:`_gap_step` says one period is."""
+        within their turns (``phase``), the learnt parallax taken off the turn, as uncertain
+        as :meth:`_gap_step` says one period is."""
         n = self.n
         self._vo[:n] = math.nan
         if self.noise is None or n < 2:
@@ -744,9 +743,11 @@ class PoseGraph:
         pace = np.interp(wanted, t, speeds.lengths)
         nm = self.noise
         d = (1.0 - phase) * turn
+        world = self._pose[wanted - 1, 2] + d  # the step in the map frame: its parallax off
+        w = pace * (np.cos(world) * nm.w[0] + np.sin(world) * nm.w[1])
         var_xy = (pace * turn) ** 2 / 12.0 + speeds.noise + (nm.a * pace) ** 2
         var_h = nm.heading_var(pace) + nm.drift_var(pace)
-        self._vo[wanted] = np.column_stack([pace * np.cos(d), pace * np.sin(d), turn,
+        self._vo[wanted] = np.column_stack([pace * np.cos(d), pace * np.sin(d), turn - w,
                                             np.sqrt(var_xy), np.sqrt(var_h)])
 
     def _gap_step(self, f: int, t: int, travel: float, noise: float, phase: float
