@@ -424,8 +424,8 @@ class PoseGraph:
         factors and each closure's built once for the noise model, bias and estimate they
         were made from (the solves of a pass differ mostly in the closure set alone), added
         in the same order as ever."""
-        nm = self.noise or NoiseModel.nominal(self._m_step.scale() or 1.0,
-                                              self._ratio.median() or 1.0)
+        nm = self.noise or NoiseModel.nominal(
+            self._m_step.scale() or 1.0, self._ratio.median() if self._ratio.count else 1.0)
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self._odometry_graph(nm))
         key = (self._version,)
