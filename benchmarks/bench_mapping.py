@@ -137,7 +137,7 @@ def bench_solver(n_nodes: int) -> None:
     for t in range(n_nodes):
         tmap.update(desc[t], odom[t], t * 100_000_000, yaw[t], np.array(t))
     tmap.finish()
-    pg = tmap._graph
+    pg = tmap.pose_graph
     m = pg._m
     heading, ranged = pg._heading_on[:m].copy(), pg._range_on[:m].copy()
     graph = pg._graph(heading, ranged)

@@ -125,7 +125,7 @@ def score(log: Path, use_odometry: bool = False) -> tuple[float, float, int]:
     est, truth = pipeline.node_xy(), pipeline.node_truth()[:, :2]
     disparity = procrustes_disparity(est, truth)
     keep = neighbour_preservation(est, truth, k=4)   # score.py's: 4 nearest against 4 nearest
-    graph = pipeline.map._graph
+    graph = pipeline.map.pose_graph
     chains = int(np.sum(graph._chain[: graph.n] == np.arange(graph.n))) if graph else 0
     return disparity, keep, chains
 

@@ -111,7 +111,7 @@ def main() -> None:
                         perturb_log(src, log, condition)
             pipeline = run(log, load_config(None, use_odometry=use_odometry)).pipeline
             truth = pipeline.node_truth()[:, :2]
-            graph = pipeline.map._graph
+            graph = pipeline.map.pose_graph
             dead = "-"
             if use_odometry and graph is not None:
                 odom = np.array([f.odom.xy for f in Replay(log)])

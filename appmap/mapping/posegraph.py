@@ -674,6 +674,8 @@ class PoseGraph:
         smooth, travel, z2 = length.copy(), length.copy(), np.zeros(len(t))
         driven = length.copy()
         if single.any():
+            # (how the robot turns within a step, for the steps taken from the panoramas)
+            phase = _turn_phase(raw[single & (length > 0.0)])
             speeds = smooth_speeds(length[single])
             smooth[single] = travel[single] = driven[single] = speeds.lengths
             z2[single] = speeds.z2
@@ -686,9 +688,8 @@ class PoseGraph:
                 travel[gap] = np.maximum(driven[gap], length[gap])
                 excess = np.maximum(length[gap] - driven[gap], 0.0)
                 z2[gap] = excess ** 2 / np.maximum(periods[gap] * speeds.noise, 1e-300)
+            self._visual_steps(t[single], speeds, phase)
         moved = length > 0.0
-        if single.any():
-            self._visual_steps(t[single], speeds, _turn_phase(raw[single & moved]))
         step = raw.copy()
         scale = np.where(moved & single, smooth / np.where(moved, length, 1.0), 1.0)
         step[:, :2] *= scale[:, None]
@@ -705,7 +706,6 @@ class PoseGraph:
             across = broken & ~single
             if across.any():
                 # across a gap: composed of the gap's frames' own phase turns (_gap_step)
-                phase = _turn_phase(raw[single & moved])
                 for i in np.flatnonzero(across).tolist():
                     step[i], self._seen_sigma[t[i]] = self._gap_step(
                         int(f[i]), int(t[i]), travel[i], speeds.noise, phase)

@@ -304,7 +304,7 @@ def test_a_heading_bias_of_the_odometry_is_learnt():
     odom[1:, :2] = odom[0, :2] + np.cumsum(np.stack([
         np.cos(odom[:-1, 2]) * steps, np.sin(odom[:-1, 2]) * steps], axis=1), axis=0)
     tmap = build(fourier_features(xy), odom, yaw)
-    assert tmap._graph.bias == pytest.approx(-bias, abs=math.radians(0.4))
+    assert tmap.pose_graph.bias == pytest.approx(-bias, abs=math.radians(0.4))
     dead = quality(odom[:, :2], xy, 0.1)
     assert quality(tmap.positions, xy, 0.1).disparity < 0.25 * dead.disparity
 
@@ -326,7 +326,7 @@ def test_every_update_reports_the_maps_energy():
         last = tmap.finish()
         assert last is not None and last.energy.size == 2 and last.energy[-1] >= 0
         if use:
-            assert last.energy[-1] == tmap._graph.cost  # GTSAM's error after the last solve
+            assert last.energy[-1] == tmap.pose_graph.cost  # GTSAM's error after the last solve
         else:  # sum (|x_i - x_j| - d_ij)^2 / 2 over the graph's edges, d in NN units
             pairs = tmap.edges
             d = np.linalg.norm(tmap.descriptors[pairs[:, 0]].astype(float)
@@ -521,7 +521,7 @@ def test_bearings_fix_what_ranges_cannot_see_along_the_rows():
         return quality(tmap.positions, xy, 0.1), tmap
     alone, _ = mapped(None)
     with_bearings, tmap = mapped(_parallax_model(xy, yaw))
-    graph = tmap._graph
+    graph = tmap.pose_graph
     m = graph._m
     assert (graph._range_on[:m] & np.isfinite(graph._bearing[:m, 0])).sum() >= 10
     dead = quality(odom[:, :2], xy, 0.1)

@@ -174,7 +174,7 @@ def test_a_drive_that_lost_frames_is_mapped_as_one(route_log, tmp_path, lost):
             w.write_truth(frame.stamp_ns, frame.truth)
     whole = run(route_log, load_config(None, use_odometry=False))
     lost = run(lossy, load_config(None, use_odometry=False))
-    graph = lost.pipeline.map._graph
+    graph = lost.pipeline.map.pose_graph
     chains = np.flatnonzero(graph._chain[: graph.n] == np.arange(graph.n))
     assert chains.tolist() == [0]
     assert _quality(lost).disparity < max(2.0 * _quality(whole).disparity, 0.002)
